@@ -1,0 +1,1 @@
+"""Validated configuration models for scenario files, one module per section."""
