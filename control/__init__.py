@@ -12,11 +12,13 @@ from control.exceptions import (
     TrajectoryError,
     UrdfError,
 )
+from control.kinematics import RobotModel
 
 __all__ = [
     "ControlError",
     "FrameNotFound",
     "NoSolutionFound",
+    "RobotModel",
     "TargetNotSet",
     "TaskDefinitionError",
     "TrajectoryError",

@@ -1,0 +1,115 @@
+"""control.spatial: rotations, quaternions [x, y, z, w], log/exp; numpy and CasADi agree."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from control import spatial
+from control.exceptions import ControlError
+
+
+def _random_rotations(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    out = [spatial.exp_so3(rng.normal(size=3)) for _ in range(n)]
+    # the hard cases: identity, 180° about each axis and about a skew axis, near 180°
+    out.append(np.eye(3))
+    for axis in (np.eye(3)[0], np.eye(3)[1], np.eye(3)[2], np.array([1.0, -2.0, 0.5])):
+        out.append(spatial.axis_angle_matrix(axis, np.pi))
+        out.append(spatial.axis_angle_matrix(axis, np.pi - 1e-7))
+        out.append(spatial.axis_angle_matrix(axis, 1e-9))
+    return out
+
+
+def test_rpy_is_fixed_axis_zyx() -> None:
+    r, p, y = 0.3, -0.7, 1.2
+    expected = spatial.rot_z(y) @ spatial.rot_y(p) @ spatial.rot_x(r)
+    np.testing.assert_allclose(spatial.rpy_to_matrix([r, p, y]), expected, atol=1e-15)
+    np.testing.assert_allclose(spatial.matrix_to_rpy(expected), [r, p, y], atol=1e-12)
+    # a known value: yaw 90° maps x to y
+    np.testing.assert_allclose(spatial.rpy_to_matrix([0, 0, np.pi / 2]) @ [1, 0, 0], [0, 1, 0],
+                               atol=1e-15)
+    sym = ca.SX.sym("rpy", 3)
+    f = ca.Function("f", [sym], [spatial.rpy_to_matrix_expr(sym)])
+    np.testing.assert_allclose(f([r, p, y]).full(), expected, atol=1e-15)
+
+
+def test_quaternion_round_trip_and_order() -> None:
+    rng = np.random.default_rng(7)
+    # [x, y, z, w]: 90° about z
+    quat = spatial.matrix_to_quat(spatial.rot_z(np.pi / 2))
+    np.testing.assert_allclose(quat, [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-15)
+    sym = ca.SX.sym("R", 3, 3)
+    f = ca.Function("f", [sym], [spatial.matrix_to_quat_expr(sym)])
+    for rot in _random_rotations(rng, 200):
+        quat = spatial.matrix_to_quat(rot)
+        assert quat[3] >= 0.0
+        np.testing.assert_allclose(np.linalg.norm(quat), 1.0, atol=1e-15)
+        np.testing.assert_allclose(spatial.quat_to_matrix(quat), rot, atol=1e-14)
+        quat_sym = f(rot).full().ravel()
+        # same quaternion up to sign (both pick w >= 0; at w = 0 the sign is free)
+        assert min(np.abs(quat_sym - quat).max(), np.abs(quat_sym + quat).max()) < 1e-14
+        np.testing.assert_allclose(spatial.quat_to_matrix(quat_sym), rot, atol=1e-14)
+
+
+def test_quaternion_product_matches_matrix_product() -> None:
+    rng = np.random.default_rng(3)
+    a_sym, b_sym = ca.SX.sym("a", 4), ca.SX.sym("b", 4)
+    f = ca.Function("f", [a_sym, b_sym], [spatial.quat_multiply_expr(a_sym, b_sym)])
+    for _ in range(50):
+        ra, rb = spatial.exp_so3(rng.normal(size=3)), spatial.exp_so3(rng.normal(size=3))
+        qa, qb = spatial.matrix_to_quat(ra), spatial.matrix_to_quat(rb)
+        qab = spatial.quat_multiply(qa, qb)
+        np.testing.assert_allclose(spatial.quat_to_matrix(qab), ra @ rb, atol=1e-14)
+        np.testing.assert_allclose(f(qa, qb).full().ravel(), qab, atol=1e-15)
+        np.testing.assert_allclose(
+            spatial.quat_to_matrix(spatial.quat_conjugate(qa)), ra.T, atol=1e-14
+        )
+
+
+def test_log_exp_inverse_including_pi() -> None:
+    rng = np.random.default_rng(11)
+    for rot in _random_rotations(rng, 200):
+        w = spatial.log_so3(rot)
+        assert np.linalg.norm(w) <= np.pi + 1e-12
+        np.testing.assert_allclose(spatial.exp_so3(w), rot, atol=1e-12)
+    w = np.array([0.1, -0.2, 0.3])
+    np.testing.assert_allclose(spatial.log_so3(spatial.exp_so3(w)), w, atol=1e-15)
+    np.testing.assert_allclose(spatial.log_so3(spatial.exp_so3(1e-9 * w)), 1e-9 * w, rtol=1e-9)
+
+
+def test_skew_and_vee() -> None:
+    a, b = np.array([1.0, -2.0, 3.0]), np.array([0.5, 0.1, -4.0])
+    np.testing.assert_allclose(spatial.skew(a) @ b, np.cross(a, b))
+    np.testing.assert_allclose(spatial.vee(spatial.skew(a)), a)
+    f = ca.Function("f", [s := ca.SX.sym("a", 3)], [spatial.skew_expr(s)])
+    np.testing.assert_allclose(f(a).full(), spatial.skew(a))
+
+
+def test_quat_error_zero_at_target_sign_invariant_and_small_angle() -> None:
+    """math.md §B.3 / §F: e_O = 0 at R = R_d; unchanged when Q_d → −Q_d; ≈ θ/2·k."""
+    rng = np.random.default_rng(5)
+    qd_sym, q_sym = ca.SX.sym("qd", 4), ca.SX.sym("q", 4)
+    f = ca.Function("f", [qd_sym, q_sym], [spatial.quat_error_expr(qd_sym, q_sym)])
+    for _ in range(50):
+        rot = spatial.exp_so3(rng.normal(size=3))
+        quat = spatial.matrix_to_quat(rot)
+        np.testing.assert_allclose(spatial.quat_error(quat, quat), 0.0, atol=1e-15)
+        np.testing.assert_allclose(spatial.quat_error(-quat, quat), 0.0, atol=1e-15)
+        # desired = exp(w) · current (world-frame rotation w): e_O = sin(|w|/2) w/|w|
+        w = rng.normal(size=3)
+        w *= rng.uniform(0.0, 3.0) / np.linalg.norm(w)
+        quat_d = spatial.matrix_to_quat(spatial.exp_so3(w) @ rot)
+        expected = np.sin(np.linalg.norm(w) / 2) * w / np.linalg.norm(w)
+        np.testing.assert_allclose(spatial.quat_error(quat_d, quat), expected, atol=1e-13)
+        np.testing.assert_allclose(spatial.quat_error(-quat_d, quat), expected, atol=1e-13)
+        np.testing.assert_allclose(f(-quat_d, quat).full().ravel(), expected, atol=1e-13)
+
+
+def test_bad_shapes_raise() -> None:
+    with pytest.raises(ControlError, match="rpy must have 3 elements"):
+        spatial.rpy_to_matrix([1.0, 2.0])
+    with pytest.raises(ControlError, match=r"quaternion \[x, y, z, w\]"):
+        spatial.quat_to_matrix([0, 0, 1])
+    with pytest.raises(ControlError, match="3x3"):
+        spatial.matrix_to_quat(np.eye(4))
