@@ -3,6 +3,7 @@
 Never imports ``pybullet``, ``harvest_sim`` or ``perception``.
 """
 
+from control.clik import SetBasedClik, Thresholds
 from control.exceptions import (
     ControlError,
     FrameNotFound,
@@ -12,15 +13,48 @@ from control.exceptions import (
     TrajectoryError,
     UrdfError,
 )
+from control.hqp import Damping, Hierarchy, HqpController, Level
 from control.kinematics import RobotModel
+from control.solution import HqpResult
+from control.tasks import (
+    Coordinated,
+    DofSwitch,
+    JointPositionLimits,
+    JointVelocityLimits,
+    PoseTask,
+    Posture,
+    SelfCollision,
+    Swivel,
+    Uncoordinated,
+    VirtualWall,
+)
+from control.trajectory import CartesianTrajectory
 
 __all__ = [
+    "CartesianTrajectory",
     "ControlError",
+    "Coordinated",
+    "Damping",
+    "DofSwitch",
     "FrameNotFound",
+    "Hierarchy",
+    "HqpController",
+    "HqpResult",
+    "JointPositionLimits",
+    "JointVelocityLimits",
+    "Level",
     "NoSolutionFound",
+    "PoseTask",
+    "Posture",
     "RobotModel",
+    "SelfCollision",
+    "SetBasedClik",
+    "Swivel",
     "TargetNotSet",
     "TaskDefinitionError",
+    "Thresholds",
     "TrajectoryError",
+    "Uncoordinated",
     "UrdfError",
+    "VirtualWall",
 ]

@@ -1,0 +1,630 @@
+"""Hierarchical QP (math.md §B.8; Escande, Mansard, Wieber, IJRR 33(7), 2014), compiled once.
+
+A :class:`Hierarchy` is a list of priority levels, each a list of tasks (any mix of equalities,
+inequalities and bounds at any level). Level k solves
+
+    min_{ζ, w}  ½‖A_e ζ − b_e‖² + ½‖w‖² + ½ ζᵀ W_k ζ + ½ μ ‖ζ‖²
+    s.t.        A_i ζ − b_i <= w,  w >= 0                    (the level's own inequalities)
+                A_j^e ζ = A_j^e ζ_j*  (± band)                (equalities of every level j < k)
+                A_j^i ζ <= b_j^i + max(A_j^i ζ_j* − b_j^i, 0)   (inequalities, j < k)
+
+so every higher level keeps its optimal slack w_j* (a feasible inequality stays A ζ <= b, an
+infeasible one keeps its least violation). The frozen values are computed from the solution ζ_j*
+itself, so ζ_j* is always feasible for level j + 1. The tolerance ``band`` (project's choice) turns
+the frozen equalities into thin two-sided inequalities, which keeps the active-set solvers well
+posed when a frozen equality is linearly dependent on active inequalities (control-anchors §3,
+finding 3).
+
+Speed-ups that keep the same solution:
+
+* Top levels made only of :class:`~control.tasks.base.Bounds` (joint position/velocity limits,
+  DoF switching) are solved in closed form: per variable, the least-squares slack of an interval
+  constraint inside the box left by higher levels, which becomes the box of every later QP.
+* Equality-only levels need no slack variables (the slack is eliminated into the objective).
+
+Singularity handling (math.md §B.10): per level, ``W_k`` is the selective damping of the level's
+equality Jacobian, computed in the graph as a rational matrix function of A_e A_eᵀ
+(:func:`control.dls.rational_damping_matrix_expr`): the per-singular-value law of the seed
+replaced by a smooth one that needs only two linear solves (no SVD of symbolic matrices).
+
+The whole step — kinematics from q_d, every task, every level, all QP solves — is ONE
+``casadi.Function`` (``casadi.conic`` plugins called inside an MX graph), built once, called once
+per tick with preallocated buffers. A level whose solution is non-finite or violates its own
+constraints by more than ``fail_tol`` makes the step a safe stop (ζ = 0) and the status names it.
+:meth:`HqpController.step_per_level_calls` runs the same math with one conic call per level from
+Python (for the benchmark and as a cross-check).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from control.dls import DEFAULT_EPSILON, DEFAULT_LAMBDA_MAX, rational_damping_matrix_expr
+from control.exceptions import ControlError, TaskDefinitionError
+from control.solution import HqpResult
+from control.tasks.base import Bounds, BuildContext, Equality, Inequality, Task
+
+__all__ = [
+    "SOLVERS",
+    "Damping",
+    "Hierarchy",
+    "HqpController",
+    "Level",
+]
+
+log = logging.getLogger(__name__)
+
+SOLVERS = ("daqp", "qpoases", "osqp", "proxqp")
+
+# Numerical settings: all the project's own choices, kept here.
+DEFAULT_MU = 1e-6  # Tikhonov weight μ on ‖ζ‖² (strict convexity), and the damping floor δ
+DEFAULT_BAND = 1e-7  # tolerance band on frozen higher-level equality rows [task units/s]
+DEFAULT_ACTIVE_TOL = 1e-6  # A ζ − b >= −tol counts as an active inequality row
+DEFAULT_FAIL_TOL = 1e-4  # own-constraint violation above this marks a level failed
+_FINITE_LIMIT = 1e12  # |sum(x)| above this (or NaN) marks a level failed
+
+# Per-plugin options so that failures never throw and nothing prints.
+_PLUGIN_OPTIONS: dict[str, dict] = {
+    "daqp": {"daqp": {"primal_tol": 1e-9, "iter_limit": 2000}},
+    "qpoases": {"printLevel": "none", "sparse": False, "schur": False},
+    "osqp": {
+        "osqp": {
+            "verbose": False,
+            "eps_abs": 1e-9,
+            "eps_rel": 1e-9,
+            "max_iter": 20000,
+            "polishing": True,
+        },
+    },
+    "proxqp": {"proxqp": {"eps_abs": 1e-10, "max_iter": 10000}},
+}
+
+
+@dataclass(frozen=True)
+class Damping:
+    """Selective damping of a level's equality rows (math.md §B.10): threshold ε, λ_max.
+
+    Defaults are seed-scenarios.md's suggestions (the seed's values were lost): project's choice.
+    """
+
+    epsilon: float = DEFAULT_EPSILON
+    lambda_max: float = DEFAULT_LAMBDA_MAX
+
+    def __post_init__(self) -> None:
+        if not self.epsilon > 0 or not self.lambda_max >= 0:
+            raise TaskDefinitionError(
+                f"Damping needs epsilon > 0 and lambda_max >= 0, got {self.epsilon}, "
+                f"{self.lambda_max}"
+            )
+
+
+@dataclass
+class Level:
+    """One priority level: tasks solved together, optional :class:`Damping` of its equalities."""
+
+    tasks: list
+    name: str = ""
+    damping: Damping | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.tasks, Task):
+            self.tasks = [self.tasks]
+        self.tasks = list(self.tasks)
+        if not self.tasks:
+            raise TaskDefinitionError(f"level {self.name!r} has no tasks")
+        for t in self.tasks:
+            if not isinstance(t, Task):
+                raise TaskDefinitionError(
+                    f"level {self.name!r}: {t!r} is not a Task (allowed: control.tasks classes)"
+                )
+        if not self.name:
+            self.name = "+".join(t.name for t in self.tasks)
+
+
+@dataclass
+class Hierarchy:
+    """Priority levels, highest first. Items may be :class:`Level`, a task, or a list of tasks."""
+
+    levels: list = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        levels = []
+        for item in self.levels:
+            levels.append(item if isinstance(item, Level) else Level(item))
+        if not levels:
+            raise TaskDefinitionError("a Hierarchy needs at least one level")
+        names = [t.name for lv in levels for t in lv.tasks]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise TaskDefinitionError(f"task names must be unique; repeated: {', '.join(dup)}")
+        self.levels = levels
+
+    @property
+    def tasks(self) -> list[Task]:
+        return [t for lv in self.levels for t in lv.tasks]
+
+
+# --------------------------------------------------------------------------- level layout
+
+
+@dataclass
+class _RowBlock:
+    task: str
+    kind: str  # "eq" | "ineq" | "bounds"
+    m: int
+    offset: int  # offset among the level's rows of this kind (ineq count bounds converted)
+
+
+@dataclass
+class _LevelPlan:
+    index: int
+    name: str
+    closed_form: bool
+    n_eq: int = 0
+    n_ineq: int = 0
+    n_frozen: int = 0  # frozen rows of higher general levels, in the QP constraint matrix
+    blocks: list = field(default_factory=list)
+    out_slot: dict = field(default_factory=dict)  # SX output name -> index
+
+
+def _stack(parts, ncol):
+    parts = [p for p in parts if p.shape[0] > 0]
+    return ca.vertcat(*parts) if parts else ca.SX.zeros(0, ncol)
+
+
+class HqpController:
+    """The compiled hierarchical QP: ``step(q_d, **params) -> HqpResult``.
+
+    Args:
+        model: a :class:`control.RobotModel`, or ``None`` for synthetic problems (then give
+            ``nzeta``; ``q_d`` is an empty array).
+        hierarchy: :class:`Hierarchy` (or a list of levels).
+        solver: casadi conic plugin: ``"daqp"`` (default), ``"qpoases"``, ``"osqp"``, ``"proxqp"``.
+        mu: Tikhonov weight μ on ‖ζ‖² in every level (also the damping floor δ).
+        band: tolerance band on the frozen rows of higher levels.
+        dt: control period [s] (tasks check their discrete-time gains against it).
+        solver_options: extra options merged into the plugin options.
+
+    Parameters are named ``"<task>.<field>"`` (see :attr:`param_names`); ``step`` and
+    :meth:`set_params` accept a dict of them or keywords ``<task>__<field>=value``. Values persist
+    between steps.
+    """
+
+    def __init__(
+        self,
+        model,
+        hierarchy,
+        *,
+        nzeta: int | None = None,
+        solver: str = "daqp",
+        mu: float = DEFAULT_MU,
+        band: float = DEFAULT_BAND,
+        dt: float = 0.01,
+        active_tol: float = DEFAULT_ACTIVE_TOL,
+        fail_tol: float = DEFAULT_FAIL_TOL,
+        solver_options: dict | None = None,
+    ) -> None:
+        if solver not in SOLVERS:
+            raise ControlError(f"unknown QP solver {solver!r}; allowed: {', '.join(SOLVERS)}")
+        if not mu > 0:
+            raise ControlError(f"mu must be > 0 (strict convexity), got {mu}")
+        if band < 0:
+            raise ControlError(f"band must be >= 0, got {band}")
+        self.hierarchy = hierarchy if isinstance(hierarchy, Hierarchy) else Hierarchy(hierarchy)
+        self.model = model
+        self.solver = solver
+        self.mu, self.band = float(mu), float(band)
+        self.active_tol, self.fail_tol = float(active_tol), float(fail_tol)
+        self.dt = float(dt)
+        self._opts = {"error_on_fail": False, **_PLUGIN_OPTIONS[solver], **(solver_options or {})}
+        self.ctx = BuildContext.create(model, nzeta, dt)
+        self.nzeta = self.ctx.nzeta
+        self.nq = 0 if model is None else int(model.nq)
+        self._build_problem()
+        self._build_step()
+        self._p = self.ctx.params.defaults()
+        self._q_buf = np.zeros(self.nq)
+        self._out_buf = np.zeros(self._n_out)
+        self._buf, self._eval = self._step_fun.buffer()
+        self._buf.set_arg(0, memoryview(self._q_buf))
+        self._buf.set_arg(1, memoryview(self._p))
+        self._buf.set_res(0, memoryview(self._out_buf))
+        self._level_solvers: dict[int, ca.Function] = {}
+        self._prob_fast = None
+
+    # ----------------------------------------------------------------------- parameters
+
+    @property
+    def param_names(self) -> list[str]:
+        return self.ctx.params.names
+
+    @property
+    def level_names(self) -> list[str]:
+        return [lv.name for lv in self.hierarchy.levels]
+
+    def set_params(self, params: dict | None = None, **kwargs) -> None:
+        """Store parameter values (kept until changed): keys ``"task.field"`` or ``task__field``."""
+        vals = dict(params or {})
+        vals.update({k.replace("__", "."): v for k, v in kwargs.items()})
+        self.ctx.params.pack(vals, self._p)
+
+    def get_param(self, name: str) -> np.ndarray:
+        return self._p[self.ctx.params.slice(name)].copy()
+
+    @property
+    def param_vector(self) -> np.ndarray:
+        return self._p.copy()
+
+    # --------------------------------------------------------------------- problem build
+
+    def _build_problem(self) -> None:
+        """Build every task (SX), the per-level matrices, one SX Function ``problem(q, p)``."""
+        ctx, n = self.ctx, self.nzeta
+        outputs: list = []
+        names: list[str] = []
+        self._plans: list[_LevelPlan] = []
+        self._ineq_blocks: list[tuple[str, int, int]] = []  # (task, offset in active vec, m)
+        n_active = 0
+        general_seen = False
+        n_frozen = 0
+
+        def add(name, expr):
+            names.append(name)
+            outputs.append(ca.densify(expr))
+            return len(outputs) - 1
+
+        for k, level in enumerate(self.hierarchy.levels):
+            eq_a, eq_b, in_a, in_b = [], [], [], []
+            bnd: list[tuple[str, Bounds]] = []
+            blocks = []
+            for task in level.tasks:
+                out = task.build(ctx)
+                for row in out.rows:
+                    if isinstance(row, Equality):
+                        off = sum(a.shape[0] for a in eq_a)
+                        blocks.append(_RowBlock(task.name, "eq", row.m, off))
+                        eq_a.append(row.A)
+                        eq_b.append(row.b)
+                    elif isinstance(row, Bounds):
+                        bnd.append((task.name, row))
+                    elif isinstance(row, Inequality):
+                        blocks.append(
+                            _RowBlock(task.name, "ineq", row.m, sum(a.shape[0] for a in in_a))
+                        )
+                        in_a.append(row.A)
+                        in_b.append(row.b)
+                    self._check_shape(task, row)
+            closed = not general_seen and not eq_a and not in_a
+            plan = _LevelPlan(k, level.name, closed)
+            if closed:
+                lo = ca.SX(np.full((n, 1), -np.inf))
+                hi = ca.SX(np.full((n, 1), np.inf))
+                for j, (tname, b) in enumerate(bnd):
+                    for r, i in enumerate(b.index):
+                        lo[i] = ca.fmax(lo[i], b.lower[r])
+                        hi[i] = ca.fmin(hi[i], b.upper[r])
+                    blocks.append(_RowBlock(tname, "bounds", b.m, 0))
+                    plan.out_slot.setdefault("bounds", []).append(
+                        (tname, list(b.index), add(f"L{k}_{tname}_{j}_lo", b.lower),
+                         add(f"L{k}_{tname}_{j}_hi", b.upper))
+                    )
+                plan.out_slot["lo"] = add(f"L{k}_lo", lo)
+                plan.out_slot["hi"] = add(f"L{k}_hi", hi)
+            else:
+                general_seen = True
+                for tname, b in bnd:  # bounds inside a general level: plain inequality rows
+                    row = b.as_inequality(n)
+                    blocks.append(_RowBlock(tname, "ineq", row.m, sum(a.shape[0] for a in in_a)))
+                    in_a.append(row.A)
+                    in_b.append(row.b)
+                ae, be = _stack(eq_a, n), _stack(eq_b, 1)
+                ai, bi = _stack(in_a, n), _stack(in_b, 1)
+                plan.n_eq, plan.n_ineq, plan.n_frozen = ae.shape[0], ai.shape[0], n_frozen
+                h = ae.T @ ae + self.mu * ca.SX.eye(n)
+                if level.damping is not None and ae.shape[0] > 0:
+                    h = h + rational_damping_matrix_expr(
+                        ae, level.damping.epsilon, level.damping.lambda_max, self.mu
+                    )
+                plan.out_slot["H"] = add(f"L{k}_H", h)
+                plan.out_slot["g"] = add(f"L{k}_g", -(ae.T @ be) if ae.shape[0] else ca.SX.zeros(n))
+                plan.out_slot["Ae"] = add(f"L{k}_Ae", ae)
+                plan.out_slot["be"] = add(f"L{k}_be", be)
+                plan.out_slot["Ai"] = add(f"L{k}_Ai", ai)
+                plan.out_slot["bi"] = add(f"L{k}_bi", bi)
+                n_frozen += ae.shape[0] + ai.shape[0]
+            for blk in blocks:
+                if blk.kind in ("ineq", "bounds"):
+                    self._ineq_blocks.append((blk.task, n_active, blk.m))
+                    n_active += blk.m
+            plan.blocks = blocks
+            self._plans.append(plan)
+        self.ctx.params.freeze()
+        self._n_active = n_active
+        p = self.ctx.params.vector()
+        self._problem = ca.Function(
+            "hqp_problem", [self.ctx.q, p], outputs, ["q", "p"], names, {"cse": True}
+        )
+
+    def _check_shape(self, task: Task, row) -> None:
+        n = self.nzeta
+        if isinstance(row, Bounds):
+            k = len(row.index)
+            if row.lower.shape[0] != k or row.upper.shape[0] != k:
+                raise TaskDefinitionError(f"task {task.name!r}: bounds need {k} lower/upper values")
+            if any(not 0 <= i < n for i in row.index):
+                raise TaskDefinitionError(f"task {task.name!r}: bound index outside 0..{n - 1}")
+            return
+        if row.A.shape[1] != n or row.b.shape != (row.A.shape[0], 1):
+            raise TaskDefinitionError(
+                f"task {task.name!r}: rows must be A (m x {n}) and b (m x 1), got A "
+                f"{row.A.shape}, b {row.b.shape}"
+            )
+
+    # ------------------------------------------------------------------------ step graph
+
+    def _qp_solver(self, k: int, plan: _LevelPlan) -> ca.Function:
+        n = self.nzeta
+        nv = n + plan.n_ineq
+        nc = plan.n_frozen + plan.n_ineq
+        return ca.conic(
+            f"hqp_level{k}",
+            self.solver,
+            {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)},
+            dict(self._opts),
+        )
+
+    def _build_step(self) -> None:
+        n = self.nzeta
+        q = ca.MX.sym("q", self.nq)
+        p = ca.MX.sym("p", self.ctx.params.size)
+        outs = self._problem(q, p)
+        lo = ca.MX(ca.DM(np.full((n, 1), -np.inf)))
+        hi = ca.MX(ca.DM(np.full((n, 1), np.inf)))
+        frozen_a, frozen_lb, frozen_ub = [], [], []
+        oks, viols = [], []
+        level_rows = []  # per level: callable(z) -> slack vector
+        z = None
+        self._solvers = []
+        for k, plan in enumerate(self._plans):
+            if plan.closed_form:
+                l_k, u_k = outs[plan.out_slot["lo"]], outs[plan.out_slot["hi"]]
+                a_lo, a_hi = ca.fmax(l_k, lo), ca.fmin(u_k, hi)
+                mid = 0.5 * (l_k + u_k)
+                point = ca.fmin(ca.fmax(mid, lo), hi)
+                feasible = a_lo <= a_hi
+                lo = ca.if_else(feasible, a_lo, point)
+                hi = ca.if_else(feasible, a_hi, point)
+                level_rows.append((k, l_k, u_k))
+                oks.append(ca.MX(1))
+                viols.append(ca.MX(0))
+                continue
+            solver = self._qp_solver(k, plan)
+            self._solvers.append(solver)
+            mi = plan.n_ineq
+            h_z, g_z = outs[plan.out_slot["H"]], outs[plan.out_slot["g"]]
+            ae, be = outs[plan.out_slot["Ae"]], outs[plan.out_slot["be"]]
+            ai, bi = outs[plan.out_slot["Ai"]], outs[plan.out_slot["bi"]]
+            h = ca.diagcat(h_z, ca.MX.eye(mi)) if mi else h_z
+            g = ca.vertcat(g_z, ca.MX.zeros(mi, 1))
+            rows_a, rows_lb, rows_ub = list(frozen_a), list(frozen_lb), list(frozen_ub)
+            if mi:
+                rows_a = [ca.horzcat(a, ca.MX.zeros(a.shape[0], mi)) for a in rows_a]
+                rows_a.append(ca.horzcat(ai, -ca.MX.eye(mi)))
+                rows_lb.append(ca.MX(ca.DM(np.full((mi, 1), -np.inf))))
+                rows_ub.append(bi)
+            nv = n + mi
+            a_con = ca.vertcat(*rows_a) if rows_a else ca.MX(0, nv)
+            lba = ca.vertcat(*rows_lb) if rows_lb else ca.MX(0, 1)
+            uba = ca.vertcat(*rows_ub) if rows_ub else ca.MX(0, 1)
+            lbx = ca.vertcat(lo, ca.MX.zeros(mi, 1))
+            ubx = ca.vertcat(hi, ca.MX(ca.DM(np.full((mi, 1), np.inf))))
+            sol = solver(h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+            x = sol["x"]
+            z = x[:n]
+            finite = ca.fabs(ca.sum1(x)) < _FINITE_LIMIT
+            viol = ca.MX(0)
+            if a_con.shape[0]:
+                ax = a_con @ x
+                viol = ca.fmax(viol, ca.mmax(ca.fmax(lba - ax, ax - uba)))
+            viol = ca.fmax(viol, ca.mmax(ca.fmax(lbx - x, x - ubx)))
+            oks.append(ca.logic_and(finite, viol < self.fail_tol))
+            viols.append(ca.if_else(finite, viol, ca.inf))
+            # freeze this level for the levels below
+            if plan.n_eq:
+                aez = ae @ z
+                frozen_a.append(ae)
+                frozen_lb.append(aez - self.band)
+                frozen_ub.append(aez + self.band)
+            if mi:
+                frozen_a.append(ai)
+                frozen_lb.append(ca.MX(ca.DM(np.full((mi, 1), -np.inf))))
+                frozen_ub.append(bi + ca.fmax(ai @ z - bi, 0))
+            level_rows.append((k, ae, be, ai, bi))
+        if z is None:  # only bound levels: the least-norm point of the box
+            z = ca.fmin(ca.fmax(ca.MX.zeros(n, 1), lo), hi)
+        all_ok = ca.MX(1)
+        for ok in oks:
+            all_ok = ca.logic_and(all_ok, ok)
+        zeta = ca.if_else(all_ok, z, ca.MX.zeros(n, 1))
+        norms, active = [], []
+        for item in level_rows:
+            if len(item) == 3:
+                _, l_k, u_k = item
+                norms.append(ca.norm_2(ca.vertcat(ca.fmax(zeta - u_k, 0), ca.fmax(l_k - zeta, 0))))
+            else:
+                _, ae, be, ai, bi = item
+                norms.append(ca.norm_2(ca.vertcat(ae @ zeta - be, ca.fmax(ai @ zeta - bi, 0))))
+        for plan in self._plans:
+            if plan.closed_form:
+                for _tname, idx, s_lo, s_hi in plan.out_slot.get("bounds", []):
+                    zi = ca.vertcat(*[zeta[i] for i in idx])
+                    active.append(zi - outs[s_hi] >= -self.active_tol)
+                    active.append(outs[s_lo] - zi >= -self.active_tol)
+            else:
+                ai, bi = outs[plan.out_slot["Ai"]], outs[plan.out_slot["bi"]]
+                if ai.shape[0]:
+                    active.append(ai @ zeta - bi >= -self.active_tol)
+        packed = ca.vertcat(
+            zeta, ca.vertcat(*norms), ca.vertcat(*oks), ca.vertcat(*viols),
+            *(active or [ca.MX(0, 1)])
+        )
+        self._n_out = packed.shape[0]
+        self._step_fun = ca.Function("hqp_step", [q, p], [packed], ["q", "p"], ["out"])
+
+    # --------------------------------------------------------------------------- stepping
+
+    def _check_q(self, q_d) -> np.ndarray:
+        arr = np.asarray(q_d if q_d is not None else np.zeros(0), dtype=float).reshape(-1)
+        if arr.shape != (self.nq,):
+            raise ControlError(f"q_d must have {self.nq} entries, got shape {np.shape(q_d)}")
+        return arr
+
+    def step(self, q_d, params: dict | None = None, **kwargs) -> HqpResult:
+        """One compiled call: every task and level at ``q_d`` (nq,) with the stored parameters."""
+        q_arr = self._check_q(q_d)
+        if params or kwargs:
+            self.set_params(params, **kwargs)
+        self._q_buf[:] = q_arr
+        t0 = time.perf_counter()
+        self._eval()
+        elapsed = time.perf_counter() - t0
+        return self._unpack(self._out_buf, elapsed)
+
+    def _unpack(self, out: np.ndarray, elapsed: float) -> HqpResult:
+        n, nl = self.nzeta, len(self._plans)
+        zeta = out[:n].copy()
+        norms = out[n : n + nl].copy()
+        oks = out[n + nl : n + 2 * nl] > 0.5
+        viols = out[n + 2 * nl : n + 3 * nl]
+        act = out[n + 3 * nl :] > 0.5
+        active: dict[str, list] = {}
+        for task, off, m in self._ineq_blocks:
+            rows = np.flatnonzero(act[off : off + m])
+            if rows.size:
+                prev = active.get(task)
+                active[task] = rows if prev is None else np.concatenate([prev, rows])
+        ok = bool(oks.all()) and bool(np.all(np.isfinite(zeta)))
+        status = "ok"
+        if not ok:
+            bad = int(np.flatnonzero(~oks)[0]) if (~oks).any() else nl - 1
+            why = (
+                "non-finite solution" if not np.isfinite(viols[bad])
+                else f"constraint violation {viols[bad]:.3g} > {self.fail_tol:g}"
+            )
+            status = f"level {bad} ({self._plans[bad].name!r}) failed: {why}; safe stop (zeta = 0)"
+            zeta = np.zeros(n)
+            log.warning("HQP %s", status)
+        return HqpResult(zeta, norms, active, status, ok, elapsed, self.level_names)
+
+    # ----------------------------------------------------------------- per-level path
+
+    def evaluate_problem(self, q_d) -> dict[str, np.ndarray]:
+        """Numeric values of every per-level matrix at ``q_d`` and the stored parameters."""
+        res = self._problem(self._check_q(q_d), self._p)
+        return {name: np.array(v) for name, v in zip(self._problem.name_out(), res)}
+
+    def step_per_level_calls(self, q_d, params: dict | None = None, **kwargs) -> HqpResult:
+        """Same math as :meth:`step`, with one conic call per level from Python (benchmark path)."""
+        q_arr = self._check_q(q_d)
+        if params or kwargs:
+            self.set_params(params, **kwargs)
+        t0 = time.perf_counter()
+        vals = self._problem.call([q_arr, self._p])
+        vals = [np.asarray(v) for v in vals]
+        n = self.nzeta
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        fa, flb, fub = [], [], []
+        oks, viols = [], []
+        z = None
+        slack_fns = []
+        for k, plan in enumerate(self._plans):
+            s = plan.out_slot
+            if plan.closed_form:
+                l_k, u_k = vals[s["lo"]].ravel(), vals[s["hi"]].ravel()
+                a_lo, a_hi = np.maximum(l_k, lo), np.minimum(u_k, hi)
+                with np.errstate(invalid="ignore"):
+                    point = np.clip(0.5 * (l_k + u_k), lo, hi)
+                feas = a_lo <= a_hi
+                lo, hi = np.where(feas, a_lo, point), np.where(feas, a_hi, point)
+                oks.append(True)
+                viols.append(0.0)
+                slack_fns.append(("b", l_k, u_k))
+                continue
+            if k not in self._level_solvers:
+                self._level_solvers[k] = self._qp_solver(k, plan)
+            mi = plan.n_ineq
+            ae, be = vals[s["Ae"]], vals[s["be"]].ravel()
+            ai, bi = vals[s["Ai"]], vals[s["bi"]].ravel()
+            h = vals[s["H"]]
+            if mi:
+                h = np.block([[h, np.zeros((n, mi))], [np.zeros((mi, n)), np.eye(mi)]])
+            g = np.concatenate([vals[s["g"]].ravel(), np.zeros(mi)])
+            ra = [np.hstack([a, np.zeros((a.shape[0], mi))]) for a in fa]
+            rl, ru = list(flb), list(fub)
+            if mi:
+                ra.append(np.hstack([ai, -np.eye(mi)]))
+                rl.append(np.full(mi, -np.inf))
+                ru.append(bi)
+            nv = n + mi
+            a_con = np.vstack(ra) if ra else np.zeros((0, nv))
+            lba = np.concatenate(rl) if rl else np.zeros(0)
+            uba = np.concatenate(ru) if ru else np.zeros(0)
+            lbx = np.concatenate([lo, np.zeros(mi)])
+            ubx = np.concatenate([hi, np.full(mi, np.inf)])
+            sol = self._level_solvers[k](h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+            x = np.asarray(sol["x"]).ravel()
+            z = x[:n]
+            finite = bool(np.all(np.isfinite(x)))
+            viol = 0.0
+            if finite:
+                ax = a_con @ x
+                viol = max(
+                    float(np.max(np.maximum(lba - ax, ax - uba), initial=0.0)),
+                    float(np.max(np.maximum(lbx - x, x - ubx), initial=0.0)),
+                )
+            oks.append(finite and viol < self.fail_tol)
+            viols.append(viol if finite else np.inf)
+            if plan.n_eq:
+                fa.append(ae)
+                flb.append(ae @ z - self.band)
+                fub.append(ae @ z + self.band)
+            if mi:
+                fa.append(ai)
+                flb.append(np.full(mi, -np.inf))
+                fub.append(bi + np.maximum(ai @ z - bi, 0.0))
+            slack_fns.append(("g", ae, be, ai, bi))
+        if z is None:
+            z = np.clip(np.zeros(n), lo, hi)
+        ok = all(oks)
+        zeta = z if ok else np.zeros(n)
+        norms = []
+        for item in slack_fns:
+            if item[0] == "b":
+                _, l_k, u_k = item
+                viol = np.r_[np.maximum(zeta - u_k, 0), np.maximum(l_k - zeta, 0)]
+                norms.append(np.linalg.norm(viol))
+            else:
+                _, ae, be, ai, bi = item
+                norms.append(np.linalg.norm(np.r_[ae @ zeta - be, np.maximum(ai @ zeta - bi, 0)]))
+        elapsed = time.perf_counter() - t0
+        out = np.concatenate([zeta, norms, np.asarray(oks, float), np.asarray(viols, float)])
+        act = self._active_numpy(vals, zeta)
+        return self._unpack(np.concatenate([out, act]), elapsed)
+
+    def _active_numpy(self, vals, zeta) -> np.ndarray:
+        parts = []
+        for plan in self._plans:
+            if plan.closed_form:
+                for _t, idx, s_lo, s_hi in plan.out_slot.get("bounds", []):
+                    zi = zeta[idx]
+                    parts.append(zi - vals[s_hi].ravel() >= -self.active_tol)
+                    parts.append(vals[s_lo].ravel() - zi >= -self.active_tol)
+            elif plan.n_ineq:
+                ai, bi = vals[plan.out_slot["Ai"]], vals[plan.out_slot["bi"]].ravel()
+                parts.append(ai @ zeta - bi >= -self.active_tol)
+        return np.concatenate(parts).astype(float) if parts else np.zeros(0)

@@ -1,0 +1,60 @@
+"""Tasks of the whole-body controllers (math.md §B.9): rows ``A ζ = b`` / ``A ζ <= b`` / bounds."""
+
+from control.tasks.base import (
+    Bounds,
+    BuildContext,
+    Equality,
+    Inequality,
+    LinearTask,
+    Midpoint,
+    ParameterRegistry,
+    Point,
+    SegmentPoint,
+    SetBased,
+    Task,
+    TaskOutput,
+)
+from control.tasks.frames import (
+    Coordinated,
+    PoseTask,
+    Uncoordinated,
+    absolute_relative,
+    coordinated_targets,
+    uncoordinated_targets,
+)
+from control.tasks.limits import DofSwitch, JointPositionLimits, JointVelocityLimits
+from control.tasks.posture import Posture
+from control.tasks.self_collision import SelfCollision, seed_self_collision_pairs
+from control.tasks.swivel import Swivel, swivel_angle, swivel_point_gradients
+from control.tasks.walls import VirtualWall
+
+__all__ = [
+    "Bounds",
+    "BuildContext",
+    "Coordinated",
+    "DofSwitch",
+    "Equality",
+    "Inequality",
+    "JointPositionLimits",
+    "JointVelocityLimits",
+    "LinearTask",
+    "Midpoint",
+    "ParameterRegistry",
+    "Point",
+    "PoseTask",
+    "Posture",
+    "SegmentPoint",
+    "SelfCollision",
+    "SetBased",
+    "Swivel",
+    "Task",
+    "TaskOutput",
+    "Uncoordinated",
+    "VirtualWall",
+    "absolute_relative",
+    "coordinated_targets",
+    "seed_self_collision_pairs",
+    "swivel_angle",
+    "swivel_point_gradients",
+    "uncoordinated_targets",
+]

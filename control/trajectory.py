@@ -1,0 +1,109 @@
+"""Straight-line Cartesian trajectories with trapezoidal velocity (Ruckig, offline).
+
+One pose-to-pose segment of the harvesting motion (math.md §B.12, seed §3.2): 4 DoF for Ruckig
+(3 positions + the angle ϑ about the fixed axis r of R_Aᵀ R_B = Rot(r, ϑ_f)), following the
+Ruckig maintainer's advice for Cartesian poses with zero end velocities (pantor/ruckig#150).
+``max_jerk`` stays infinite, so the profile is a trapezoid (acceleration in {0, ±a_max});
+``Synchronization.Phase`` makes all four DoFs proportional, i.e. a straight line in position and
+a rotation about the fixed axis. The trajectory is calculated once (``Ruckig(4)`` without a
+control period). ``intermediate_positions`` is never set: in the pip (Community) version it
+would call Ruckig's remote server. Chain segments for waypoints.
+
+Frames: poses are ``frame_to_world`` for a TCP or for the absolute/relative frames; ``sample``
+returns the world position [m], rotation, linear velocity [m/s] and angular velocity [rad/s].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+from control.exceptions import TrajectoryError
+from control.spatial import axis_angle_matrix, log_so3
+
+__all__ = ["CartesianTrajectory"]
+
+_SMALL_ANGLE = 1e-12  # below this [rad] the rotation axis is undefined and ϑ_f = 0
+
+
+class CartesianTrajectory:
+    """Pose A → pose B, zero velocity and acceleration at both ends.
+
+    Args:
+        pose_a, pose_b: 4×4 ``frame_to_world`` transforms [m].
+        max_velocity: linear [m/s] (scalar, per axis) and ``max_angular_velocity`` [rad/s].
+        max_acceleration: linear [m/s²] and ``max_angular_acceleration`` [rad/s²].
+
+    Raises:
+        TrajectoryError: invalid limits or poses, or when Ruckig rejects the input.
+    """
+
+    def __init__(
+        self,
+        pose_a,
+        pose_b,
+        max_velocity: float,
+        max_acceleration: float,
+        max_angular_velocity: float,
+        max_angular_acceleration: float,
+    ) -> None:
+        self.pose_a = self._pose(pose_a, "pose_a")
+        self.pose_b = self._pose(pose_b, "pose_b")
+        limits = (max_velocity, max_acceleration, max_angular_velocity, max_angular_acceleration)
+        if not all(np.isfinite(v) and v > 0 for v in limits):
+            raise TrajectoryError(
+                f"velocity/acceleration limits must be finite and > 0, got {limits}"
+            )
+        r_a, r_b = self.pose_a[:3, :3], self.pose_b[:3, :3]
+        rotvec = log_so3(r_a.T @ r_b)
+        angle = float(np.linalg.norm(rotvec))
+        # axis r in the A frame; any axis when there is no rotation
+        self.axis = rotvec / angle if angle > _SMALL_ANGLE else np.array([0.0, 0.0, 1.0])
+        self.angle = angle if angle > _SMALL_ANGLE else 0.0
+        inp = InputParameter(4)
+        inp.current_position = [*self.pose_a[:3, 3], 0.0]
+        inp.current_velocity = [0.0] * 4
+        inp.current_acceleration = [0.0] * 4
+        inp.target_position = [*self.pose_b[:3, 3], self.angle]
+        inp.target_velocity = [0.0] * 4
+        inp.target_acceleration = [0.0] * 4
+        inp.max_velocity = [max_velocity] * 3 + [max_angular_velocity]
+        inp.max_acceleration = [max_acceleration] * 3 + [max_angular_acceleration]
+        inp.synchronization = Synchronization.Phase
+        self._traj = Trajectory(4)
+        try:
+            result = Ruckig(4).calculate(inp, self._traj)
+        except RuntimeError as e:  # Ruckig raises on invalid input in Python
+            raise TrajectoryError(f"Ruckig rejected the trajectory: {e}") from e
+        if result not in (Result.Working, Result.Finished):
+            raise TrajectoryError(f"Ruckig could not calculate the trajectory: {result}")
+        self.limits = np.array(limits, dtype=float)
+
+    @staticmethod
+    def _pose(pose, what: str) -> np.ndarray:
+        arr = np.asarray(pose, dtype=float)
+        if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
+            raise TrajectoryError(f"{what} must be a finite 4x4 transform, got shape {arr.shape}")
+        rot = arr[:3, :3]
+        if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-6:
+            raise TrajectoryError(f"{what}: the rotation part is not orthonormal")
+        return arr
+
+    @property
+    def duration(self) -> float:
+        """Total time [s]."""
+        return float(self._traj.duration)
+
+    def sample_dofs(self, t: float):
+        """Ruckig's (position, velocity, acceleration) of the 4 DoFs at ``t`` [s] (clamped)."""
+        t = min(max(float(t), 0.0), self.duration)
+        pos, vel, acc = self._traj.at_time(t)
+        return np.asarray(pos), np.asarray(vel), np.asarray(acc)
+
+    def sample(self, t: float):
+        """``(p, R, v, ω)`` at time ``t`` [s]: world position, rotation, twist (t clamped)."""
+        pos, vel, _ = self.sample_dofs(t)
+        r_a = self.pose_a[:3, :3]
+        rot = r_a @ axis_angle_matrix(self.axis, float(pos[3]))
+        omega = float(vel[3]) * (r_a @ self.axis)
+        return pos[:3].copy(), rot, vel[:3].copy(), omega

@@ -1,0 +1,217 @@
+"""HQP: cross-checks against DAQP's hierarchical mode and a quadprog cascade, HQP properties."""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+import pytest
+import quadprog
+
+from control.dls import damped_pinv
+from control.exceptions import ControlError, TaskDefinitionError
+from control.hqp import Damping, Hierarchy, HqpController, Level
+from control.tasks.base import LinearTask
+
+N = 7
+
+
+def random_levels(rng, n_levels):
+    """Random (kind, A, b) levels; some inequality levels are infeasible on purpose."""
+    levels = []
+    for k in range(n_levels):
+        kind = rng.choice(["equality", "inequality"])
+        m = int(rng.integers(1, 5))
+        # unit rows: DAQP scales rows to unit norm, so only then are its slacks ours
+        a = rng.normal(size=(m, N))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        if kind == "inequality":
+            b = rng.normal(size=m)
+            if k > 0 and rng.random() < 0.4:  # a ζ <= -1 and -a ζ <= -1: infeasible
+                a = np.vstack([a, -a[:1]])
+                b = np.r_[b, -1.0]
+                b[0] = -1.0
+        else:
+            b = rng.normal(size=m)
+        levels.append((str(kind), a, b))
+    return levels
+
+
+def make_controller(levels, **kw):
+    tasks = [LinearTask(f"t{k}", a.shape[0], kind) for k, (kind, a, b) in enumerate(levels)]
+    ctrl = HqpController(None, Hierarchy(tasks), nzeta=N, **kw)
+    for k, (_, a, b) in enumerate(levels):
+        ctrl.set_params({f"t{k}.A": LinearTask.pack_matrix(a), f"t{k}.b": b})
+    return ctrl
+
+
+def slack_norms(levels, z):
+    out = []
+    for kind, a, b in levels:
+        r = a @ z - b
+        out.append(np.linalg.norm(r if kind == "equality" else np.maximum(r, 0)))
+    return np.array(out)
+
+
+def daqp_hierarchical(levels):
+    a = np.vstack([lv[1] for lv in levels])
+    bu = np.concatenate([lv[2] for lv in levels])
+    bl = np.concatenate([lv[2] if lv[0] == "equality" else np.full(len(lv[2]), -1e30)
+                         for lv in levels])
+    sense = np.concatenate([np.full(len(lv[2]), 5 if lv[0] == "equality" else 0)
+                            for lv in levels]).astype(np.int32)
+    breaks = np.cumsum([len(lv[2]) for lv in levels]).astype(np.int32)
+    # control-anchors §3 finding 2: PD H (final tie-breaker) and eps_prox = 0
+    x, _, flag, _ = daqp.solve(np.eye(N), np.zeros(N), a, bu, bl, sense, break_points=breaks,
+                               eps_prox=0)
+    assert flag in (1, 2), flag
+    return x
+
+
+def quadprog_cascade(levels, mu=1e-9):
+    """Plain cascade with explicit slack variables (math.md §B.8), quadprog per level."""
+    fa, fb = [], []  # frozen rows as  fa ζ <= fb  (equalities as two inequalities)
+    z = np.zeros(N)
+    for kind, a, b in levels:
+        m = a.shape[0]
+        if kind == "equality":
+            h = a.T @ a + mu * np.eye(N)
+            g = a.T @ b
+            cons = (np.vstack(fa), np.concatenate(fb)) if fa else (np.zeros((0, N)), np.zeros(0))
+            cg, ch = cons
+            sol = quadprog.solve_qp(h, g, -cg.T, -ch) if len(ch) else quadprog.solve_qp(h, g)
+            z = sol[0]
+            fa += [a, -a]
+            fb += [a @ z + 1e-9, -(a @ z) + 1e-9]
+        else:
+            nv = N + m
+            h = np.diag(np.r_[np.full(N, mu), np.ones(m)])
+            g = np.zeros(nv)
+            rows = [np.hstack([f, np.zeros((f.shape[0], m))]) for f in fa]
+            rows += [np.hstack([a, -np.eye(m)]), np.hstack([np.zeros((m, N)), -np.eye(m)])]
+            rhs = list(fb) + [b, np.zeros(m)]
+            cg, ch = np.vstack(rows), np.concatenate(rhs)
+            z = quadprog.solve_qp(h, g, -cg.T, -ch)[0][:N]
+            fa.append(a)
+            fb.append(b + np.maximum(a @ z - b, 0) + 1e-9)
+    return z
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_hierarchies_match_daqp_and_quadprog(seed):
+    rng = np.random.default_rng(seed)
+    levels = random_levels(rng, int(rng.integers(2, 5)))
+    ctrl = make_controller(levels, mu=1e-8)
+    res = ctrl.step(np.zeros(0))
+    assert res.ok, res.status
+    ref_daqp = slack_norms(levels, daqp_hierarchical(levels))
+    ref_qp = slack_norms(levels, quadprog_cascade(levels))
+    # DAQP hierarchical and the quadprog cascade agree to 1e-8; the casadi daqp plugin's own
+    # primal accuracy (~1e-6 on degenerate frozen rows) limits ours to a few 1e-5.
+    np.testing.assert_allclose(ref_daqp, ref_qp, atol=1e-6)
+    np.testing.assert_allclose(res.level_slack_norms, ref_daqp, atol=5e-5)
+    np.testing.assert_allclose(slack_norms(levels, res.zeta), res.level_slack_norms, atol=1e-9)
+    per_level = ctrl.step_per_level_calls(np.zeros(0))
+    np.testing.assert_allclose(per_level.level_slack_norms, res.level_slack_norms, atol=1e-5)
+
+
+def test_feasible_higher_inequality_never_violated_and_infeasible_slack_kept():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a1 = rng.normal(size=(3, N))
+        b1 = rng.normal(size=3)
+        a_inf = rng.normal(size=(1, N))  # a ζ <= -1 and -a ζ <= -1: optimal slack √2
+        lv = [("inequality", a1, b1),
+              ("inequality", np.vstack([a_inf, -a_inf]), np.array([-1.0, -1.0])),
+              ("equality", rng.normal(size=(N, N)), 10 * rng.normal(size=N))]
+        res = make_controller(lv).step(np.zeros(0))
+        assert np.max(a1 @ res.zeta - b1) <= 1e-6  # the QP solver's primal tolerance
+        assert res.level_slack_norms[1] == pytest.approx(np.sqrt(2.0), abs=1e-6)
+        assert res.active_rows.get("t0") is not None or np.all(a1 @ res.zeta < b1)
+
+
+def test_fulfilled_task_gives_zero_velocity():
+    rng = np.random.default_rng(5)
+    lv = [("inequality", rng.normal(size=(4, N)), np.ones(4)), ("equality", rng.normal(size=(6, N)),
+                                                                np.zeros(6))]
+    res = make_controller(lv).step(np.zeros(0))
+    np.testing.assert_allclose(res.zeta, 0.0, atol=1e-9)
+
+
+def test_damped_level_equals_selective_dls_and_pinv_away_from_singularity():
+    rng = np.random.default_rng(7)
+    u, _, vt = np.linalg.svd(rng.normal(size=(4, N)), full_matrices=False)
+    b = rng.normal(size=4)
+    for sv in ([2.0, 1.0, 0.5, 0.3], [2.0, 1.0, 0.04, 1e-4], [1.0, 0.5, 0.2, 0.0]):
+        a = (u * np.array(sv)) @ vt
+        task = LinearTask("t", 4)
+        ctrl = HqpController(None, [Level([task], damping=Damping(0.05, 0.05))], nzeta=N,
+                             mu=1e-6)
+        ctrl.set_params({"t.A": LinearTask.pack_matrix(a), "t.b": b})
+        z = ctrl.step(np.zeros(0)).zeta
+        ref = damped_pinv(a, 0.05, 0.05, law="rational", mu=1e-6, delta=1e-6) @ b
+        np.testing.assert_allclose(z, ref, atol=1e-6)
+        if min(sv) >= 0.3:
+            np.testing.assert_allclose(z, np.linalg.pinv(a) @ b, atol=1e-4)
+        assert np.linalg.norm(z) < 1.0 / (2 * 0.05) * np.linalg.norm(b) * 1.01 + 10
+
+
+def test_safe_stop_on_nan_names_the_level():
+    lv = [("equality", np.eye(N)[:3], np.ones(3)), ("equality", np.eye(N), np.ones(N))]
+    ctrl = make_controller(lv)
+    ctrl.set_params({"t1.b": np.full(N, np.nan)})
+    res = ctrl.step(np.zeros(0))
+    assert not res.ok
+    assert "level 1" in res.status and "t1" in res.status
+    np.testing.assert_array_equal(res.zeta, 0.0)
+
+
+@pytest.mark.parametrize("solver,tol", [("qpoases", 1e-5), ("osqp", 1e-3), ("proxqp", 1e-4)])
+def test_other_backends_agree(solver, tol):
+    rng = np.random.default_rng(11)
+    lv = [("inequality", rng.normal(size=(3, N)), rng.normal(size=3)),
+          ("equality", rng.normal(size=(3, N)), rng.normal(size=3)),
+          ("equality", np.eye(N), np.zeros(N))]
+    ref = make_controller(lv).step(np.zeros(0))
+    res = make_controller(lv, solver=solver).step(np.zeros(0))
+    assert res.ok, res.status
+    np.testing.assert_allclose(res.level_slack_norms, ref.level_slack_norms, atol=tol)
+
+
+def test_bad_inputs_raise_clear_errors():
+    with pytest.raises(ControlError, match="unknown QP solver 'gurobi'; allowed: daqp"):
+        HqpController(None, [LinearTask("t", 1)], nzeta=N, solver="gurobi")
+    ctrl = HqpController(None, [LinearTask("t", 1)], nzeta=N)
+    msg = "unknown parameter 't.c'; known parameters: t.enabled, t.A, t.b"
+    with pytest.raises(TaskDefinitionError, match=msg):
+        ctrl.set_params({"t.c": 1.0})
+    with pytest.raises(TaskDefinitionError, match="needs 1 numbers, got 2"):
+        ctrl.set_params(t__b=[1.0, 2.0])
+    with pytest.raises(TaskDefinitionError, match="task names must be unique; repeated: t"):
+        Hierarchy([LinearTask("t", 1), LinearTask("t", 2)])
+
+
+def test_pose_task_converges_on_the_robot_with_decreasing_error():
+    from control.kinematics import RobotModel
+    from control.spatial import log_so3, matrix_to_quat, rot_y
+    from control.tasks import JointPositionLimits, JointVelocityLimits, PoseTask
+
+    model = RobotModel.load("farming_robot")
+    frame = model.tcp_frame("left")
+    hier = [Level([JointPositionLimits(), JointVelocityLimits()]),
+            Level([PoseTask("left", frame)], damping=Damping())]
+    ctrl = HqpController(model, hier)
+    q = model.home_q()
+    start = model.frame_pose(frame, q)
+    p_d, r_d = start[:3, 3] + [0.08, -0.05, 0.05], start[:3, :3] @ rot_y(0.25)
+    ctrl.set_params({"left.position": p_d, "left.quaternion": matrix_to_quat(r_d)})
+    errors = []
+    for _ in range(250):
+        res = ctrl.step(q)
+        assert res.ok, res.status
+        q = model.integrate(q, res.zeta, 0.01)
+        pose = model.frame_pose(frame, q)
+        errors.append(np.linalg.norm(np.r_[p_d - pose[:3, 3], log_so3(r_d @ pose[:3, :3].T)]))
+    errors = np.array(errors)
+    assert np.all(np.diff(errors[errors > 1e-9]) < 0)
+    assert errors[-1] < 1e-3
+    assert np.linalg.norm(ctrl.step(q).zeta) < 0.1 * np.linalg.norm(errors[0])

@@ -1,0 +1,205 @@
+"""Tasks on the real robot model: Jacobians vs finite differences, definitions, switching."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from control.exceptions import TaskDefinitionError
+from control.hqp import Hierarchy, HqpController, Level
+from control.kinematics import RobotModel
+from control.spatial import log_so3, matrix_to_quat, quat_error, rot_z
+from control.tasks import (
+    Coordinated,
+    DofSwitch,
+    JointPositionLimits,
+    JointVelocityLimits,
+    Midpoint,
+    Point,
+    PoseTask,
+    Posture,
+    SelfCollision,
+    Swivel,
+    Uncoordinated,
+    VirtualWall,
+    absolute_relative,
+    coordinated_targets,
+    seed_self_collision_pairs,
+    swivel_angle,
+    swivel_point_gradients,
+    uncoordinated_targets,
+)
+from control.tasks.base import BuildContext
+
+
+@pytest.fixture(scope="module")
+def model():
+    return RobotModel.load("farming_robot")
+
+
+def random_q(model, rng):
+    q = model.home_q().copy()
+    q[:3] = rng.uniform(-1, 1, 3)
+    joints = [model.q_index(n) for n in model.zeta_names if not n.startswith("base_")]
+    lo, hi = model.q_lower[joints], model.q_upper[joints]
+    q[joints] = lo + (hi - lo) * rng.uniform(0.2, 0.8, len(joints))
+    return q
+
+
+def compiled(model, task):
+    ctx = BuildContext.create(model)
+    out = task.build(ctx)
+    fun = ca.Function("f", [ctx.q, ctx.params.vector()], [out.value, out.jacobian])
+    return fun, ctx.params.defaults()
+
+
+@pytest.mark.parametrize("make", [
+    lambda m: VirtualWall("wall", [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+                          [m.elbow_frame("left"), Midpoint(Point(m.wrist_frame("right")),
+                                                           Point(m.tcp_frame("right")))],
+                          frame="base_link"),
+    lambda m: VirtualWall("wall", [[0, 0, 0.3], [0, 1, 0.3], [1, 0, 0.3]],
+                          [Point(m.tcp_frame("left"), (0.0, 0.02, 0.05))]),
+    lambda m: SelfCollision("sc", seed_self_collision_pairs(m)),
+    lambda m: Swivel("swivel", "left"),
+])
+def test_scalar_task_jacobians_match_finite_differences(model, make):
+    rng = np.random.default_rng(0)
+    fun, p = compiled(model, make(model))
+    for _ in range(3):
+        q = random_q(model, rng)
+        zeta = rng.normal(size=model.nzeta)
+        h = 1e-6
+        val_p = np.asarray(fun(model.integrate(q, zeta, h), p)[0]).ravel()
+        val_m = np.asarray(fun(model.integrate(q, zeta, -h), p)[0]).ravel()
+        jac = np.asarray(fun(q, p)[1])
+        np.testing.assert_allclose(jac @ zeta, (val_p - val_m) / (2 * h), atol=1e-6)
+
+
+def test_pose_and_coordinated_jacobians_match_finite_differences(model):
+    rng = np.random.default_rng(1)
+    for alpha in (0.0, 0.3, 1.0):
+        fun, p = compiled(model, Coordinated("c", alpha=alpha))
+        q = random_q(model, rng)
+        zeta = rng.normal(size=model.nzeta)
+        h = 1e-6
+        v0, jac = (np.asarray(x) for x in fun(q, p))
+        vp = np.asarray(fun(model.integrate(q, zeta, h), p)[0]).ravel()
+        twist = jac @ zeta
+        # linear rows: exact derivatives of p_a and p_rel
+        np.testing.assert_allclose(twist[0:3], (vp[0:3] - v0.ravel()[0:3]) / h, atol=1e-4)
+        np.testing.assert_allclose(twist[6:9], (vp[7:10] - v0.ravel()[7:10]) / h, atol=1e-4)
+        if alpha in (0.0, 1.0):  # then ω_a is exactly one tool's angular velocity
+            from control.spatial import quat_to_matrix
+            r0, r1 = quat_to_matrix(v0.ravel()[3:7]), quat_to_matrix(vp[3:7])
+            np.testing.assert_allclose(twist[3:6], log_so3(r1 @ r0.T) / h, atol=1e-4)
+
+
+def test_coordinated_frames_alpha(model):
+    q = model.home_q()
+    pl = model.frame_pose(model.tcp_frame("left"), q)
+    pr = model.frame_pose(model.tcp_frame("right"), q)
+    p_a, r_a, p_rel, r_rel = absolute_relative(pl, pr, 1.0)
+    np.testing.assert_allclose(p_a, pl[:3, 3])
+    np.testing.assert_allclose(r_a, pl[:3, :3], atol=1e-12)
+    p_a, r_a, _, _ = absolute_relative(pl, pr, 0.0)
+    np.testing.assert_allclose(r_a, pr[:3, :3], atol=1e-12)
+    p_a, r_a, _, _ = absolute_relative(pl, pr, 0.5)
+    np.testing.assert_allclose(p_a, 0.5 * (pl[:3, 3] + pr[:3, 3]))
+    half = log_so3(pl[:3, :3].T @ r_a)
+    np.testing.assert_allclose(2 * half, log_so3(r_rel), atol=1e-12)
+    # the compiled task value agrees with the numeric frames
+    fun, p = compiled(model, Coordinated("c", alpha=0.5))
+    val = np.asarray(fun(q, p)[0]).ravel()
+    np.testing.assert_allclose(val[0:3], p_a, atol=1e-12)
+    np.testing.assert_allclose(abs(val[3:7] @ matrix_to_quat(r_a)), 1.0, atol=1e-12)
+
+
+def test_swivel_ad_matches_blondel_karplus(model):
+    rng = np.random.default_rng(2)
+    task = Swivel("swivel", "right")
+    fun, p = compiled(model, task)
+    for _ in range(3):
+        q = random_q(model, rng)
+        frames = task.points(model)
+        pts = [model.frame_pose(f, q)[:3, 3] for f in frames]
+        grads = swivel_point_gradients(*pts)
+        jac = sum(grads[k] @ model.frame_jacobian(f, q)[:3] for k, f in zip("BSEW", frames))
+        np.testing.assert_allclose(np.asarray(fun(q, p)[1]).ravel(), jac, atol=1e-9)
+        assert float(fun(q, p)[0]) == pytest.approx(swivel_angle(*pts), abs=1e-12)
+
+
+def test_quaternion_error_sign_fix():
+    qd = matrix_to_quat(rot_z(0.3))
+    qc = matrix_to_quat(rot_z(0.1))
+    np.testing.assert_allclose(quat_error(qd, qc), quat_error(-qd, qc))
+    np.testing.assert_allclose(quat_error(qc, qc), 0.0, atol=1e-15)
+
+
+def test_joint_limits_never_crossed_under_sinusoid(model):
+    lim = JointPositionLimits(gain=100.0)
+    sin = Posture.seed_sinusoid(model)
+    ctrl = HqpController(model, [Level([lim, JointVelocityLimits()]), sin])
+    ctrl.set_params({"sinusoid.amplitude": 3.0, "sinusoid.frequency": 0.5})
+    q = model.home_q()
+    idx = [model.q_index(n) for n in lim.joint_names]
+    for k in range(150):
+        res = ctrl.step(q, sinusoid__time=0.01 * k)
+        assert res.ok
+        q = model.integrate(q, res.zeta, 0.01)
+        assert np.all(q[idx] <= model.q_upper[idx] + 1e-12)
+        assert np.all(q[idx] >= model.q_lower[idx] - 1e-12)
+        assert np.all(np.abs(res.zeta) <= model.zeta_max + 1e-9)
+    assert "joint_position_limits" in res.active_rows or "joint_velocity_limits" in res.active_rows
+    with pytest.raises(TaskDefinitionError, match="T\\*K_q = 0.01\\*200.0 > 1"):
+        HqpController(model, [JointPositionLimits(gain=200.0)])
+
+
+def test_dof_switch_locks_blocks_online(model):
+    pose = PoseTask("left", model.tcp_frame("left"))
+    ctrl = HqpController(model, [DofSwitch(), pose])
+    q = model.home_q()
+    target = model.frame_pose(model.tcp_frame("left"), q)
+    ctrl.set_params({"left.position": target[:3, 3] + [0.1, 0.0, 0.05],
+                     "left.quaternion": matrix_to_quat(target[:3, :3])})
+    free = ctrl.step(q).zeta
+    base = [model.zeta_index("base_v"), model.zeta_index("base_omega")]
+    assert np.abs(free[base]).max() > 1e-4
+    locked = ctrl.step(q, dof_switch__lock_base=1.0, dof_switch__lock_torso_lift=1.0).zeta
+    np.testing.assert_allclose(locked[base + [model.zeta_index("torso_lift_joint")]], 0.0,
+                               atol=1e-12)
+    assert np.abs(locked).max() > 1e-3
+
+
+def test_switch_uncoordinated_to_coordinated_without_jump(model):
+    unc, coo = Uncoordinated(), Coordinated(alpha=0.5)
+    ctrl = HqpController(model, [JointVelocityLimits(), Level([unc, coo])])
+    q = model.home_q()
+    pl = model.frame_pose(model.tcp_frame("left"), q)
+    pr = model.frame_pose(model.tcp_frame("right"), q)
+    pl_d, pr_d = pl.copy(), pr.copy()
+    pl_d[:3, 3] += [0.01, 0.0, 0.01]
+    pr_d[:3, :3] = pr[:3, :3] @ rot_z(0.02)
+    tl = np.r_[0.05, 0.0, 0.0, 0.0, 0.0, 0.1]
+    ctrl.set_params({**uncoordinated_targets("uncoordinated", pl_d, pr_d, tl, None),
+                     **coordinated_targets("coordinated", pl_d, pr_d, 0.5, tl, None),
+                     "coordinated.enabled": 0.0})
+    before = ctrl.step(q).zeta
+    after = ctrl.step(q, uncoordinated__enabled=0.0, coordinated__enabled=1.0).zeta
+    assert np.linalg.norm(after - before) < 1e-2 * np.linalg.norm(before)
+
+
+def test_task_definition_errors(model):
+    with pytest.raises(TaskDefinitionError, match="collinear"):
+        VirtualWall("w", [[0, 0, 0], [1, 0, 0], [2, 0, 0]], ["base_link"])
+    with pytest.raises(TaskDefinitionError, match="must be an identifier"):
+        PoseTask("left pose", "base_link")
+    with pytest.raises(TaskDefinitionError, match="alpha must be in \\[0, 1\\]"):
+        Coordinated(alpha=1.5)
+    with pytest.raises(TaskDefinitionError, match="not in zeta; allowed joints"):
+        HqpController(model, [Posture(joints=["head_1_joint"])])
+    with pytest.raises(TaskDefinitionError, match="unknown self-collision primitive 'knee'"):
+        from control.tasks import SegmentPoint
+        SegmentPoint.from_primitive(model, "knee")
+    _ = Hierarchy([Level([JointVelocityLimits()])])
