@@ -1,0 +1,413 @@
+"""The simulated robot: one URDF body in a PyBullet client, driven by joint-velocity motors.
+
+PyBullet is the plant only (ARCHITECTURE.md): this adapter sets the initial state, sends joint
+velocity commands through ``VELOCITY_CONTROL`` motors and reads back encoders, link poses and
+contacts. Every PyBullet call passes ``physicsClientId``; nothing uses the global default client.
+
+Conventions:
+- Joint values in SI (rad, m), velocities in rad/s, m/s. Names are the URDF joint names.
+- ``link_pose(name)`` returns ``link_to_world`` (4x4): the pose of the URDF link frame (not the
+  PyBullet inertial frame) in the PyBullet world frame.
+- The robot is loaded with ``useFixedBase=True`` at the world origin: the planar base moves through
+  the ``base_x``, ``base_y``, ``base_yaw`` joints (docs/CONTRACTS.md section 1).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from harvest_sim.exceptions import AssetNotFound, HarvestSimError, SimulationError
+
+logger = logging.getLogger(__name__)
+
+# project's choice: how strong the kinematic planar base motors are, since the base joints carry
+# the whole robot and their URDF effort is only a ceiling
+BASE_JOINTS = ("base_x", "base_y", "base_yaw")
+BASE_MOTOR_FORCE = 1.0e5  # N or N m
+# project's choice: links this many movable joints apart along one chain never collide with each
+# other (their primitives overlap by construction around shared joints, e.g. the spherical wrist)
+COLLISION_EXCLUDE_JOINTS = 2
+
+
+# project's choice: PyBullet constraint-solver settings under which zero-velocity motors hold
+SOLVER_ITERATIONS = 150
+SOLVER_RESIDUAL_THRESHOLD = 0.0
+
+
+def configure_solver(client: int) -> None:
+    """Make the velocity motors hold: enough solver iterations, no early stop (client-wide).
+
+    With PyBullet's defaults (50 iterations, ``solverResidualThreshold`` 1e-7) the iterative
+    solver stops before the motor rows converge and a zero-velocity joint under gravity creeps:
+    measured over 10 s at 240 Hz in the home pose, up to 3e-3 rad (farming_robot) and 1.5e-2 rad
+    (movo, Jaco wrist). With these settings the creep is below 1e-5 rad on every robot
+    (tests/assets/test_loads_and_holds.py), for about twice the wall time per step.
+    """
+    p.setPhysicsEngineParameter(
+        numSolverIterations=SOLVER_ITERATIONS,
+        solverResidualThreshold=SOLVER_RESIDUAL_THRESHOLD,
+        physicsClientId=client,
+    )
+
+
+_JOINT_TYPES = {
+    p.JOINT_REVOLUTE: "revolute",
+    p.JOINT_PRISMATIC: "prismatic",
+    p.JOINT_FIXED: "fixed",
+    p.JOINT_SPHERICAL: "spherical",
+    p.JOINT_PLANAR: "planar",
+}
+
+
+def _pose_matrix(position: Sequence[float], quat_xyzw: Sequence[float], client: int) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(quat_xyzw, physicsClientId=client)).reshape(
+        3, 3
+    )
+    T[:3, 3] = position
+    return T
+
+
+class SimRobot:
+    """One robot body in one PyBullet client.
+
+    Args:
+        urdf_path: the robot's URDF (``assets/robots/<name>/<name>.urdf``).
+        client: PyBullet physics client id (``p.connect(p.DIRECT)`` or ``BulletClient._client``).
+        self_collision: if True (default) the robot's links collide with each other, except links
+            at most ``COLLISION_EXCLUDE_JOINTS`` movable joints apart along one chain (PyBullet's
+            parent exclusion plus explicit filter pairs). If False, no self-collision at all.
+        exact_solver: call :func:`configure_solver` on ``client`` (a client-wide setting) so the
+            velocity motors hold their joints without creep.
+    """
+
+    def __init__(
+        self,
+        urdf_path: str | Path,
+        client: int,
+        self_collision: bool = True,
+        exact_solver: bool = True,
+    ) -> None:
+        path = Path(urdf_path)
+        if not path.is_file():
+            raise AssetNotFound(f"robot URDF {str(path)!r} does not exist")
+        self.client = int(client)
+        self.urdf_path = path
+        if exact_solver:
+            configure_solver(self.client)
+        flags = p.URDF_USE_INERTIA_FROM_FILE
+        if self_collision:
+            flags |= p.URDF_USE_SELF_COLLISION | p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+        try:
+            self.body_id = p.loadURDF(
+                str(path),
+                basePosition=[0, 0, 0],
+                useFixedBase=True,
+                flags=flags,
+                physicsClientId=self.client,
+            )
+        except p.error as e:
+            raise AssetNotFound(f"PyBullet could not load {str(path)!r}: {e}") from e
+
+        self._joint_index: dict[str, int] = {}
+        self._link_index: dict[str, int] = {"world": -1}
+        self.joint_types: dict[str, str] = {}
+        self.joint_lower: dict[str, float] = {}
+        self.joint_upper: dict[str, float] = {}
+        self.joint_effort: dict[str, float] = {}
+        self.joint_velocity_limit: dict[str, float] = {}
+        self._parent_link: dict[int, int] = {}
+        self._joint_of_link: dict[int, str] = {}
+        n = p.getNumJoints(self.body_id, physicsClientId=self.client)
+        for i in range(n):
+            info = p.getJointInfo(self.body_id, i, physicsClientId=self.client)
+            jname, lname = info[1].decode(), info[12].decode()
+            self._joint_index[jname] = i
+            self._link_index[lname] = i
+            self._parent_link[i] = info[16]
+            self._joint_of_link[i] = jname
+            jtype = _JOINT_TYPES.get(info[2], "unknown")
+            # PyBullet reports URDF "continuous" as revolute with lower > upper
+            if jtype == "revolute" and info[8] > info[9]:
+                jtype = "continuous"
+            self.joint_types[jname] = jtype
+            self.joint_lower[jname] = float(info[8]) if jtype != "continuous" else -np.inf
+            self.joint_upper[jname] = float(info[9]) if jtype != "continuous" else np.inf
+            self.joint_effort[jname] = float(info[10])
+            self.joint_velocity_limit[jname] = float(info[11])
+        self.movable_joints = [j for j, t in self.joint_types.items() if t != "fixed"]
+        self.link_names = list(self._link_index)
+        # PyBullet's default motors hold zero velocity with a small force; give every joint its
+        # own motor force so an uncommanded joint holds still
+        self.hold()
+        if self_collision:
+            self._exclude_near_pairs()
+        logger.debug("loaded %s as body %d: %d joints", path.name, self.body_id, n)
+
+    # ---- names and indices ---------------------------------------------------------------------
+    @property
+    def joint_names(self) -> list[str]:
+        """Every URDF joint name (fixed ones included) in PyBullet index order."""
+        return list(self._joint_index)
+
+    def joint_index(self, name: str) -> int:
+        try:
+            return self._joint_index[name]
+        except KeyError:
+            raise HarvestSimError(
+                f"robot {self.urdf_path.stem} has no joint {name!r}; movable joints: "
+                f"{', '.join(self.movable_joints)}"
+            ) from None
+
+    def link_index(self, name: str) -> int:
+        """PyBullet link index of a URDF link (-1 for the root link ``world``)."""
+        try:
+            return self._link_index[name]
+        except KeyError:
+            raise HarvestSimError(
+                f"robot {self.urdf_path.stem} has no link {name!r}; links: "
+                f"{', '.join(self.link_names)}"
+            ) from None
+
+    def link_name(self, index: int) -> str:
+        for name, i in self._link_index.items():
+            if i == index:
+                return name
+        raise HarvestSimError(f"robot {self.urdf_path.stem} has no link index {index}")
+
+    def _indices(self, names: Sequence[str]) -> list[int]:
+        idx = [self.joint_index(n) for n in names]
+        for n in names:
+            if self.joint_types[n] == "fixed":
+                raise HarvestSimError(
+                    f"joint {n!r} is fixed; movable joints: {', '.join(self.movable_joints)}"
+                )
+        return idx
+
+    # ---- state ---------------------------------------------------------------------------------
+    def reset(
+        self,
+        q: Mapping[str, float] | Sequence[float] | np.ndarray,
+        names: Sequence[str] | None = None,
+    ) -> None:
+        """Teleport joints to ``q`` with zero velocity (initial state only, never during control).
+
+        Args:
+            q: ``{joint name: value}``, or an array of values for ``names`` (for example
+                ``RobotModel.q_names`` order). Joints not given keep their value.
+            names: joint names for an array ``q``; required when ``q`` is not a mapping.
+        """
+        if isinstance(q, Mapping):
+            items = list(q.items())
+        else:
+            values = np.asarray(q, dtype=float).ravel()
+            if names is None or len(names) != values.size:
+                raise HarvestSimError(
+                    f"reset with an array needs names of the same length; got {values.size} "
+                    f"values and {None if names is None else len(names)} names"
+                )
+            items = list(zip(names, values))
+        for name, value in items:
+            if not np.isfinite(value):
+                raise HarvestSimError(f"reset: joint {name!r} value {value} is not finite")
+            p.resetJointState(
+                self.body_id,
+                self._indices([name])[0],
+                float(value),
+                0.0,
+                physicsClientId=self.client,
+            )
+
+    def read_q(self, names: Sequence[str]) -> np.ndarray:
+        """Joint positions [rad or m] of ``names``."""
+        states = p.getJointStates(self.body_id, self._indices(names), physicsClientId=self.client)
+        return np.array([s[0] for s in states], dtype=float)
+
+    def read_qdot(self, names: Sequence[str]) -> np.ndarray:
+        """Joint velocities [rad/s or m/s] of ``names``."""
+        states = p.getJointStates(self.body_id, self._indices(names), physicsClientId=self.client)
+        return np.array([s[1] for s in states], dtype=float)
+
+    def motor_force(self, name: str) -> float:
+        """Force/torque bound of the velocity motor of ``name`` [N or N m]."""
+        if name in BASE_JOINTS:
+            return BASE_MOTOR_FORCE
+        return self.joint_effort[name]
+
+    def command_velocities(
+        self,
+        names: Sequence[str],
+        qdot: Sequence[float] | np.ndarray,
+        max_forces: Sequence[float] | None = None,
+    ) -> None:
+        """Set velocity-motor targets [rad/s or m/s]; they act at the next ``stepSimulation``.
+
+        ``max_forces`` defaults to each joint's URDF effort (``BASE_MOTOR_FORCE`` for the base).
+        """
+        qdot = np.asarray(qdot, dtype=float).ravel()
+        if qdot.size != len(names):
+            raise HarvestSimError(
+                f"command_velocities: {qdot.size} velocities for {len(names)} joints"
+            )
+        if not np.all(np.isfinite(qdot)):
+            bad = [n for n, v in zip(names, qdot) if not np.isfinite(v)]
+            raise SimulationError(f"command_velocities: non-finite velocity for {bad}")
+        forces = (
+            [self.motor_force(n) for n in names]
+            if max_forces is None
+            else [float(f) for f in max_forces]
+        )
+        if len(forces) != len(names):
+            raise HarvestSimError(
+                f"command_velocities: {len(forces)} forces for {len(names)} joints"
+            )
+        p.setJointMotorControlArray(
+            self.body_id,
+            self._indices(names),
+            p.VELOCITY_CONTROL,
+            targetVelocities=qdot.tolist(),
+            forces=forces,
+            physicsClientId=self.client,
+        )
+
+    def hold(self) -> None:
+        """Command zero velocity to every movable joint (with the default motor forces)."""
+        self.command_velocities(self.movable_joints, np.zeros(len(self.movable_joints)))
+
+    @property
+    def finger_joints(self) -> list[str]:
+        return [j for j in self.movable_joints if j.startswith("gripper_") and "finger" in j]
+
+    def set_fingers(
+        self, opening_m: float, side: str | None = None, speed: float | None = None
+    ) -> None:
+        """Drive the fingers towards ``opening_m`` per finger (0 closed ... URDF upper, open).
+
+        A position-controlled motor (bounded by the URDF effort and velocity) holds the fingers
+        there; the application calls this once per grasp phase. ``side`` in {"left", "right"} or
+        None for both hands.
+        """
+        joints = [j for j in self.finger_joints if side is None or j.startswith(f"gripper_{side}_")]
+        if not joints:
+            raise HarvestSimError(
+                f"no finger joints for side {side!r}; allowed: 'left', 'right', None"
+            )
+        for j in joints:
+            lo, hi = self.joint_lower[j], self.joint_upper[j]
+            if not lo - 1e-9 <= opening_m <= hi + 1e-9:
+                raise HarvestSimError(f"finger opening {opening_m} m outside [{lo}, {hi}] m")
+            p.setJointMotorControl2(
+                self.body_id,
+                self.joint_index(j),
+                p.POSITION_CONTROL,
+                targetPosition=opening_m,
+                force=self.joint_effort[j],
+                maxVelocity=speed if speed is not None else self.joint_velocity_limit[j],
+                physicsClientId=self.client,
+            )
+
+    # ---- frames --------------------------------------------------------------------------------
+    def link_pose(self, link_name: str) -> np.ndarray:
+        """``link_to_world`` (4x4) of the URDF link frame, from the current joint state."""
+        i = self.link_index(link_name)
+        if i == -1:
+            pos, quat = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)
+        else:
+            st = p.getLinkState(
+                self.body_id, i, computeForwardKinematics=True, physicsClientId=self.client
+            )
+            pos, quat = st[4], st[5]  # URDF link frame (worldLinkFramePosition/Orientation)
+        return _pose_matrix(pos, quat, self.client)
+
+    # ---- contacts ------------------------------------------------------------------------------
+    def _contacts(self, points) -> list[dict]:
+        out = []
+        for c in points or ():
+            out.append(
+                {
+                    "link_a": self.link_name(c[3]) if c[1] == self.body_id else c[3],
+                    "body_b": c[2],
+                    "link_b": self.link_name(c[4]) if c[2] == self.body_id else c[4],
+                    "position_on_a": np.asarray(c[5]),
+                    "position_on_b": np.asarray(c[6]),
+                    "normal_on_b": np.asarray(c[7]),
+                    "distance": float(c[8]),
+                    "normal_force": float(c[9]),
+                }
+            )
+        return out
+
+    def self_contacts(self) -> list[dict]:
+        """Contacts of the robot with itself found by the last ``stepSimulation``.
+
+        Each item: ``link_a``, ``link_b`` (names), positions (world, m), ``distance``
+        (negative = penetration, m), ``normal_force`` (N).
+        """
+        pts = p.getContactPoints(
+            bodyA=self.body_id, bodyB=self.body_id, physicsClientId=self.client
+        )
+        return self._contacts(pts)
+
+    def contacts_with(self, other_body: int, link_name: str | None = None) -> list[dict]:
+        """Contacts between the robot (optionally one link) and body ``other_body``."""
+        kw = {} if link_name is None else {"linkIndexA": self.link_index(link_name)}
+        pts = p.getContactPoints(
+            bodyA=self.body_id, bodyB=other_body, physicsClientId=self.client, **kw
+        )
+        return self._contacts(pts)
+
+    def closest_distance(self, link_a: str, link_b: str, max_distance: float = 0.5) -> float:
+        """Distance [m] between the collision shapes of two of the robot's links (any filter).
+
+        Returns ``inf`` when they are farther than ``max_distance``; negative = penetration.
+        """
+        pts = p.getClosestPoints(
+            self.body_id,
+            self.body_id,
+            max_distance,
+            linkIndexA=self.link_index(link_a),
+            linkIndexB=self.link_index(link_b),
+            physicsClientId=self.client,
+        )
+        return min((c[8] for c in pts), default=np.inf)
+
+    def _exclude_near_pairs(self) -> None:
+        """Switch off collisions between links a few movable joints apart on one chain."""
+
+        def chain(i: int) -> list[tuple[int, int]]:
+            # ancestors of link i with the number of movable joints between them and i
+            out, moves, j = [], 0, i
+            while j != -1:
+                if self.joint_types[self._joint_of_link[j]] != "fixed":
+                    moves += 1
+                j = self._parent_link[j]
+                out.append((j, moves))
+            return out
+
+        count = 0
+        for i in self._parent_link:
+            for anc, moves in chain(i):
+                if moves <= COLLISION_EXCLUDE_JOINTS:
+                    p.setCollisionFilterPair(
+                        self.body_id, self.body_id, i, anc, 0, physicsClientId=self.client
+                    )
+                    count += 1
+        logger.debug("disabled %d near link pairs", count)
+
+    # ---- checks --------------------------------------------------------------------------------
+    def check_finite(self) -> None:
+        """Raise :class:`SimulationError` if any joint position or velocity is NaN/inf."""
+        q = self.read_q(self.movable_joints)
+        qd = self.read_qdot(self.movable_joints)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            bad = [
+                n
+                for n, a, b in zip(self.movable_joints, q, qd)
+                if not (np.isfinite(a) and np.isfinite(b))
+            ]
+            raise SimulationError(f"non-finite joint state for {bad}")
