@@ -3,6 +3,47 @@
 Never imports ``pybullet``, ``harvest_sim`` or ``control``.
 """
 
+from perception.config import (
+    VARIETIES,
+    ColorRange,
+    ConfigError,
+    DetectorConfig,
+    StemModel,
+    VarietyModel,
+)
+from perception.depth import (
+    deproject,
+    depth_to_points,
+    invert_transform,
+    linearize_depth,
+    project,
+    transform_points,
+)
+from perception.detector import GrapeDetector
 from perception.exceptions import InvalidFrameError, PerceptionError
+from perception.fusion import FusedBunch, Observation, fuse_detections
+from perception.types import BunchDetection, CameraIntrinsics, RgbdFrame
 
-__all__ = ["InvalidFrameError", "PerceptionError"]
+__all__ = [
+    "VARIETIES",
+    "BunchDetection",
+    "CameraIntrinsics",
+    "ColorRange",
+    "ConfigError",
+    "DetectorConfig",
+    "FusedBunch",
+    "GrapeDetector",
+    "InvalidFrameError",
+    "Observation",
+    "PerceptionError",
+    "RgbdFrame",
+    "StemModel",
+    "VarietyModel",
+    "deproject",
+    "depth_to_points",
+    "fuse_detections",
+    "invert_transform",
+    "linearize_depth",
+    "project",
+    "transform_points",
+]

@@ -173,10 +173,9 @@ class RgbdFrame:
     Attributes:
         rgb: (H, W, 3) uint8 colour image, rows top to bottom.
         depth: (H, W) planar depth along the optical axis [m]; NaN = missing. Any floating dtype
-            is accepted and stored as float32. Values must be NaN or finite and > 0. At least one
-            pixel must be valid: a frame whose depth is all missing is rejected with
-            InvalidFrameError, because no 3D result can come from it and it almost always means a
-            broken sensor or render pipeline (a view of empty space renders at the far plane).
+            is accepted and stored as float32. Values must be NaN or finite and > 0. A frame whose
+            depth is all missing is valid (a view of empty space: the simulated camera maps the
+            far plane to NaN); the detector returns no detection for it and logs a warning.
         intrinsics: camera model; its (height, width) must equal the image shape.
         cam_to_world: (4, 4) rigid transform from the camera optical frame to the world frame.
         stamp: optional time stamp [s] (simulated time), for logging only.
@@ -222,12 +221,6 @@ class RgbdFrame:
             )
         depth32 = np.array(depth, dtype=np.float32, copy=True)
         valid = ~np.isnan(depth32)
-        n_valid = int(np.count_nonzero(valid))
-        if n_valid == 0:
-            raise InvalidFrameError(
-                f"depth has no valid pixel (all {depth32.size} are NaN); a frame needs at least "
-                "one finite depth > 0 m"
-            )
         bad = valid & ~(np.isfinite(depth32) & (depth32 > 0.0))
         if np.any(bad):
             vals = depth32[bad]

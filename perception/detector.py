@@ -1,0 +1,611 @@
+"""Classical grape-bunch and peduncle detector on RGB-D frames (numpy + OpenCV).
+
+Pipeline of :meth:`GrapeDetector.detect`, per variety model:
+
+1. **Colour and depth gate.** The image is converted to CIE L*C*h (OpenCV's 8-bit Lab). A pixel is
+   a berry candidate when its colour falls in one of the variety's regions, its local lightness
+   texture (standard deviation of L* over about one berry) is high enough, and its depth is inside
+   ``[min_range_m, max_range_m]``. Hue separates white-green berries from leaves; texture rejects
+   flat surfaces of a similar colour (berries are round and shiny, leaves flat).
+2. **Morphology.** Opening removes speckles, closing joins the berries of one bunch (kernel sizes
+   from the berry radius in pixels at the measured depth), holes are filled.
+3. **Occlusion bridging.** Pixels clearly in front of the nearby berries (a leaf, another bunch)
+   that lie inside a closing of the berry mask are added, so a bunch cut in two by a leaf stays one
+   bunch (Ciarfuglia et al. 2023 and Coll-Ribes et al. 2023 note occlusion by leaves as the main
+   failure of bunch detection in table-grape vineyards).
+4. **Connected components**, filtered by their metric area (pixels times (z/f)^2).
+5. **Splitting touching bunches**: in depth (a gap in the berry depth distribution), then in the
+   image plane by the distance transform: two peaks are two bunches when the distance drops along
+   the line between them (a waist), and the pixels are shared out by a watershed from the peaks.
+6. **Peduncle.** In a window above each bunch's top, pixels of stem colour at the bunch's depth,
+   minus wide horizontal structures (the cane), form thin components; those whose lower end
+   touches the bunch's top are stems (two of them on one blob split it into two bunches). The cut
+   point is ``cut_fraction`` of the stem's visible length down from its top, or of a nominal
+   length when its top is hidden. Without a visible stem it is placed that far above the top
+   centre of the bunch (fallback), with a lower confidence when the bunch's outline is partly
+   under a nearer surface (the stem is then probably hidden, and the guess unreliable). The depth
+   of the cut point is the median of the valid stem depths around it plus (pi/4) of the stem
+   radius (surface to axis); with too few of them, the bunch's centre depth.
+7. **3D.** Back-projection with K, camera to world with the frame's pose; centroid (visible surface
+   mean pushed back by pi/4 of the half width: the mean depth of the front half of a cylinder),
+   size, and a confidence from colour fill, stem found, depth validity and plausible size.
+
+Everything is vectorised per image or per bunch window; no randomness (the result is a function of
+the input only).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception import depth as pdepth
+from perception.config import ColorRange, DetectorConfig, VarietyModel
+from perception.exceptions import InvalidFrameError
+from perception.types import BunchDetection, RgbdFrame
+
+__all__ = ["GrapeDetector"]
+
+_LOG = logging.getLogger(__name__)
+
+# Project's choices (internal; geometry-free constants of the algorithm):
+_MIN_CANDIDATE_PX = 30  # fewer berry pixels in the image: nothing to detect
+_TOP_BAND_FRACTION = 0.12  # top part of a bunch whose columns define its top centre
+_STEM_TOUCH_PX = 3  # a stem component must come this close to the bunch mask [px]
+_DUPLICATE_OVERLAP = 0.3  # mask overlap (of the smaller mask) that makes two detections one
+_HIDDEN_TOP_FRACTION = 0.5  # this much of the bunch top under a nearer surface: top is hidden
+_OCCLUDED_BORDER_FRACTION = 0.2  # this much of the outline under a nearer surface: partly hidden
+_HIDDEN_TOP_PENALTY = 0.5  # confidence factor of a fallback cut point under a hidden top
+
+
+@dataclass
+class _Blob:
+    """Working state of one bunch candidate (internal)."""
+
+    mask: np.ndarray  # (H, W) bool, full image
+    bbox: tuple[int, int, int, int]  # u0, v0, u1, v1 (max exclusive)
+    z: float  # median depth of its berry pixels [m]
+
+
+@dataclass
+class _Stem:
+    """A peduncle candidate (internal); crop pixel coordinates, continuous u/v."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    attach_u: float  # where it meets the bunch
+    attach_v: float  # bottom edge of its lowest row
+    top_v: float  # top edge of its highest visible row
+    top_occluded: bool  # its upper end is hidden (by a nearer surface or the window)
+
+
+def _colour_mask(
+    lum: np.ndarray, chroma: np.ndarray, hue: np.ndarray, ranges: tuple[ColorRange, ...]
+) -> np.ndarray:
+    """Union of L*C*h regions (lum in L* units, chroma in C* units, hue in degrees)."""
+    out = np.zeros(lum.shape, dtype=bool)
+    for c in ranges:
+        m = (lum >= c.lightness[0]) & (lum <= c.lightness[1])
+        m &= (chroma >= c.chroma[0]) & (chroma <= c.chroma[1])
+        h0, h1 = c.hue_deg
+        mh = (hue >= h0) & (hue <= h1) if h0 <= h1 else (hue >= h0) | (hue <= h1)
+        if c.achromatic_below > 0.0:
+            mh |= chroma < c.achromatic_below
+        out |= m & mh
+    return out
+
+
+def _ellipse(radius_px: float) -> np.ndarray:
+    d = max(1, int(round(2.0 * radius_px)) | 1)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
+
+
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """Fill the holes of a binary mask (background not connected to the image border)."""
+    m8 = mask.astype(np.uint8)
+    padded = np.pad(m8, 1)
+    flood = padded.copy()
+    ff_mask = np.zeros((padded.shape[0] + 2, padded.shape[1] + 2), np.uint8)
+    cv2.floodFill(flood, ff_mask, (0, 0), 1)
+    holes = flood[1:-1, 1:-1] == 0
+    return mask | holes
+
+
+def _suppress_duplicates(dets: list[BunchDetection]) -> list[BunchDetection]:
+    """Keep the most confident of detections whose masks overlap by more than
+    ``_DUPLICATE_OVERLAP`` of the smaller one (the same bunch found by two colour models)."""
+    if len(dets) < 2:
+        return dets
+    kept: list[BunchDetection] = []
+    for d in sorted(dets, key=lambda x: -x.confidence):
+        u0, v0, u1, v1 = d.bbox_px
+        area = max(1, int(np.count_nonzero(d.mask[v0:v1, u0:u1])))
+        dup = False
+        for e in kept:
+            a0, b0, a1, b1 = e.bbox_px
+            x0, y0, x1, y1 = max(u0, a0), max(v0, b0), min(u1, a1), min(v1, b1)
+            if x0 >= x1 or y0 >= y1:
+                continue
+            inter = int(np.count_nonzero(d.mask[y0:y1, x0:x1] & e.mask[y0:y1, x0:x1]))
+            e_area = max(1, int(np.count_nonzero(e.mask[b0:b1, a0:a1])))
+            if inter > _DUPLICATE_OVERLAP * min(area, e_area):
+                dup = True
+                break
+        if not dup:
+            kept.append(d)
+    return kept
+
+
+class GrapeDetector:
+    """Detect grape bunches and their peduncle cut points in an :class:`RgbdFrame`.
+
+    Args:
+        config: detector settings; :meth:`DetectorConfig.for_variety` gives the presets.
+
+    ``detect(frame)`` returns a list of :class:`BunchDetection` sorted left to right (by peduncle
+    u); an image without grapes gives ``[]``.
+    """
+
+    def __init__(self, config: DetectorConfig | None = None):
+        self.config = config if config is not None else DetectorConfig()
+        if not isinstance(self.config, DetectorConfig):
+            raise InvalidFrameError(
+                f"config must be a DetectorConfig; got {type(self.config).__name__}"
+            )
+
+    # ------------------------------------------------------------------------------------------
+    def detect(self, frame: RgbdFrame) -> list[BunchDetection]:
+        """Bunches of every configured variety in ``frame`` (see the module docstring)."""
+        if not isinstance(frame, RgbdFrame):
+            raise InvalidFrameError(f"frame must be an RgbdFrame; got {type(frame).__name__}")
+        cfg = self.config
+        if not np.any(frame.valid_depth):
+            _LOG.warning("frame has no valid depth pixel (all NaN): no detection possible")
+            return []
+        lab = cv2.cvtColor(np.ascontiguousarray(frame.rgb), cv2.COLOR_RGB2Lab)
+        lum = lab[..., 0].astype(np.float32) * np.float32(100.0 / 255.0)
+        a = lab[..., 1].astype(np.float32) - 128.0
+        b = lab[..., 2].astype(np.float32) - 128.0
+        chroma, hue = cv2.cartToPolar(a, b, angleInDegrees=True)
+        depth = frame.depth
+        with np.errstate(invalid="ignore"):
+            in_range = (depth >= cfg.min_range_m) & (depth <= cfg.max_range_m)
+        stem_colour = _colour_mask(lum, chroma, hue, cfg.stem.colors) & in_range
+        out: list[BunchDetection] = []
+        for variety in cfg.varieties:
+            out.extend(
+                self._detect_variety(frame, variety, lum, chroma, hue, in_range, stem_colour)
+            )
+        out = _suppress_duplicates(out)
+        out.sort(key=lambda d: (d.peduncle_px[0], d.peduncle_px[1]))
+        return out
+
+    # ------------------------------------------------------------------------------------------
+    def _detect_variety(
+        self, frame: RgbdFrame, variety: VarietyModel, lum: np.ndarray, chroma: np.ndarray,
+        hue: np.ndarray, in_range: np.ndarray, stem_colour: np.ndarray,
+    ) -> list[BunchDetection]:
+        cfg = self.config
+        k = frame.intrinsics
+        f = 0.5 * (k.fx + k.fy)
+        depth = frame.depth
+        berry = _colour_mask(lum, chroma, hue, variety.colors) & in_range
+        if np.count_nonzero(berry) < _MIN_CANDIDATE_PX:
+            return []
+        zb = depth[berry]
+        z_ref = float(np.median(zb))
+        z_near = float(np.percentile(zb, 2.0))
+        # Work inside the bounding box of the candidates, grown by the widest reach of the later
+        # steps (stem search above a bunch, occlusion bridging): the rest cannot matter.
+        reach = max(cfg.stem.search_height_m, cfg.occlusion_bridge_m, cfg.stem.search_half_width_m)
+        margin = int(math.ceil(reach * f / z_near)) + 2
+        rows = np.flatnonzero(np.any(berry, axis=1))
+        cols = np.flatnonzero(np.any(berry, axis=0))
+        ov, ou = max(0, int(rows[0]) - margin), max(0, int(cols[0]) - margin)
+        v_end = min(k.height, int(rows[-1]) + margin + 1)
+        u_end = min(k.width, int(cols[-1]) + margin + 1)
+        win = (slice(ov, v_end), slice(ou, u_end))
+        lum, depth, berry, stem_colour = lum[win], depth[win], berry[win], stem_colour[win]
+        # Berry radius in pixels at the far end of the candidates (90th percentile of depth), so
+        # that the morphology keeps the smallest (farthest) berries.
+        z_far = float(np.percentile(zb, 90.0))
+        r_px = max(1.0, variety.berry_radius_m * f / z_far)
+        if variety.min_texture > 0.0:
+            tw = max(3, int(round(2.0 * r_px)) | 1)
+            mu = cv2.blur(lum, (tw, tw))
+            mu2 = cv2.blur(lum * lum, (tw, tw))
+            berry &= (mu2 - mu * mu) >= variety.min_texture**2
+        # Morphology: speckles out, berries of a bunch joined, holes filled.
+        m8 = berry.view(np.uint8)
+        m8 = cv2.morphologyEx(m8, cv2.MORPH_OPEN, _ellipse(0.6 * r_px))
+        if np.count_nonzero(m8) < _MIN_CANDIDATE_PX:
+            return []
+        berry_clean = m8.view(bool) & berry
+        m8 = cv2.morphologyEx(m8, cv2.MORPH_CLOSE, _ellipse(1.2 * r_px))
+        mask = _fill_holes(m8.view(bool))
+        mask = self._bridge_occlusions(mask, berry_clean, depth, f, z_ref)
+        blobs = self._components(mask, berry_clean, depth, k.fx, k.fy)
+        blobs = [s for blob in blobs for s in self._split_depth(blob, berry_clean, depth)]
+        dets = []
+        for blob in blobs:
+            stems = self._find_stems(blob, stem_colour, berry_clean, depth, f)
+            for part in self._split_touching(blob, stems, f, k.fx, k.fy):
+                if part is not blob:
+                    stems = self._find_stems(part, stem_colour, berry_clean, depth, f)
+                det = self._make_detection(frame, part, berry_clean, stems, depth, (ou, ov),
+                                           variety)
+                if det is not None:
+                    dets.append(det)
+        return dets
+
+    # ------------------------------------------------------------------------------------------
+    def _bridge_occlusions(
+        self, mask: np.ndarray, berry: np.ndarray, depth: np.ndarray, f: float, z_ref: float
+    ) -> np.ndarray:
+        """Add occluder pixels (in front of nearby berries) that a closing of the mask covers."""
+        cfg = self.config
+        bridge_px = cfg.occlusion_bridge_m * f / z_ref
+        if bridge_px < 2.0:
+            return mask
+        # Local berry depth by normalised box filtering (mean depth of berries nearby).
+        win = max(3, int(round(bridge_px)) | 1)
+        w = berry.astype(np.float32)
+        dz = np.where(berry, depth, np.float32(0.0)).astype(np.float32)
+        num = cv2.blur(dz, (win, win))
+        den = cv2.blur(w, (win, win))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            local = np.where(den > 1e-3, num / np.maximum(den, 1e-6), np.nan)
+            occluder = depth < local - cfg.occlusion_margin_m
+        # Rectangular kernel (separable, so cheap): tall, since a leaf across a hanging bunch
+        # leaves a vertical gap; narrower across, so neighbouring bunches are not joined.
+        kh = max(3, int(round(bridge_px)) | 1)
+        kw = max(3, int(round(0.5 * bridge_px)) | 1)
+        closed = cv2.morphologyEx(mask.view(np.uint8), cv2.MORPH_CLOSE, np.ones((kh, kw), np.uint8))
+        added = closed.astype(bool) & occluder & ~mask
+        if not np.any(added):
+            return mask
+        return _fill_holes(mask | added)
+
+    def _components(
+        self, mask: np.ndarray, berry: np.ndarray, depth: np.ndarray, fx: float, fy: float
+    ) -> list[_Blob]:
+        cfg = self.config
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+        blobs = []
+        for i in range(1, n):
+            u0, v0, bw, bh, area = (int(x) for x in stats[i])
+            sub = labels[v0:v0 + bh, u0:u0 + bw] == i
+            zb = depth[v0:v0 + bh, u0:u0 + bw][sub & berry[v0:v0 + bh, u0:u0 + bw]]
+            zb = zb[np.isfinite(zb)]
+            if zb.size == 0:
+                continue
+            z = float(np.median(zb))
+            area_m2 = area * (z / fx) * (z / fy)
+            if area_m2 < cfg.min_bunch_area_m2:
+                continue
+            full = np.zeros(mask.shape, dtype=bool)
+            full[v0:v0 + bh, u0:u0 + bw] = sub
+            blobs.append(_Blob(mask=full, bbox=(u0, v0, u0 + bw, v0 + bh), z=z))
+        return blobs
+
+    def _split_depth(self, blob: _Blob, berry: np.ndarray, depth: np.ndarray) -> list[_Blob]:
+        """Split a blob whose berry depths have a gap > depth_split_m (bunch behind a bunch)."""
+        cfg = self.config
+        u0, v0, u1, v1 = blob.bbox
+        sub = blob.mask[v0:v1, u0:u1]
+        dsub = depth[v0:v1, u0:u1]
+        sel = sub & berry[v0:v1, u0:u1] & np.isfinite(dsub)
+        zs = np.sort(dsub[sel])
+        if zs.size < 2 * _MIN_CANDIDATE_PX:
+            return [blob]
+        # Ignore the 2 % tails (mixed pixels at the silhouette) when looking for the gap.
+        lo, hi = int(0.02 * zs.size), int(0.98 * zs.size)
+        core = zs[lo:hi]
+        gaps = np.diff(core)
+        j = int(np.argmax(gaps)) if gaps.size else 0
+        if gaps.size == 0 or gaps[j] < cfg.depth_split_m:
+            return [blob]
+        z_cut = 0.5 * (core[j] + core[j + 1])
+        near = sel & (dsub <= z_cut)
+        far = sel & (dsub > z_cut)
+        out = []
+        for part in (near, far):
+            # Grow the berry pixels of each layer back over the blob (closing), keep the layer.
+            grown = cv2.morphologyEx(part.astype(np.uint8), cv2.MORPH_CLOSE, _ellipse(3.0))
+            grown = _fill_holes(grown.astype(bool)) & sub
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(grown.astype(np.uint8), 8)
+            for i in range(1, n):
+                comp = labels == i
+                zc = dsub[comp & part]
+                if zc.size < _MIN_CANDIDATE_PX:
+                    continue
+                full = np.zeros(blob.mask.shape, dtype=bool)
+                full[v0:v1, u0:u1] = comp
+                x0, y0, bw, bh = (int(s) for s in stats[i, :4])
+                out.append(_Blob(full, (u0 + x0, v0 + y0, u0 + x0 + bw, v0 + y0 + bh),
+                                 float(np.median(zc))))
+        return out or [blob]
+
+    def _split_touching(
+        self, blob: _Blob, stems: list[_Stem], f: float, fx: float, fy: float
+    ) -> list[_Blob]:
+        """Split side-by-side bunches: seeded by their stems when a blob carries several,
+        otherwise at a waist of the distance transform; pixels shared out by a watershed."""
+        cfg = self.config
+        u0, v0, u1, v1 = blob.bbox
+        min_peak = cfg.split_min_peak_m * f / blob.z
+        if len(stems) >= 2:
+            seeds = sorted(stems, key=lambda st: st.attach_u)
+            spread = seeds[-1].attach_u - seeds[0].attach_u
+            if spread >= 2.0 * min_peak:
+                pts = [(st.attach_u - u0, st.attach_v - v0 + min_peak) for st in seeds]
+                return self._watershed(blob, pts, [0.5 * min_peak] * len(pts), fx, fy)
+        sub = np.pad(blob.mask[v0:v1, u0:u1], 2).astype(np.uint8)
+        dist = cv2.distanceTransform(sub, cv2.DIST_L2, 5)
+        if float(dist.max()) < 2.0 * min_peak:
+            return [blob]  # too small to hold two bunches side by side
+        ksz = max(3, int(round(2.0 * min_peak)) | 1)
+        dil = cv2.dilate(dist, np.ones((ksz, ksz), np.uint8))
+        peaks = (dist >= dil - 1e-6) & (dist >= min_peak)
+        n, _, _, cents = cv2.connectedComponentsWithStats(peaks.astype(np.uint8), 8)
+        if n <= 2:
+            return [blob]
+        pts = [(float(c[0]), float(c[1])) for c in cents[1:]]
+        vals = [float(dist[int(round(y)), int(round(x))]) for x, y in pts]
+        # Peaks in decreasing height; one joins an earlier peak unless a waist separates them.
+        kept: list[int] = []
+        for i in np.argsort(vals)[::-1]:
+            separate = True
+            for j in kept:
+                m = max(2, int(math.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1])))
+                xs = np.linspace(pts[i][0], pts[j][0], m).round().astype(int)
+                ys = np.linspace(pts[i][1], pts[j][1], m).round().astype(int)
+                if float(dist[ys, xs].min()) >= cfg.split_saddle_ratio * min(vals[i], vals[j]):
+                    separate = False
+                    break
+            if separate:
+                kept.append(int(i))
+        if len(kept) <= 1:
+            return [blob]
+        seeds = [(pts[i][0] - 2, pts[i][1] - 2) for i in kept]  # undo the padding
+        return self._watershed(blob, seeds, [0.5 * vals[i] for i in kept], fx, fy)
+
+    def _watershed(
+        self, blob: _Blob, seeds: list[tuple[float, float]], radii: list[float], fx: float,
+        fy: float,
+    ) -> list[_Blob]:
+        """Share the blob's pixels among seed discs (blob-local (x, y) px) by a watershed on the
+        distance transform (fronts meet at the waists)."""
+        cfg = self.config
+        u0, v0, u1, v1 = blob.bbox
+        pad = 2
+        sub = np.pad(blob.mask[v0:v1, u0:u1], pad).astype(np.uint8)
+        dist = cv2.distanceTransform(sub, cv2.DIST_L2, 5)
+        markers = np.zeros(sub.shape, np.int32)
+        markers[sub == 0] = 1  # background label
+        yy, xx = np.ogrid[: sub.shape[0], : sub.shape[1]]
+        for lab, ((x, y), r) in enumerate(zip(seeds, radii), start=2):
+            disc = (xx - (x + pad)) ** 2 + (yy - (y + pad)) ** 2 <= max(1.0, r) ** 2
+            markers[disc & (sub > 0)] = lab
+        land = cv2.normalize(-dist, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+        cv2.watershed(cv2.merge([land, land, land]), markers)
+        out = []
+        for lab in range(2, 2 + len(seeds)):
+            part = (markers == lab)[pad:-pad, pad:-pad].astype(np.uint8)
+            part = cv2.morphologyEx(part, cv2.MORPH_OPEN, _ellipse(1.0))
+            ys, xs = np.nonzero(part)
+            if ys.size * (blob.z / fx) * (blob.z / fy) < cfg.min_bunch_area_m2:
+                continue
+            full = np.zeros(blob.mask.shape, dtype=bool)
+            full[v0:v1, u0:u1] = part.astype(bool)
+            out.append(_Blob(full, (u0 + int(xs.min()), v0 + int(ys.min()),
+                                    u0 + int(xs.max()) + 1, v0 + int(ys.max()) + 1), blob.z))
+        return out or [blob]
+
+    def _top_hidden(
+        self, sub: np.ndarray, depth: np.ndarray, u0: int, v0: int, z: float
+    ) -> bool:
+        """True when most of the central top edge of the blob lies under a nearer surface."""
+        cols_any = np.flatnonzero(np.any(sub, axis=0))
+        if cols_any.size == 0:
+            return False
+        lo, hi = np.percentile(cols_any, [25.0, 75.0])
+        cols = cols_any[(cols_any >= lo) & (cols_any <= hi)]
+        top_rows = np.argmax(sub[:, cols], axis=0) + v0
+        probe = top_rows - 3  # a few pixels above the edge
+        ok = probe >= 0
+        if not np.any(ok):
+            return False
+        dz = depth[probe[ok], cols[ok] + u0]
+        with np.errstate(invalid="ignore"):
+            nearer = dz < z - self.config.occlusion_margin_m
+        return float(np.mean(nearer)) >= _HIDDEN_TOP_FRACTION
+
+    def _occluded_border(self, blob: _Blob, depth: np.ndarray, z: float) -> float:
+        """Fraction of the pixels just outside the blob's outline that are nearer surfaces."""
+        u0, v0, u1, v1 = blob.bbox
+        h, w = depth.shape
+        pad = 4
+        y0, y1, x0, x1 = max(0, v0 - pad), min(h, v1 + pad), max(0, u0 - pad), min(w, u1 + pad)
+        m = blob.mask[y0:y1, x0:x1].view(np.uint8)
+        kernel = np.ones((2 * pad + 1, 2 * pad + 1), np.uint8)
+        ring = cv2.dilate(m, kernel).view(bool) & ~m.view(bool)
+        dz = depth[y0:y1, x0:x1][ring]
+        dz = dz[np.isfinite(dz)]
+        if dz.size == 0:
+            return 0.0
+        return float(np.mean(dz < z - self.config.occlusion_margin_m))
+
+    # ------------------------------------------------------------------------------------------
+    def _find_stems(
+        self, blob: _Blob, stem_colour: np.ndarray, berry: np.ndarray, depth: np.ndarray,
+        f: float,
+    ) -> list[_Stem]:
+        """Thin stem-coloured components above the blob whose lower end touches it."""
+        cfg, st = self.config, self.config.stem
+        h, w = depth.shape
+        s = f / blob.z
+        u0, v0, u1, v1 = blob.bbox
+        v_lo = max(0, int(v0 - st.search_height_m * s))
+        v_hi = min(h, int(v0 + 0.5 * (v1 - v0)) + 1)
+        m = int(st.search_half_width_m * s * 0.5)
+        u_lo, u_hi = max(0, u0 - m), min(w, u1 + m)
+        if v_hi - v_lo < 3 or u_hi - u_lo < 3:
+            return []
+        win = (slice(v_lo, v_hi), slice(u_lo, u_hi))
+        with np.errstate(invalid="ignore"):
+            near = np.abs(depth[win] - blob.z) <= st.max_depth_offset_m
+        bmask = blob.mask[win]
+        cand = stem_colour[win] & near & ~bmask & ~berry[win]
+        if np.count_nonzero(cand) < 3:
+            return []
+        width_px = max(2.0, st.max_width_m * s)
+        # Wide horizontal structures (the cane) out: what survives a horizontal opening is wide.
+        hlen = int(round(1.5 * width_px)) | 1
+        c8 = cand.view(np.uint8)
+        wide = cv2.morphologyEx(c8, cv2.MORPH_OPEN, np.ones((1, hlen), np.uint8))
+        wide = cv2.dilate(wide, np.ones((3, 3), np.uint8))
+        thin = cand & ~wide.view(bool)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(thin.view(np.uint8), 8)
+        if n <= 1:
+            return []
+        t = 2 * _STEM_TOUCH_PX + 1
+        touch = cv2.dilate(bmask.view(np.uint8), np.ones((t, t), np.uint8)).view(bool)
+        # The stem must meet the bunch in the blob's top part (not along its side).
+        top_rows = int(v0 + max(3.0, 0.3 * (v1 - v0))) - v_lo
+        touch[max(0, top_rows):] = False
+        min_len = st.min_length_m * s
+        occl = cfg.occlusion_margin_m
+        out = []
+        for i in range(1, n):
+            x0, y0, bw, bh, area = (int(x) for x in stats[i])
+            if bh < min_len or area / max(bh, 1) > width_px:
+                continue
+            comp = labels[y0:y0 + bh, x0:x0 + bw] == i
+            if not np.any(comp & touch[y0:y0 + bh, x0:x0 + bw]):
+                continue
+            rows, cols = np.nonzero(comp)
+            rows, cols = rows + y0 + v_lo, cols + x0 + u_lo
+            low = rows >= rows.max() - 2
+            top = rows <= rows.min() + 2
+            zs = depth[rows, cols]
+            zs = zs[np.isfinite(zs)]
+            z_stem = float(np.median(zs)) if zs.size else blob.z
+            # Is the stem's upper end hidden (a nearer surface right above it)?
+            r_top, c_top = int(rows.min()), int(np.median(cols[top]))
+            above = depth[max(0, r_top - 4):max(0, r_top - 1), max(0, c_top - 1):c_top + 2]
+            with np.errstate(invalid="ignore"):
+                occluded = bool(above.size and np.any(above < z_stem - occl))
+            out.append(_Stem(
+                rows=rows, cols=cols, attach_u=float(np.median(cols[low])) + 0.5,
+                attach_v=float(rows.max()) + 1.0, top_v=float(rows.min()),
+                top_occluded=occluded or r_top <= v_lo,
+            ))
+        return out
+
+    def _make_detection(
+        self, frame: RgbdFrame, blob: _Blob, berry: np.ndarray, stems: list[_Stem],
+        depth: np.ndarray, offset: tuple[int, int], variety: VarietyModel,
+    ) -> BunchDetection | None:
+        """Peduncle, 3D and confidence of one blob; arrays are the crop at ``offset`` (u, v)."""
+        cfg, st = self.config, self.config.stem
+        k = frame.intrinsics
+        f = 0.5 * (k.fx + k.fy)
+        ou, ov = offset
+        u0, v0, u1, v1 = blob.bbox
+        sub = blob.mask[v0:v1, u0:u1]
+        dsub = depth[v0:v1, u0:u1]
+        bsub = berry[v0:v1, u0:u1] & sub
+        valid = sub & np.isfinite(dsub)
+        zsel = bsub & np.isfinite(dsub)
+        if np.count_nonzero(zsel) < _MIN_CANDIDATE_PX:
+            return None
+        z = float(np.median(dsub[zsel]))
+        width_m = (u1 - u0) * z / k.fx
+        height_m = (v1 - v0) * z / k.fy
+        area_m2 = np.count_nonzero(sub) * (z / k.fx) * (z / k.fy)
+        if not (cfg.min_bunch_area_m2 <= area_m2 <= cfg.max_bunch_area_m2):
+            return None
+        s = f / z  # pixels per metre at the bunch
+        # Bunch centre: mean of the visible berry surface, pushed back by (pi/4) * half width.
+        rows, cols = np.nonzero(zsel)
+        surf = pdepth.deproject(cols + (u0 + ou + 0.5), rows + (v0 + ov + 0.5), dsub[rows, cols], k)
+        centre_cam = surf.mean(axis=0)
+        centre_cam = centre_cam + np.array([0.0, 0.0, 0.25 * math.pi * 0.5 * width_m])
+        # Top centre of the bunch.
+        ys, xs = np.nonzero(sub)
+        v_top = int(ys.min())
+        band = ys <= v_top + max(2, int(_TOP_BAND_FRACTION * (v1 - v0)))
+        u_top = float(xs[band].mean()) + u0 + 0.5
+        nominal_px = st.nominal_length_m * s
+        stem = max(stems, key=lambda c: (c.attach_v - c.top_v) - 0.5 * abs(c.attach_u - u_top),
+                   default=None)
+        z_ped = None
+        if stem is not None:
+            # Cut point: cut_fraction of the stem's length down from its top. The length is the
+            # visible one unless the top is hidden or the visible part is implausibly long.
+            visible = stem.attach_v - stem.top_v
+            length = visible - (0.0 if stem.top_occluded else st.top_overlap_m * s)
+            if visible > st.max_length_m * s or (stem.top_occluded and visible < nominal_px):
+                length = nominal_px
+            v_cut = stem.attach_v - (1.0 - st.cut_fraction) * length
+            near_rows = np.abs(stem.rows + 0.5 - v_cut) <= max(2.0, 0.1 * length)
+            if not np.any(near_rows):  # cut point above the visible stem: follow its top
+                near_rows = stem.rows <= stem.rows.min() + 2
+            u_cut = float(np.median(stem.cols[near_rows])) + 0.5
+            # Robust stem depth: median of valid stem depths near the cut row (+ radius: axis).
+            win_rows = np.abs(stem.rows + 0.5 - v_cut) <= max(3.0, 0.25 * length)
+            if np.count_nonzero(win_rows) < st.min_depth_samples:
+                win_rows = np.ones(stem.rows.shape, dtype=bool)
+            zs = depth[stem.rows[win_rows], stem.cols[win_rows]]
+            zs = zs[np.isfinite(zs) & (np.abs(zs - z) <= st.max_depth_offset_m)]
+            if zs.size >= st.min_depth_samples:
+                z_ped = float(np.median(zs)) + 0.25 * math.pi * st.radius_m
+        else:
+            u_cut, v_cut = u_top, v_top + v0 - (1.0 - st.cut_fraction) * nominal_px
+        top_hidden = stem is None and (
+            self._top_hidden(sub, depth, u0, v0, z)
+            or self._occluded_border(blob, depth, z) >= _OCCLUDED_BORDER_FRACTION
+        )
+        if z_ped is None:
+            z_ped = float(centre_cam[2])
+        u_cut, v_cut = u_cut + ou, v_cut + ov  # crop -> image coordinates
+        ped_cam = pdepth.deproject(u_cut, v_cut, z_ped, k)
+        t = frame.cam_to_world
+        ped_world = pdepth.transform_points(t, ped_cam)
+        centroid_world = pdepth.transform_points(t, centre_cam)
+        # Confidence (weights: project's choice, in the config).
+        w_fill, w_stem, w_depth, w_size = cfg.confidence_weights
+        n_mask = max(1, int(np.count_nonzero(sub)))
+        c_fill = min(1.0, np.count_nonzero(bsub) / n_mask / 0.8)  # 80 % berry pixels = full
+        c_depth = np.count_nonzero(valid) / n_mask
+        c_size = float(
+            cfg.plausible_width_m[0] <= width_m <= cfg.plausible_width_m[1]
+            and cfg.plausible_height_m[0] <= height_m <= cfg.plausible_height_m[1]
+        )
+        conf = w_fill * c_fill + w_stem * float(stem is not None) + w_depth * c_depth
+        conf += w_size * c_size
+        if top_hidden:  # the fallback cut point is a guess behind an occluder
+            conf *= _HIDDEN_TOP_PENALTY
+        conf = float(np.clip(conf, 0.0, 1.0))
+        if conf < cfg.min_confidence:
+            _LOG.debug("bunch at u=%.0f dropped: confidence %.2f", u_top + ou, conf)
+            return None
+        full_mask = np.zeros(k.shape, dtype=bool)
+        full_mask[ov:ov + blob.mask.shape[0], ou:ou + blob.mask.shape[1]] = blob.mask
+        return BunchDetection(
+            mask=full_mask,
+            peduncle_px=(u_cut, v_cut),
+            peduncle_cam=ped_cam,
+            peduncle_world=ped_world,
+            centroid_world=centroid_world,
+            size_m=(width_m, height_m),
+            confidence=conf,
+            variety=variety.name,
+            stem_found=stem is not None,
+            bbox_px=(u0 + ou, v0 + ov, u1 + ou, v1 + ov),
+        )
