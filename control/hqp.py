@@ -421,10 +421,18 @@ class HqpController:
             a_con = ca.vertcat(*rows_a) if rows_a else ca.MX(0, nv)
             lba = ca.vertcat(*rows_lb) if rows_lb else ca.MX(0, 1)
             uba = ca.vertcat(*rows_ub) if rows_ub else ca.MX(0, 1)
-            lbx = ca.vertcat(lo, ca.MX.zeros(mi, 1))
+            import os
+            wlo = -np.inf if os.environ.get("HQP_NOWB") else 0.0
+            lbx = ca.vertcat(lo, ca.MX(ca.DM(np.full((mi, 1), wlo))))
             ubx = ca.vertcat(hi, ca.MX(ca.DM(np.full((mi, 1), np.inf))))
             sol = solver(h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
             x = sol["x"]
+            if os.environ.get("HQP_REFINE"):
+                for _ in range(int(os.environ["HQP_REFINE"])):
+                    ax1 = a_con @ x
+                    d = solver(h=h, g=h @ x + g, a=a_con, lba=lba - ax1, uba=uba - ax1,
+                               lbx=lbx - x, ubx=ubx - x)["x"]
+                    x = x + d
             z = x[:n]
             finite = ca.fabs(ca.sum1(x)) < _FINITE_LIMIT
             viol = ca.MX(0)

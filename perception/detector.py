@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from perception import depth as pdepth
-from perception.config import ColorRange, DetectorConfig, VarietyModel
+from perception.config import ColorRange, ConfigError, DetectorConfig, StemModel, VarietyModel
 from perception.exceptions import InvalidFrameError
 from perception.types import BunchDetection, RgbdFrame
 
@@ -60,6 +60,7 @@ _DUPLICATE_OVERLAP = 0.3  # mask overlap (of the smaller mask) that makes two de
 _HIDDEN_TOP_FRACTION = 0.5  # this much of the bunch top under a nearer surface: top is hidden
 _OCCLUDED_BORDER_FRACTION = 0.2  # this much of the outline under a nearer surface: partly hidden
 _HIDDEN_TOP_PENALTY = 0.5  # confidence factor of a fallback cut point under a hidden top
+_MIXED_COLOUR_FRACTION = 0.2  # a second colour with this share of a blob's berries: split it
 
 
 @dataclass
@@ -97,6 +98,75 @@ def _colour_mask(
             mh |= chroma < c.achromatic_below
         out |= m & mh
     return out
+
+
+_STEM_BIT = np.uint8(1 << 7)  # class bit of the stem colour; bits 0..6 are the varieties
+_MAX_VARIETIES = 7
+_MAX_COLOUR_RANGES = 16  # range bits of the lookup tables (uint16)
+
+
+def _range_pass(ranges: list[ColorRange]) -> tuple[np.ndarray, np.ndarray]:
+    """Per colour range, which 8-bit L codes (256,) and which (a, b) codes (256, 256) pass.
+
+    OpenCV's 8-bit Lab: L* = L * 100 / 255, a* = a - 128, b* = b - 128 (sRGB, D65)."""
+    lum = np.arange(256, dtype=np.float32) * np.float32(100.0 / 255.0)
+    ab = np.arange(256, dtype=np.float32) - 128.0
+    a, b = np.meshgrid(ab, ab, indexing="ij")
+    chroma, hue = cv2.cartToPolar(a, b, angleInDegrees=True)
+    l_pass = np.zeros((len(ranges), 256), dtype=bool)
+    ab_pass = np.zeros((len(ranges), 256, 256), dtype=bool)
+    for j, c in enumerate(ranges):
+        l_pass[j] = (lum >= c.lightness[0]) & (lum <= c.lightness[1])
+        h0, h1 = c.hue_deg
+        mh = (hue >= h0) & (hue <= h1) if h0 <= h1 else (hue >= h0) | (hue <= h1)
+        if c.achromatic_below > 0.0:
+            mh |= chroma < c.achromatic_below
+        ab_pass[j] = mh & (chroma >= c.chroma[0]) & (chroma <= c.chroma[1])
+    return l_pass, ab_pass
+
+
+class _ColourLut:
+    """Lookup tables from OpenCV 8-bit Lab to colour-class bits (bit i: variety i, bit 7: stem).
+
+    A pixel is in a colour range when its L code passes the range's lightness and its (a, b)
+    code passes chroma and hue; tables hold one bit per range, so one pass over the image
+    classifies it for every variety and the stem at once (no per-variety L*C*h arithmetic)."""
+
+    def __init__(self, varieties: tuple[VarietyModel, ...], stem: StemModel):
+        if len(varieties) > _MAX_VARIETIES:
+            raise ConfigError(
+                f"at most {_MAX_VARIETIES} varieties can be detected at once; got "
+                f"{len(varieties)}"
+            )
+        ranges: list[ColorRange] = []
+        owner: list[int] = []
+        for i, v in enumerate(varieties):
+            ranges.extend(v.colors)
+            owner.extend([1 << i] * len(v.colors))
+        ranges.extend(stem.colors)
+        owner.extend([int(_STEM_BIT)] * len(stem.colors))
+        if len(ranges) > _MAX_COLOUR_RANGES:
+            raise ConfigError(
+                f"at most {_MAX_COLOUR_RANGES} colour ranges (varieties and stem together); got "
+                f"{len(ranges)}"
+            )
+        l_pass, ab_pass = _range_pass(ranges)
+        weights = (1 << np.arange(len(ranges), dtype=np.uint32)).astype(np.uint16)
+        self.l_bits = np.tensordot(weights, l_pass.astype(np.uint16), 1).astype(np.uint16)
+        self.ab_bits = np.tensordot(weights, ab_pass.astype(np.uint16), 1).astype(np.uint16)
+        self.ab_bits = self.ab_bits.reshape(-1)
+        codes = np.arange(1 << len(ranges), dtype=np.uint32)
+        to_class = np.zeros(codes.shape, dtype=np.uint8)
+        for j, o in enumerate(owner):
+            to_class |= np.where((codes >> j) & 1, o, 0).astype(np.uint8)
+        self.to_class = to_class
+        self.berry_bits = np.uint8((1 << len(varieties)) - 1)
+
+    def classify(self, lab: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 class bits of an (H, W, 3) uint8 Lab image."""
+        ab = (lab[..., 1].astype(np.uint16) << 8) | lab[..., 2]
+        rb = self.l_bits[lab[..., 0]] & self.ab_bits[ab]
+        return self.to_class[rb]
 
 
 def _ellipse(radius_px: float) -> np.ndarray:
@@ -156,6 +226,7 @@ class GrapeDetector:
             raise InvalidFrameError(
                 f"config must be a DetectorConfig; got {type(self.config).__name__}"
             )
+        self._lut = _ColourLut(self.config.varieties, self.config.stem)
 
     # ------------------------------------------------------------------------------------------
     def detect(self, frame: RgbdFrame) -> list[BunchDetection]:
@@ -167,37 +238,31 @@ class GrapeDetector:
             _LOG.warning("frame has no valid depth pixel (all NaN): no detection possible")
             return []
         lab = cv2.cvtColor(np.ascontiguousarray(frame.rgb), cv2.COLOR_RGB2Lab)
-        lum = lab[..., 0].astype(np.float32) * np.float32(100.0 / 255.0)
-        a = lab[..., 1].astype(np.float32) - 128.0
-        b = lab[..., 2].astype(np.float32) - 128.0
-        chroma, hue = cv2.cartToPolar(a, b, angleInDegrees=True)
         depth = frame.depth
         with np.errstate(invalid="ignore"):
             in_range = (depth >= cfg.min_range_m) & (depth <= cfg.max_range_m)
-        stem_colour = _colour_mask(lum, chroma, hue, cfg.stem.colors) & in_range
-        out: list[BunchDetection] = []
-        for variety in cfg.varieties:
-            out.extend(
-                self._detect_variety(frame, variety, lum, chroma, hue, in_range, stem_colour)
-            )
+        # Colour classes of every pixel in one pass: a lookup table over OpenCV's 8-bit Lab.
+        classes = self._lut.classify(lab) * in_range.view(np.uint8)
+        out = self._detect_all(frame, lab, classes, depth)
         out = _suppress_duplicates(out)
         out.sort(key=lambda d: (d.peduncle_px[0], d.peduncle_px[1]))
         return out
 
     # ------------------------------------------------------------------------------------------
-    def _detect_variety(
-        self, frame: RgbdFrame, variety: VarietyModel, lum: np.ndarray, chroma: np.ndarray,
-        hue: np.ndarray, in_range: np.ndarray, stem_colour: np.ndarray,
+    def _detect_all(
+        self, frame: RgbdFrame, lab: np.ndarray, classes: np.ndarray, depth: np.ndarray
     ) -> list[BunchDetection]:
+        """One pipeline for every variety: the berry mask is the union of the varieties' colour
+        classes; each bunch takes the variety most of its berry pixels have (a bunch of two
+        colours is split by colour first)."""
         cfg = self.config
         k = frame.intrinsics
         f = 0.5 * (k.fx + k.fy)
-        depth = frame.depth
-        berry = _colour_mask(lum, chroma, hue, variety.colors) & in_range
+        n_var = len(cfg.varieties)
+        berry = (classes & self._lut.berry_bits) > 0
         if np.count_nonzero(berry) < _MIN_CANDIDATE_PX:
             return []
         zb = depth[berry]
-        z_ref = float(np.median(zb))
         z_near = float(np.percentile(zb, 2.0))
         # Work inside the bounding box of the candidates, grown by the widest reach of the later
         # steps (stem search above a bunch, occlusion bridging): the rest cannot matter.
@@ -209,16 +274,24 @@ class GrapeDetector:
         v_end = min(k.height, int(rows[-1]) + margin + 1)
         u_end = min(k.width, int(cols[-1]) + margin + 1)
         win = (slice(ov, v_end), slice(ou, u_end))
-        lum, depth, berry, stem_colour = lum[win], depth[win], berry[win], stem_colour[win]
+        depth, berry, classes = depth[win], berry[win], classes[win]
+        stem_colour = (classes & _STEM_BIT) > 0
         # Berry radius in pixels at the far end of the candidates (90th percentile of depth), so
         # that the morphology keeps the smallest (farthest) berries.
         z_far = float(np.percentile(zb, 90.0))
-        r_px = max(1.0, variety.berry_radius_m * f / z_far)
-        if variety.min_texture > 0.0:
+        z_ref = float(np.median(zb))
+        r_px = max(1.0, min(v.berry_radius_m for v in cfg.varieties) * f / z_far)
+        textured = [i for i, v in enumerate(cfg.varieties) if v.min_texture > 0.0]
+        if textured:
+            lum = lab[win][..., 0].astype(np.float32) * np.float32(100.0 / 255.0)
             tw = max(3, int(round(2.0 * r_px)) | 1)
             mu = cv2.blur(lum, (tw, tw))
-            mu2 = cv2.blur(lum * lum, (tw, tw))
-            berry &= (mu2 - mu * mu) >= variety.min_texture**2
+            var = cv2.blur(lum * lum, (tw, tw)) - mu * mu
+            for i in textured:
+                bit = np.uint8(1 << i)
+                flat = ((classes & bit) > 0) & (var < cfg.varieties[i].min_texture ** 2)
+                classes = np.where(flat, classes & ~bit, classes)
+            berry = (classes & self._lut.berry_bits) > 0
         # Morphology: speckles out, berries of a bunch joined, holes filled.
         m8 = berry.view(np.uint8)
         m8 = cv2.morphologyEx(m8, cv2.MORPH_OPEN, _ellipse(0.6 * r_px))
@@ -229,6 +302,9 @@ class GrapeDetector:
         mask = _fill_holes(m8.view(bool))
         mask = self._bridge_occlusions(mask, berry_clean, depth, f, z_ref)
         blobs = self._components(mask, berry_clean, depth, k.fx, k.fy)
+        if n_var > 1:
+            blobs = [s for blob in blobs for s in self._split_colours(blob, classes, berry_clean,
+                                                                     r_px)]
         blobs = [s for blob in blobs for s in self._split_depth(blob, berry_clean, depth)]
         dets = []
         for blob in blobs:
@@ -236,11 +312,51 @@ class GrapeDetector:
             for part in self._split_touching(blob, stems, f, k.fx, k.fy):
                 if part is not blob:
                     stems = self._find_stems(part, stem_colour, berry_clean, depth, f)
+                variety = cfg.varieties[self._majority(part, classes, berry_clean)]
                 det = self._make_detection(frame, part, berry_clean, stems, depth, (ou, ov),
                                            variety)
                 if det is not None:
                     dets.append(det)
         return dets
+
+    def _majority(self, blob: _Blob, classes: np.ndarray, berry: np.ndarray) -> int:
+        """Index of the variety most berry pixels of the blob belong to."""
+        u0, v0, u1, v1 = blob.bbox
+        sel = blob.mask[v0:v1, u0:u1] & berry[v0:v1, u0:u1]
+        c = classes[v0:v1, u0:u1][sel]
+        counts = [int(np.count_nonzero(c & np.uint8(1 << i))) for i in range(len(self.config.varieties))]
+        return int(np.argmax(counts))
+
+    def _split_colours(
+        self, blob: _Blob, classes: np.ndarray, berry: np.ndarray, r_px: float
+    ) -> list[_Blob]:
+        """Split a blob holding two varieties (neighbouring bunches of different colours joined
+        by the closing) into one blob per colour; a minority colour below
+        ``_MIXED_COLOUR_FRACTION`` of the berry pixels is noise and stays."""
+        u0, v0, u1, v1 = blob.bbox
+        sub = blob.mask[v0:v1, u0:u1]
+        sel = sub & berry[v0:v1, u0:u1]
+        c = classes[v0:v1, u0:u1]
+        counts = np.array([np.count_nonzero(sel & ((c & np.uint8(1 << i)) > 0))
+                           for i in range(len(self.config.varieties))])
+        total = max(1, int(counts.sum()))
+        major = [i for i in range(len(counts)) if counts[i] >= _MIXED_COLOUR_FRACTION * total]
+        if len(major) < 2:
+            return [blob]
+        out = []
+        for i in major:
+            part = (sel & ((c & np.uint8(1 << i)) > 0)).view(np.uint8)
+            part = cv2.morphologyEx(part, cv2.MORPH_CLOSE, _ellipse(1.2 * r_px))
+            part = _fill_holes(part.view(bool)) & sub
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(part.view(np.uint8), 8)
+            for j in range(1, n):
+                x0, y0, bw, bh, area = (int(s) for s in stats[j])
+                if area < _MIN_CANDIDATE_PX:
+                    continue
+                full = np.zeros(blob.mask.shape, dtype=bool)
+                full[v0:v1, u0:u1] = labels == j
+                out.append(_Blob(full, (u0 + x0, v0 + y0, u0 + x0 + bw, v0 + y0 + bh), blob.z))
+        return out or [blob]
 
     # ------------------------------------------------------------------------------------------
     def _bridge_occlusions(

@@ -1,9 +1,154 @@
-"""Scenario section ``control``: control rate, physics substeps, QP backend, gains (owner: sim)."""
+"""Scenario section ``control``: control rate, physics substeps, QP backend, gains (owner: sim).
+
+Every default below is the project's own choice unless its description names a source; the seed
+(CANOPIES D5.1) fixes only the 100 Hz command rate. The suggested gains come from
+``shared/reference/seed-scenarios.md`` ("Suggested defaults for the [GAP] items").
+"""
 
 from __future__ import annotations
 
+import math
+from typing import Literal
+
+from pydantic import Field, model_validator
+
 from harvest_sim.config.base import StrictModel
+
+#: Command rate of the robot's velocity interface [Hz] (seed §2.1, §3: "100 Hz").
+SEED_CONTROL_RATE_HZ = 100.0
+#: Physics substeps per control tick (project's choice: 400 Hz physics, stiff enough for the arms).
+DEFAULT_PHYSICS_SUBSTEPS = 4
+
+
+class GainsConfig(StrictModel):
+    """Task and constraint gains of the high-level controller [1/s] (project's choices, ≤ 1/T)."""
+
+    joint_limit: float = Field(
+        5.0, gt=0.0, description="K_q of q̇ ≤ K_q (q_M − q) [1/s] (project's choice; T·K_q ≤ 1)."
+    )
+    wall: float = Field(
+        5.0, gt=0.0,
+        description="k_w of the virtual-wall rows [1/s] (project's choice).",
+    )
+    self_collision: float = Field(
+        5.0, gt=0.0, description="k_c of the self-collision rows [1/s] (project's choice)."
+    )
+    task: float = Field(
+        5.0, gt=0.0,
+        description="Diagonal K of the operational (pose) tasks [1/s] (project's choice)."
+    )
+    swivel: float = Field(
+        5.0, gt=0.0,
+        description="k_ψ of the swivel-angle task [1/s] (project's choice).",
+    )
+
+
+class DampingConfig(StrictModel):
+    """Selective damped least squares (seed §2.4; values are the project's choices)."""
+
+    epsilon: float = Field(
+        0.05, gt=0.0,
+        description="Singular value below which damping starts, ε [-] (project's choice)."
+    )
+    lambda_max: float = Field(
+        0.05, ge=0.0, description="Largest damping factor λ_max at σ = 0 [-] (project's choice)."
+    )
 
 
 class ControlConfig(StrictModel):
-    """Controller settings."""
+    """Controller settings: rates, the intermediate controller and the high-level gains.
+
+    The physics engine steps ``physics_substeps`` times per control tick, so the physics rate is an
+    integer multiple of the control rate by construction; ``physics_rate_hz``, if given, must match.
+    """
+
+    rate_hz: float = Field(
+        SEED_CONTROL_RATE_HZ, gt=0.0, le=1000.0,
+        description="High-level and intermediate control rate [Hz] (seed: 100 Hz).",
+    )
+    physics_substeps: int = Field(
+        DEFAULT_PHYSICS_SUBSTEPS, ge=1, le=50,
+        description="Physics steps per control tick [-] (project's choice: 4, i.e. 400 Hz "
+        "physics).",
+    )
+    physics_rate_hz: float | None = Field(
+        None, gt=0.0,
+        description="Optional physics rate [Hz]; must equal rate_hz × physics_substeps when given.",
+    )
+    intermediate_gain: float = Field(
+        5.0, ge=0.0,
+        description=(
+            "K of the intermediate controller q̇_ref = q̇_d + K (q_d − q) [1/s] (seed Eq. 6; value "
+            "is "
+            "the project's choice, K ≤ 1/T)."
+        ),
+    )
+    motor_force_scale: float = Field(
+        1.0, gt=0.0,
+        description="Scale on the URDF effort limits given to PyBullet's velocity motors [-] "
+        "(project's choice).",
+    )
+    qp_solver: Literal["daqp", "qpoases", "osqp", "proxqp"] = Field(
+        "daqp",
+        description="QP solver of every HQP level (CasADi conic plugin; project's choice: DAQP).",
+    )
+    qp_regularization: float = Field(
+        1e-6, gt=0.0,
+        description="Tiny μ‖ζ‖² added to every QP level so it is strictly convex [-] "
+        "(project's choice).",
+    )
+    gains: GainsConfig = Field(default_factory=GainsConfig, description="Gains [1/s].")
+    damping: DampingConfig = Field(
+        default_factory=DampingConfig,
+        description="Singularity damping.",
+    )
+
+    @model_validator(mode="after")
+    def _rates_consistent(self) -> ControlConfig:
+        if self.physics_rate_hz is not None:
+            ratio = self.physics_rate_hz / self.rate_hz
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) != self.physics_substeps:
+                raise ValueError(
+                    f"physics_rate_hz {self.physics_rate_hz:g} is not rate_hz {self.rate_hz:g} × "
+                    f"physics_substeps {self.physics_substeps}; allowed: "
+                    f"{self.rate_hz * self.physics_substeps:g} (or omit physics_rate_hz)"
+                )
+        gain_limit = self.rate_hz  # T·K ≤ 1 keeps the discrete error decay monotone
+        for name in ("joint_limit", "wall", "self_collision", "task", "swivel"):
+            value = getattr(self.gains, name)
+            if value > gain_limit:
+                raise ValueError(
+                    f"gains.{name} = {value:g} 1/s exceeds 1/T = {gain_limit:g} 1/s; "
+                    f"allowed: 0 < gain ≤ {gain_limit:g}"
+                )
+        if self.intermediate_gain > gain_limit:
+            raise ValueError(
+                f"intermediate_gain = {self.intermediate_gain:g} 1/s exceeds 1/T = "
+                f"{gain_limit:g} 1/s; "
+                f"allowed: 0 ≤ K ≤ {gain_limit:g}"
+            )
+        return self
+
+    @property
+    def dt(self) -> float:
+        """Control period T [s]."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def physics_dt(self) -> float:
+        """Physics step [s] (T / substeps)."""
+        return self.dt / self.physics_substeps
+
+
+def check_rate_ratio(control_rate_hz: float, physics_rate_hz: float) -> int:
+    """Return the integer ratio physics/control rate, or raise ValueError naming the allowed "
+    "rates."""
+    ratio = physics_rate_hz / control_rate_hz
+    n = round(ratio)
+    if n < 1 or not math.isclose(ratio, n, rel_tol=0.0, abs_tol=1e-9):
+        raise ValueError(
+            f"physics rate {physics_rate_hz:g} Hz is not an integer multiple of the control rate "
+            f"{control_rate_hz:g} Hz; allowed: "
+            f"{', '.join(f'{control_rate_hz * k:g}' for k in (1, 2, 4, 8))} Hz, ..."
+        )
+    return n

@@ -1,9 +1,266 @@
-"""Scenario section ``harvest``: the harvesting plan (owner: harvest loop)."""
+"""Scenario section ``harvest``: the harvesting plan (owner: harvest loop).
+
+The seed (CANOPIES D5.1 §3.2.1–3.2.2) fixes only the structure of a harvesting motion: waypoints
+pre-grasp → grasp (cut + grasp) → pre-release → release joined by trapezoidal velocity profiles, a
+waypoint counting as reached when the error falls below a threshold, the right arm active in the
+single-arm mode, the left tool kept below the right one by the bunch length in the cooperative mode,
+and the left arm going to a preset pose while the right one releases. Every number below is
+therefore **the project's own choice** unless its description names a source.
+"""
 
 from __future__ import annotations
 
+from typing import Literal
+
+from pydantic import Field, model_validator
+
 from harvest_sim.config.base import StrictModel
+
+#: Project's choice: Ruckig limits of the position DoFs (x, y, z) [m/s], [m/s²]; the same values as
+#: the scratch benchmark of shared/reference/simulation-and-perception.md §5.
+DEFAULT_V_MAX_POSITION = 0.25
+DEFAULT_A_MAX_POSITION = 0.5
+#: Project's choice: Ruckig limits of the rotation-angle DoF [rad/s], [rad/s²].
+DEFAULT_V_MAX_ANGLE = 0.6
+DEFAULT_A_MAX_ANGLE = 1.2
+
+
+class TrajectoryLimits(StrictModel):
+    """Ruckig limits per DoF: 3 position DoFs and 1 rotation angle (trapezoid: no jerk limit)."""
+
+    v_max_position: float = Field(
+        DEFAULT_V_MAX_POSITION, gt=0.0, le=2.0,
+        description="Cruise speed of the x, y, z DoFs [m/s] (project's choice).",
+    )
+    a_max_position: float = Field(
+        DEFAULT_A_MAX_POSITION, gt=0.0, le=10.0,
+        description="Acceleration of the x, y, z DoFs [m/s²] (project's choice).",
+    )
+    v_max_angle: float = Field(
+        DEFAULT_V_MAX_ANGLE, gt=0.0, le=5.0,
+        description="Cruise speed of the rotation-angle DoF [rad/s] (project's choice).",
+    )
+    a_max_angle: float = Field(
+        DEFAULT_A_MAX_ANGLE, gt=0.0, le=20.0,
+        description="Acceleration of the rotation-angle DoF [rad/s²] (project's choice).",
+    )
+
+
+class ThresholdConfig(StrictModel):
+    """Waypoint switching (seed §3.2.2: "a threshold for the errors below which the waypoint is
+    considered reached"; the values are the project's choices)."""
+
+    position_m: float = Field(
+        0.01, gt=0.0, le=0.2, description="ε_P on ‖e_P‖ [m] (project's choice)."
+    )
+    orientation: float = Field(
+        0.03, gt=0.0, le=0.5,
+        description="ε_O on ‖e_O‖, the vector part of the quaternion error [-] (≈ half the angle "
+        "in rad; project's choice).",
+    )
+    transit_position_m: float = Field(
+        0.04, gt=0.0, le=0.3,
+        description="Looser ε_P for the waypoints after the grasp (post-grasp, transport, "
+        "pre-release, release), where the held bunch loads the arm [m] (project's choice).",
+    )
+    transit_orientation: float = Field(
+        0.06, gt=0.0, le=0.5, description="Looser ε_O for the same waypoints [-] (project's choice)."
+    )
+    grasp_position_m: float = Field(
+        0.005, gt=0.0, le=0.1,
+        description="Tighter ε_P for the grasp waypoint, where the fingers must land on the "
+        "peduncle [m] (project's choice).",
+    )
+
+
+class ReachConfig(StrictModel):
+    """The reachability test of the planner (project's choices)."""
+
+    reach_fraction: float = Field(
+        0.85, gt=0.1, le=1.0,
+        description="Usable fraction of the arm's full reach (shoulder → elbow → wrist → TCP link "
+        "lengths) for a target [-] (project's choice: keeps the arm off its stretched "
+        "singularity).",
+    )
+    min_shoulder_distance_m: float = Field(
+        0.25, ge=0.0,
+        description="Targets closer than this to the shoulder are refused (the arm cannot fold "
+        "onto itself with the tool) [m] (project's choice).",
+    )
+    height_margin_m: float = Field(
+        0.6, ge=0.0,
+        description="How far the target may lie below the lowest / above the highest shoulder "
+        "height that the torso lift reaches [m] (project's choice).",
+    )
+    min_forward_m: float = Field(
+        0.15, ge=-1.0,
+        description="Smallest forward distance of the target in front of the torso axis, along the "
+        "reach direction [m] (project's choice; targets behind it are 'behind the robot').",
+    )
+
+
+class DualArmConfig(StrictModel):
+    """Cooperative harvesting (seed §3.2.1, Fig. 24; §3.2.2, Fig. 32)."""
+
+    alpha: float = Field(
+        0.5, ge=0.0, le=1.0,
+        description="Weight α of the absolute frame p_a = α p_l + (1 − α) p_r [-] (seed §3.1.2.2 "
+        "uses α = 0.5).",
+    )
+    support_extra_m: float = Field(
+        0.03, ge=0.0, le=0.3,
+        description="The left tool sits below the right by the bunch length plus this [m] "
+        "(project's choice).",
+    )
+    support_offset_m: float = Field(
+        0.0, ge=-0.2, le=0.2,
+        description="Horizontal offset of the left (support) tool along the approach direction "
+        "[m] (project's choice).",
+    )
+    left_park_offset: tuple[float, float, float] = Field(
+        (0.0, 0.35, 0.0),
+        description="Where the left TCP goes while the right releases, from its pre-release "
+        "position, in the base frame [m] (project's choice: 0.35 m to the robot's left).",
+    )
+
+
+class RecoveryConfig(StrictModel):
+    """What the episode does when something goes wrong (project's choices)."""
+
+    grasp_retries: int = Field(1, ge=0, le=5, description="Retries after a missed grasp [-].")
+    look_again: int = Field(
+        1, ge=0, le=5, description="Extra scans when a detection disappears [-]."
+    )
+    refine_radius_m: float = Field(
+        0.08, gt=0.0, le=0.5,
+        description="A detection from the pre-grasp look refines the bunch's estimate when it is "
+        "this close to it [m].",
+    )
+
+
+class TimeoutConfig(StrictModel):
+    """Simulated-time limits (project's choices)."""
+
+    segment_s: float = Field(
+        8.0, gt=0.0, description="Longest time on one waypoint after its trajectory ends [s]."
+    )
+    bunch_s: float = Field(60.0, gt=0.0, description="Longest time spent on one bunch [s].")
+    episode_s: float = Field(900.0, gt=0.0, description="Longest episode [s].")
+    settle_s: float = Field(
+        3.0, gt=0.0, description="Longest wait for a released bunch to come to rest [s]."
+    )
+
+
+class GripperConfig(StrictModel):
+    """Finger commands (project's choices; fingers are prismatic, 0 = closed)."""
+
+    open_m: float = Field(0.04, gt=0.0, le=0.2, description="Open finger position [m].")
+    closed_m: float = Field(0.0, ge=0.0, le=0.1, description="Closed finger position [m].")
+    actuation_s: float = Field(
+        0.5, gt=0.0, le=5.0, description="Time to close or open the fingers [s]."
+    )
+    grasp_tolerance_m: float = Field(
+        0.02, gt=0.0, le=0.2,
+        description="The grasp holds when the closed fingertips' midpoint is this close to the "
+        "peduncle's cut point [m] (project's choice).",
+    )
+
+
+class VideoConfig(StrictModel):
+    """Offscreen video of the run (project's choices)."""
+
+    fps: int = Field(30, ge=1, le=120, description="Frames per second of simulated time [1/s].")
+    width: int = Field(960, ge=160, le=3840, description="Frame width [px].")
+    height: int = Field(540, ge=120, le=2160, description="Frame height [px].")
+    inset_width: int = Field(
+        320, ge=0, le=1920, description="Width of the head-camera inset [px] (0 = no inset)."
+    )
+    distance_m: float = Field(2.2, gt=0.2, le=20.0, description="Overview camera distance [m].")
+    yaw_deg: float = Field(
+        -40.0, ge=-360.0, le=360.0,
+        description="Overview camera yaw relative to the robot heading [deg].",
+    )
+    pitch_deg: float = Field(-22.0, ge=-89.0, le=89.0, description="Overview camera pitch [deg].")
+    follow_gain: float = Field(
+        2.0, gt=0.0, le=100.0,
+        description="First-order rate at which the overview camera follows the active tool [1/s].",
+    )
+    quality: int = Field(7, ge=1, le=10, description="imageio-ffmpeg quality, 10 = best [-].")
 
 
 class HarvestConfig(StrictModel):
-    """The harvesting plan."""
+    """The harvesting plan: mode, waypoint distances, thresholds, limits, recovery, video."""
+
+    mode: Literal["single_arm", "dual_arm"] = Field(
+        "single_arm",
+        description="single_arm: the right arm harvests, the left holds still (seed §3.2.1/3.2.2); "
+        "dual_arm: the cooperative motion (seed §3.2.1, Fig. 32).",
+    )
+    pregrasp_distance_m: float = Field(
+        0.12, gt=0.02, le=0.5,
+        description="Pre-grasp TCP position: this far from the peduncle, back along the approach "
+        "direction [m] (seed: 'a predefined distance'; value is the project's choice).",
+    )
+    retreat_m: float = Field(
+        0.04, ge=0.0, le=0.3,
+        description="After the cut, lift the bunch this far up before leaving the vine [m] "
+        "(project's choice).",
+    )
+    prerelease_height_m: float = Field(
+        0.12, gt=0.0, le=1.0,
+        description="At pre-release the bottom of the hanging bunch is this far above the box's "
+        "top rim [m] (seed: 'a certain distance from the box'; value is the project's choice).",
+    )
+    release_height_m: float = Field(
+        0.04, ge=0.0, le=0.5,
+        description="At release the bottom of the hanging bunch is this far above the box's floor "
+        "[m] (project's choice).",
+    )
+    approach_tilt_deg: float | None = Field(
+        None, ge=-60.0, le=60.0,
+        description="Upward tilt of the approach direction from the horizontal [deg]; null = the "
+        "elevation of the shoulder → peduncle line, clamped to ±max_approach_tilt_deg "
+        "(project's choice: the fingers still close horizontally across the hanging peduncle).",
+    )
+    max_approach_tilt_deg: float = Field(
+        40.0, ge=0.0, le=60.0, description="Clamp of the automatic approach tilt [deg]."
+    )
+    hang_margin_m: float = Field(
+        0.03, ge=0.0, le=0.2,
+        description="Stem below the cut point added to the bunch length when planning where the "
+        "bunch hangs under the tool [m] (project's choice).",
+    )
+    default_bunch_length_m: float = Field(
+        0.20, gt=0.02, le=0.6,
+        description="Bunch length used when perception gives none [m] (project's choice).",
+    )
+    settle_speed_mps: float = Field(
+        0.02, gt=0.0, le=1.0,
+        description="A released bunch is at rest below this speed [m/s] (project's choice).",
+    )
+    look_time_s: float = Field(
+        0.3, ge=0.0, le=5.0, description="Head settling time before each view is taken [s]."
+    )
+    thresholds: ThresholdConfig = Field(default_factory=ThresholdConfig)
+    limits: TrajectoryLimits = Field(default_factory=TrajectoryLimits)
+    reach: ReachConfig = Field(default_factory=ReachConfig)
+    dual_arm: DualArmConfig = Field(default_factory=DualArmConfig)
+    recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
+    timeouts: TimeoutConfig = Field(default_factory=TimeoutConfig)
+    gripper: GripperConfig = Field(default_factory=GripperConfig)
+    video: VideoConfig = Field(default_factory=VideoConfig)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> HarvestConfig:
+        if self.gripper.closed_m >= self.gripper.open_m:
+            raise ValueError(
+                f"gripper.closed_m {self.gripper.closed_m:g} must be below gripper.open_m "
+                f"{self.gripper.open_m:g}; allowed: 0 ≤ closed_m < open_m"
+            )
+        if self.video.inset_width >= self.video.width:
+            raise ValueError(
+                f"video.inset_width {self.video.inset_width} must be below video.width "
+                f"{self.video.width}; allowed: 0 ≤ inset_width < width"
+            )
+        return self
+

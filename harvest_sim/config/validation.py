@@ -1,9 +1,275 @@
-"""Scenario section ``validation``: one of the seed's validation cases (owner: validation)."""
+"""Scenario section ``validation``: one of the seed's validation cases (owner: validation).
+
+Five cases reproduce the simulations of the seed's §3.1 (CANOPIES D5.1, Figs. 10–22). The seed
+lost most of their numbers; every default here is the project's own choice unless the description
+names the seed, and the suggested values come from ``shared/reference/seed-scenarios.md``.
+Positions are in metres, angles in radians (``*_deg`` fields in degrees), durations in seconds.
+"""
 
 from __future__ import annotations
 
+import math
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator
+
 from harvest_sim.config.base import StrictModel
 
+Vec3 = tuple[float, float, float]
 
-class ValidationConfig(StrictModel):
-    """A validation case."""
+
+class CheckTolerances(StrictModel):
+    """Pass thresholds of the checks measured on the simulated robot (project's choices)."""
+
+    position_error_m: float = Field(
+        1e-3, gt=0.0, description="Final position error below which a pose task has converged [m]."
+    )
+    orientation_error: float = Field(
+        1e-3, gt=0.0,
+        description="Final orientation error ‖vec(Q_d ⊗ Q⁻¹)‖ (≈ half the angle) below which a "
+        "pose "
+        "task has converged [-].",
+    )
+    swivel_error_rad: float = Field(1e-3, gt=0.0, description="Final swivel-angle error [rad].")
+    final_window_s: float = Field(
+        0.5, gt=0.0,
+        description="Convergence is judged on the largest error over this last window [s]."
+    )
+    joint_limit_rad: float = Field(
+        0.0, ge=0.0,
+        description="How far a measured joint may pass its URDF limit [rad or m] (0: not at all).",
+    )
+    velocity_ratio: float = Field(
+        1.001, gt=0.0,
+        description="Largest allowed |q̇|/q̇_max measured on the simulated joints [-]: the limit "
+        "plus 0.1 % for the physics engine, whose velocity motors overshoot a target at the limit "
+        "by ~1e-6 (project's choice).",
+    )
+    distance_m: float = Field(
+        2e-3, ge=0.0,
+        description="How far a measured wall or self-collision distance may fall below its minimum "
+        "[m]: the intermediate controller tracks q_d with a small lag (project's choice).",
+    )
+
+
+class CaseBase(StrictModel):
+    """Fields shared by every validation case."""
+
+    duration_s: float = Field(10.0, gt=0.0, le=600.0, description="Simulated duration [s].")
+    short_duration_s: float = Field(
+        3.0, gt=0.0, le=600.0, description="Duration with `validate --short` (CI) [s]."
+    )
+    base_pose: Vec3 = Field(
+        (0.0, 0.0, 0.0), description="Initial base pose (x [m], y [m], yaw [rad]) in the world."
+    )
+    start_joints: dict[str, float] = Field(
+        default_factory=dict,
+        description="Start joint values that replace the robot's home pose [rad or m], by URDF "
+        "name.",
+    )
+    controller_limit_margin_rad: float = Field(
+        0.01, ge=0.0, le=0.2,
+        description="HQP joint limits sit this far inside the URDF limits [rad or m], so the "
+        "simulated joints, which lag q_d slightly, stay inside the URDF limits (project's choice).",
+    )
+    tolerances: CheckTolerances = Field(
+        default_factory=CheckTolerances, description="Pass thresholds."
+    )
+
+
+class MovoTrayClikCase(CaseBase):
+    """Seed §3.1.1 (Figs. 10–11): MOVO carries a tray with both hands, Set-Based CLIK.
+
+    Hierarchy: (1) joint limits of joints 2, 4, 6 of both arms as set-based tasks, (2) six virtual
+    walls forming a box around each arm base frame (set-based), (3) the coordinated task.
+    """
+
+    case: Literal["movo_tray_clik"] = "movo_tray_clik"
+    alpha: float = Field(
+        0.5, ge=0.0, le=1.0,
+        description="Weight of the left EE in the absolute frame [-] (seed: value lost, 0.5 "
+        "assumed).",
+    )
+    tray_length_m: float = Field(0.40, gt=0.0, le=1.0, description="Tray length [m] (seed: 40 cm).")
+    target_offset_m: Vec3 = Field(
+        (-0.3, 0.0, 0.0),
+        description="Absolute-frame target minus start, in the initial base frame [m] (project's "
+        "choice: 0.3 m behind).",
+    )
+    target_rotation_axis: Literal["x", "y", "z"] = Field(
+        "z", description="World axis of the target rotation (seed: axis lost; project's choice z)."
+    )
+    target_rotation_deg: float = Field(
+        -90.0, ge=-180.0, le=180.0,
+        description="Target rotation of the absolute frame [deg] (seed)."
+    )
+    ramp_s: float = Field(
+        0.0, ge=0.0,
+        description="0: constant target as in the seed; > 0: smooth (quintic) ramp to it over "
+        "ramp_s [s].",
+    )
+    limit_joints: list[int] = Field(
+        [2, 4, 6], description="Arm joints (1..7) with set-based limit tasks (seed: 2, 4, 6)."
+    )
+    joint_limit_safety_margin_rad: float = Field(
+        0.10, ge=0.0,
+        description="Safety threshold inside each URDF joint limit, where an active set-based "
+        "task holds the joint [rad] (project's choice).",
+    )
+    joint_limit_activation_margin_rad: float = Field(
+        0.05, gt=0.0,
+        description="Activation threshold beyond the safety threshold (further inside) [rad] "
+        "(project's choice).",
+    )
+    box_lower_m: Vec3 = Field(
+        (-0.25, -0.05, -0.60),
+        description="Lower corner of the virtual box in the RIGHT arm's base (mount) frame [m]; "
+        "the "
+        "left arm's box is its mirror image (mount x negated) (project's choice).",
+    )
+    box_upper_m: Vec3 = Field(
+        (0.20, 0.40, -0.25),
+        description="Upper corner of the virtual box in the right arm's mount frame [m] (project's "
+        "choice).",
+    )
+    wall_safety_margin_m: float = Field(
+        0.02, ge=0.0, description="Safety threshold inside each wall of the box [m]."
+    )
+    wall_activation_margin_m: float = Field(
+        0.02, gt=0.0, description="Activation threshold beyond the safety threshold [m]."
+    )
+    wall_points: list[Literal["tcp", "wrist", "elbow"]] = Field(
+        ["tcp"], description="Arm points kept inside the box (project's choice: the end-effector)."
+    )
+    start_solve_s: float = Field(
+        3.0, ge=0.0,
+        description="Before t = 0, the start pose is solved kinematically from home so the hands "
+        "hold the tray (relative distance = tray_length_m, orientations kept) [s of integration].",
+    )
+    set_gain: float = Field(
+        5.0, gt=0.0, description="K_s pulling an active set task to its safety threshold [1/s]."
+    )
+
+    @field_validator("limit_joints")
+    @classmethod
+    def _joints_1_to_7(cls, value: list[int]) -> list[int]:
+        bad = [j for j in value if j < 1 or j > 7]
+        if bad:
+            raise ValueError(f"arm joint numbers {bad} out of range; allowed: 1..7")
+        return value
+
+
+class SafetyTasksHqpCase(CaseBase):
+    """Seed §3.1.2.1 (Figs. 12–17): HQP safety tasks against a sinusoid that pushes past limits.
+
+    Hierarchy: (1) joint position + velocity limits, (2) a horizontal wall fixed to the base at
+    ``wall_height_m`` for the elbows, wrists and end-effectors, (3) self-collision pairs,
+    (4) q̇_i(t) = A sin(2π f t + φ_i) on every arm joint.
+    """
+
+    case: Literal["safety_tasks_hqp"] = "safety_tasks_hqp"
+    wall_height_m: float = Field(
+        0.0,
+        description="Height of the horizontal wall above base_link [m] (seed: at base height). "
+        "On farming_robot the home elbows, wrists and tools are 0.54–0.74 m above base_link, so "
+        "0.5 m is feasible; on a TIAGo-height base lower the plane (seed-scenarios.md warning).",
+    )
+    wall_d_min_m: float = Field(0.5, gt=0.0, description="Minimum wall distance [m] (seed: 0.5 m).")
+    wall_points: list[Literal["elbow", "wrist", "tcp", "flange"]] = Field(
+        ["elbow", "wrist", "tcp"],
+        description="Arm points kept above the wall (seed: elbow, wrist, EE)."
+    )
+    self_collision_d_min_m: float = Field(
+        0.10, gt=0.0, description="Minimum self-collision distance [m] (project's choice)."
+    )
+    sinusoid_amplitude_rad_s: float = Field(
+        0.3, ge=0.0, description="Amplitude A of the test velocity [rad/s] (project's choice)."
+    )
+    sinusoid_frequency_hz: float = Field(
+        0.1, gt=0.0, description="Frequency f of the test velocity [Hz] (project's choice)."
+    )
+    sinusoid_phase_rad: float = Field(
+        math.pi / 2, description="Phase φ_1 of joint 1 [rad]: π/2 centres the motion on the start."
+    )
+    sinusoid_phase_step_rad: float = Field(
+        0.0, description="φ_i = φ_1 + (i − 1)·step for arm joint i [rad] (project's choice)."
+    )
+    sinusoid_scale: dict[str, float] = Field(
+        default_factory=dict,
+        description="Per-joint factors on A, by URDF joint name [-] (default 1; project's choice).",
+    )
+
+
+class PoseOffsets(StrictModel):
+    """A pose offset: p_d = p_0 + delta_p (world), R_d = R_0 R_rpy(rpy) (RPY about the current "
+    "axes)."""
+
+    delta_p_m: Vec3 = Field((0.0, 0.0, 0.0), description="Position offset in the world frame [m].")
+    rpy_rad: Vec3 = Field((0.0, 0.0, 0.0), description="Roll, pitch, yaw of R_rpy [rad].")
+
+
+class UncoordinatedMotionCase(CaseBase):
+    """Seed §3.1.2.2 (Figs. 18–19): each end-effector to its own offset pose, HQP."""
+
+    case: Literal["uncoordinated_motion"] = "uncoordinated_motion"
+    left: PoseOffsets = Field(
+        default_factory=lambda: PoseOffsets(delta_p_m=(0.1, 0.0, 0.1), rpy_rad=(0.3, 0.0, 0.0)),
+        description="Left EE offset (project's choice: 0.1 m, 0.3 rad).",
+    )
+    right: PoseOffsets = Field(
+        default_factory=lambda: PoseOffsets(delta_p_m=(0.1, 0.0, -0.1), rpy_rad=(0.0, -0.3, 0.0)),
+        description="Right EE offset (project's choice: 0.1 m, 0.3 rad).",
+    )
+    ramp_s: float = Field(
+        0.0, ge=0.0, description="0: constant target (seed); > 0: quintic ramp over ramp_s [s]."
+    )
+
+
+class CoordinatedMotionCase(CaseBase):
+    """Seed §3.1.2.2 (Figs. 20–21): absolute/relative motion with α = 0.5, HQP."""
+
+    case: Literal["coordinated_motion"] = "coordinated_motion"
+    alpha: float = Field(0.5, ge=0.0, le=1.0, description="Absolute-frame weight [-] (seed: 0.5).")
+    delta_p_abs_m: Vec3 = Field(
+        (0.1, 0.0, 0.1), description="Absolute position offset, world [m] (project's choice)."
+    )
+    relative: PoseOffsets = Field(
+        default_factory=lambda: PoseOffsets(delta_p_m=(0.0, 0.1, 0.0), rpy_rad=(0.0, 0.0, 0.3)),
+        description="Relative offset (p_rel = p_r − p_l in the world; R_rel = R_lᵀ R_r).",
+    )
+    ramp_s: float = Field(
+        0.0, ge=0.0, description="0: constant target (seed); > 0: quintic ramp over ramp_s [s]."
+    )
+
+
+class SwivelAngleCase(CaseBase):
+    """Seed §3.1.2.3 (Figs. 22–23): EE poses held, both swivel angles follow a smooth reference."""
+
+    case: Literal["swivel_angle"] = "swivel_angle"
+    delta_psi_left_rad: float = Field(
+        -0.5, ge=-1.5, le=1.5, description="ψ_d(end) − ψ(0), left arm [rad] (project's choice)."
+    )
+    delta_psi_right_rad: float = Field(
+        0.5, ge=-1.5, le=1.5, description="ψ_d(end) − ψ(0), right arm [rad] (project's choice)."
+    )
+    ramp_s: float = Field(
+        5.0, gt=0.0, description="Duration of the quintic ψ_d(t) profile [s] (project's choice)."
+    )
+    max_ee_rotation_drift: float = Field(
+        2e-3, gt=0.0,
+        description="Largest allowed end-effector quaternion error during the run [-] (project's "
+        "choice).",
+    )
+    max_ee_drift_m: float = Field(
+        2e-3, gt=0.0,
+        description="Largest allowed end-effector displacement during the run [m] (project's "
+        "choice).",
+    )
+
+
+ValidationConfig = Annotated[
+    MovoTrayClikCase | SafetyTasksHqpCase | UncoordinatedMotionCase | CoordinatedMotionCase
+    | SwivelAngleCase,
+    Field(discriminator="case"),
+]
+"""The ``validation:`` section: one case, chosen by its ``case`` field."""

@@ -1,0 +1,65 @@
+"""``harvest-sim sweep SCENARIO --seeds A:B [--workers N] [--scheduler ADDRESS] [--out DIR]``.
+
+Runs one episode per seed, each in its own worker process (or on an existing Dask cluster with
+``--scheduler tcp://HOST:PORT``), and writes ``DIR/summary.json``, ``DIR/episodes.csv``,
+``DIR/plots/`` and every episode's run directory under ``DIR/episodes/seed-N/``. Running the
+same command again resumes: seeds that already finished are not run again. Exit status: 0 when
+every episode finished without an error, 1 when some episode raised or its worker died, 2 for
+bad input, 130 when interrupted (the finished episodes are kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from harvest_sim.scenario import load_scenario
+from harvest_sim.sweep import check_scheduler_address, format_table, parse_seeds, run_sweep
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register the ``sweep`` sub-command."""
+    parser = subparsers.add_parser(
+        "sweep", help="run many seeds of a scenario in parallel processes or on a Dask cluster",
+        description=__doc__.split("\n\n")[1] if __doc__ else None,
+    )
+    parser.add_argument("scenario", help="scenario name or .yaml path")
+    parser.add_argument("--seeds", required=True,
+                        help="A:B (seeds A..B-1), N, or a comma list such as 0:10,15,20")
+    parser.add_argument("--workers", type=int, default=None,
+                        help=f"local worker processes (default: os.cpu_count() = "
+                             f"{os.cpu_count()})")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="Dask scheduler address tcp://HOST:PORT (needs the 'dask' extra)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="sweep directory (default: runs/sweep-<scenario>)")
+    parser.add_argument("--retry-errors", action="store_true",
+                        help="when resuming, also re-run the seeds that ended with an error")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-plots", action="store_true", help="do not write plots/")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``harvest-sim sweep``; returns the exit status."""
+    from harvest_sim.exceptions import ScenarioError
+
+    seeds = parse_seeds(args.seeds)
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError(f"--workers {args.workers}: allowed: 1 or more")
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
+    scenario = load_scenario(args.scenario)  # bad scenario → exit 2 before any worker starts
+    if scenario.harvest is None:
+        raise ScenarioError(f"{scenario.source_path}: harvest: required for `sweep`; allowed: a "
+                            "harvesting scenario such as harvest_single_arm")
+    out = args.out or Path("runs") / f"sweep-{scenario.name}"
+    result = run_sweep(str(args.scenario), seeds, out, workers=args.workers,
+                       scheduler=args.scheduler, scenario_name=scenario.name,
+                       retry_errors=args.retry_errors, progress=not args.no_progress,
+                       plots=not args.no_plots)
+    sys.stdout.write(format_table(result.summary) + f"\nsummary: {out / 'summary.json'}\n")
+    errors = result.summary["episodes"]["outcomes"].get("error", 0)
+    return 0 if errors == 0 and not result.summary["episodes"]["missing"] else 1

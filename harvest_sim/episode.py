@@ -1,0 +1,745 @@
+"""One harvesting episode with perception in the loop (seed §3.2.1–3.2.2).
+
+look (scan the section with the head camera, detect, fuse) → order (reachable first, nearest
+first) → for each bunch: pre-grasp (Ruckig segment → HQP targets with feed-forward each tick, next
+waypoint when ‖e_P‖ < ε_P and ‖e_O‖ < ε_O on the SIMULATED tool) → look again from the pre-grasp
+pose and refine the cut point → grasp (close the fingers; the grasp holds only when the closed
+fingers are within ``gripper.grasp_tolerance_m`` of the true cut point → ``world.attach``) → cut
+(``world.cut``) → post-grasp → pre-release → release (open, ``world.release``; the bunch falls) →
+harvested when the bunch comes to rest inside the box volume measured in PyBullet.
+
+The closed loop is :class:`harvest_sim.runner.Runner` (100 Hz, intermediate controller, physics
+substeps, safety measured on the simulated robot). The HQP hierarchy (highest first): joint
+position/velocity limits and the locked base > the wall over the base deck and the box +
+self-collision > the operational task (uncoordinated, or coordinated in the dual-arm mode,
+switched online with the tasks' ``enabled`` flags) > the swivel angles.
+
+Failures: out of reach → skipped with the reason; detection lost at pre-grasp → looked again, then
+the scan estimate is kept and the row says so; missed grasp → retried ``grasp_retries`` times;
+bunch not in the box → ``dropped``; QP failure → safe stop (the runner), bunch abandoned, episode
+goes on; too long on a waypoint → ``timeout``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.hqp import Hierarchy, HqpController, Level
+from control.kinematics import RobotModel
+from control.spatial import matrix_to_quat, quat_error
+from control.tasks import (
+    Coordinated,
+    DofSwitch,
+    JointPositionLimits,
+    JointVelocityLimits,
+    Point,
+    PoseTask,
+    SelfCollision,
+    Swivel,
+    Uncoordinated,
+    VirtualWall,
+    coordinated_targets,
+    seed_self_collision_pairs,
+    swivel_angle,
+    uncoordinated_targets,
+)
+from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
+from control.trajectory import CartesianTrajectory
+from harvest_sim.exceptions import HarvestSimError
+from harvest_sim.planner import ArmReach, BoxTarget, HarvestPlanner, Pose, Waypoint
+from harvest_sim.runner import ControlStep, PairSpec, Runner, SafetySpec, TickContext, WallSpec
+from harvest_sim.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+FAILURES = ("not_detected", "unreachable", "grasp_missed", "dropped", "solver_failure", "timeout")
+#: Project's choices, kept here: the wall over the base deck keeps elbows, wrists and tools this
+#: far above the deck top, i.e. above the box (height 0.16 m) with 4 cm to spare [m].
+WALL_CLEARANCE_ABOVE_BOX_M = 0.04
+#: A detection matches a ground-truth bunch when its cut point is this close [m].
+MATCH_RADIUS_M = 0.10
+#: Consecutive safe-stop ticks that abandon the bunch (0.2 s at 100 Hz).
+SOLVER_FAILURE_TICKS = 20
+#: A released bunch must stay below ``settle_speed_mps`` this long to count as at rest [s].
+SETTLE_HOLD_S = 0.3
+#: Project's choice: the swivel level (lowest priority) is off by default; see the module notes.
+USE_SWIVEL = False
+#: Head pointing: joint error that counts as "arrived" [rad].
+HEAD_TOLERANCE_RAD = 0.01
+
+
+@dataclass
+class BunchRow:
+    """One row of the report's per-bunch table."""
+
+    id: int
+    detected: bool = False
+    reachable: bool | None = None
+    grasped: bool = False
+    cut: bool = False
+    in_box: bool = False
+    cycle_time_s: float | None = None
+    localization_error_m: float | None = None
+    failure: str | None = None
+    reason: str | None = None
+    grasp_attempts: int = 0
+    refined: bool = False
+    phase_times_s: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+class _Abandon(Exception):  # noqa: N818 (control flow inside one bunch, not an error for users)
+    def __init__(self, failure: str, reason: str) -> None:
+        super().__init__(reason)
+        self.failure, self.reason = failure, reason
+
+
+class HarvestEpisode:
+    """Build the world, the controller and the loop of one episode; :meth:`run` it.
+
+    Args:
+        scenario: a validated scenario with a ``harvest:`` section.
+        seed: the episode seed (world sampling, depth noise).
+        client: PyBullet client id (DIRECT or GUI), owned by the caller.
+        video: an :class:`~harvest_sim.video.EpisodeVideo` factory ``f(client, dt)`` or None.
+        on_progress: called with (event, info dict) at phase changes (progress bars).
+    """
+
+    def __init__(self, scenario: Scenario, seed: int, client: int,
+                 video: Callable[[int, float], Any] | None = None,
+                 on_progress: Callable[[str, dict], None] | None = None) -> None:
+        from harvest_sim.world import World
+        from perception.detector import GrapeDetector
+
+        if scenario.harvest is None:
+            raise HarvestSimError(f"scenario {scenario.name!r} has no harvest: section; "
+                                  "allowed: a harvesting scenario (e.g. harvest_single_arm)")
+        self.scenario, self.seed, self.client = scenario, int(seed), int(client)
+        self.cfg = scenario.harvest
+        self.on_progress = on_progress or (lambda event, info: None)
+        self.world = World.build(client, scenario.world, scenario.camera, seed=self.seed,
+                                 robot=scenario.robot)
+        self.model = RobotModel.load(scenario.robot)
+        self.robot = self.world.robot
+        self.plant = self.robot
+        self.detector = GrapeDetector(self._detector_config())
+        self.dual = self.cfg.mode == "dual_arm"
+        self._build_controller()
+        q0 = self._read_q()
+        self.runner = Runner(self.plant, self.model, scenario.control, self._control,
+                             safety=self._safety_spec(), on_tick=self._on_tick)
+        self.runner.reset(q0)
+        self.dt = self.runner.dt
+        base = self.model.frame_pose("base_link", q0)
+        self.reach = ArmReach.from_model(self.model, "right", q0)
+        self.planner = HarvestPlanner(self.cfg, self.reach, base)
+        self.video = video(client, self.dt) if video is not None else None
+        self.phase = "start"
+        self.bunch_label = "-"
+        self.harvested = 0
+        self.solver_failures_in_row = 0
+        self.phase_time: dict[str, float] = {}
+        self.rows: dict[int, BunchRow] = {}
+        self.false_positives = 0
+        self.events: list[dict[str, Any]] = []
+        self._tcp_r = self.model.tcp_frame("right")
+        self._tcp_l = self.model.tcp_frame("left")
+        # targets held by the operational task (world poses, 4×4) and their twists
+        self.target_l = self.model.frame_pose(self._tcp_l, q0)
+        self.target_r = self.model.frame_pose(self._tcp_r, q0)
+        self.twist_l = np.zeros(6)
+        self.twist_r = np.zeros(6)
+        self.coordinated = False
+        self._head_view: tuple[np.ndarray, list] | None = None
+
+    # ---- construction -----------------------------------------------------------------------
+    def _read_q(self) -> np.ndarray:
+        return self.robot.read_q(self.model.q_names)
+
+    def _detector_config(self):
+        from perception.config import VARIETIES, DetectorConfig
+
+        to_cfg = getattr(self.scenario.perception, "to_detector_config", None)
+        if callable(to_cfg):
+            return to_cfg()
+        # every built-in variety: the simulated row mixes them (as `harvest-sim perceive` does)
+        names = list(VARIETIES)
+        return DetectorConfig(variety=VARIETIES[names[0]],
+                              extra_varieties=tuple(VARIETIES[n] for n in names[1:]))
+
+    def _build_controller(self) -> None:
+        model, ctl = self.model, self.scenario.control
+        gains = ctl.gains
+        deck = self._deck_height_in_base()
+        box_h = self.scenario.world.box.size_m[2]
+        self.wall_d_min = box_h + WALL_CLEARANCE_ABOVE_BOX_M
+        wall_points = [Point(f) for s in ("left", "right")
+                       for f in (model.elbow_frame(s), model.wrist_frame(s), model.tcp_frame(s))]
+        plane = [[0.0, 0.0, deck], [1.0, 0.0, deck], [0.0, 1.0, deck]]
+        self.wall_plane = np.asarray(plane)
+        self.wall_points = wall_points
+        wall = VirtualWall("deck_wall", plane, wall_points, frame="base_link",
+                           d_min=self.wall_d_min, gain=gains.wall)
+        self.collision_pairs = seed_self_collision_pairs(model)
+        self_col = SelfCollision("self_collision", self.collision_pairs, gain=gains.self_collision)
+        self.right_pose = PoseTask("right_pose", model.tcp_frame("right"), gain=gains.task)
+        self.uncoord = Uncoordinated("uncoordinated", gain=gains.task)
+        self.coord = Coordinated("coordinated", alpha=self.cfg.dual_arm.alpha, gain=gains.task)
+        q0 = self._read_q()
+        self.swivel = [Swivel(f"swivel_{s}", s, psi=self._swivel(s, q0), gain=gains.swivel)
+                       for s in ("left", "right")]
+        levels = [
+            Level([JointPositionLimits(gain=gains.joint_limit), JointVelocityLimits(),
+                   DofSwitch(locked=("base",))], name="limits"),
+            Level([wall, self_col], name="safety"),
+            Level([self.right_pose, self.uncoord, self.coord], name="operational"),
+        ]
+        if USE_SWIVEL:
+            levels.append(Level(list(self.swivel), name="swivel"))
+        self.hqp = HqpController(model, Hierarchy(levels), dt=ctl.dt, mu=ctl.qp_regularization
+                                 if ctl.qp_regularization > 0 else 1e-6)
+        # single arm: the right TCP pose task, the left arm locked still in joint space (seed
+        # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
+        self.single = self.cfg.mode != "dual_arm"
+        self.hqp.set_params({"coordinated.enabled": 0.0,
+                             "uncoordinated.enabled": 0.0 if self.single else 1.0,
+                             "right_pose.enabled": 1.0 if self.single else 0.0,
+                             "dof_switch.lock_arm_left": 1.0 if self.single else 0.0})
+
+    def _swivel(self, side: str, q: np.ndarray) -> float:
+        m = self.model
+        pts = [m.frame_pose(f, q)[:3, 3] for f in (m.mount_frame(side), m.shoulder_frame(side),
+                                                    m.elbow_frame(side), m.wrist_frame(side))]
+        return float(swivel_angle(*pts))
+
+    def _deck_height_in_base(self) -> float:
+        """Height of the box floor's underside (= the deck top) in the base_link frame [m]."""
+        import pybullet as p
+
+        pos, _ = p.getBasePositionAndOrientation(self.world.box.body, physicsClientId=self.client)
+        base = self.robot.link_pose("base_link")
+        return float((np.linalg.inv(base) @ np.append(np.asarray(pos), 1.0))[2])
+
+    def _safety_spec(self) -> SafetySpec:
+        walls = (WallSpec("deck_wall", "base_link", tuple(self.wall_plane[0]), (0.0, 0.0, 1.0),
+                          {p.label: p for p in self.wall_points}, self.wall_d_min),)
+        pairs = tuple(PairSpec(f"{a.label}|{b.label}", a, b, DEFAULT_COLLISION_DMIN)
+                      for a, b in self.collision_pairs)
+        return SafetySpec(walls=walls, pairs=pairs)
+
+    # ---- the loop hooks ---------------------------------------------------------------------
+    def _control(self, q_d: np.ndarray, ctx: TickContext) -> ControlStep:
+        if self.single:
+            params = {"right_pose.position": self.target_r[:3, 3],
+                      "right_pose.quaternion": matrix_to_quat(self.target_r[:3, :3]),
+                      "right_pose.twist": self.twist_r}
+        elif self.coordinated:
+            params = coordinated_targets("coordinated", self.target_l, self.target_r,
+                                         self.cfg.dual_arm.alpha, self.twist_l, self.twist_r)
+        else:
+            params = uncoordinated_targets("uncoordinated", self.target_l, self.target_r,
+                                           self.twist_l, self.twist_r)
+        res = self.hqp.step(q_d, params)
+        return ControlStep(zeta=np.asarray(res.zeta), ok=bool(res.ok), status=str(res.status),
+                           solve_time_s=float(res.solve_time_s),
+                           level_slack_norms=list(res.level_slack_norms))
+
+    def _on_tick(self, ctx: TickContext) -> None:
+        ctx.phase = self.phase
+
+    def _set_mode(self, coordinated: bool) -> None:
+        if self.single or coordinated == self.coordinated:
+            return
+        self.coordinated = coordinated
+        self.hqp.set_params({"coordinated.enabled": 1.0 if coordinated else 0.0,
+                             "uncoordinated.enabled": 0.0 if coordinated else 1.0})
+
+    def tick(self) -> TickContext:
+        """One control tick plus recording of the task targets and the video frame."""
+        ctx = self.runner.tick()
+        step = ctx.step
+        if step is not None and not step.ok:
+            self.solver_failures_in_row += 1
+        else:
+            self.solver_failures_in_row = 0
+        self.phase_time[self.phase] = self.phase_time.get(self.phase, 0.0) + self.dt
+        rec = self.runner.recorder
+        pose_r = self.model.frame_pose(self._tcp_r, ctx.q)
+        pose_l = self.model.frame_pose(self._tcp_l, ctx.q)
+        for side, target, pose in (("right", self.target_r, pose_r), ("left", self.target_l,
+                                                                       pose_l)):
+            qd, qa = matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3])
+            rec.series(f"tcp_{side}_desired_position", ["x", "y", "z"], target[:3, 3])
+            rec.series(f"tcp_{side}_desired_quaternion", ["x", "y", "z", "w"], qd)
+            rec.series(f"tcp_{side}_position", ["x", "y", "z"], pose[:3, 3])
+            rec.series(f"tcp_{side}_position_error", ["x", "y", "z"], target[:3, 3] - pose[:3, 3])
+            rec.series(f"tcp_{side}_orientation_error", ["x", "y", "z"], quat_error(qd, qa))
+        rec.series("coordinated", ["on"], [1.0 if self.coordinated else 0.0])
+        if self.video is not None:
+            focus = pose_r[:3, 3]
+            base_yaw = float(ctx.q[self.model.q_index("base_yaw")])
+            caption = [f"phase: {self.phase.replace('_', ' ')}",
+                       f"bunch: {self.bunch_label}   harvested: {self.harvested}",
+                       "mode: single arm (right tool, left still)" if self.single else
+                       f"mode: dual arm, {'coordinated' if self.coordinated else 'uncoordinated'}"]
+            status = [f"t = {ctx.t:6.2f} s", f"x{self.video.speedup:.1f} speed"]
+            self.video.tick(ctx.t, focus, base_yaw, caption, status)
+        return ctx
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self.runner.t
+
+    def _errors(self, q: np.ndarray, side: str) -> tuple[float, float]:
+        target = self.target_r if side == "right" else self.target_l
+        pose = self.model.frame_pose(self._tcp_r if side == "right" else self._tcp_l, q)
+        e_o = quat_error(matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3]))
+        return float(np.linalg.norm(target[:3, 3] - pose[:3, 3])), float(np.linalg.norm(e_o))
+
+    def _check_solver(self) -> None:
+        if self.solver_failures_in_row >= SOLVER_FAILURE_TICKS:
+            self.solver_failures_in_row = 0
+            raise _Abandon("solver_failure",
+                           f"QP failed for {SOLVER_FAILURE_TICKS} ticks in phase {self.phase}")
+
+    # ---- motions ----------------------------------------------------------------------------
+    def _trajectory(self, start: np.ndarray, goal: Pose) -> CartesianTrajectory:
+        lim = self.cfg.limits
+        goal_t = np.eye(4)
+        goal_t[:3, :3], goal_t[:3, 3] = goal.rotation, goal.position
+        return CartesianTrajectory(start, goal_t, lim.v_max_position, lim.a_max_position,
+                                   lim.v_max_angle, lim.a_max_angle)
+
+    def move(self, wp: Waypoint) -> None:
+        """Follow Ruckig segments to ``wp`` and wait until the tools are within its thresholds."""
+        self.phase = wp.name
+        self._set_mode(wp.coordinated)
+        trajs = {}
+        if wp.right is not None:
+            trajs["right"] = self._trajectory(self.target_r, wp.right)
+        if wp.left is not None:
+            trajs["left"] = self._trajectory(self.target_l, wp.left)
+        duration = max((tr.duration for tr in trajs.values()), default=0.0)
+        t0 = self.t
+        deadline = duration + self.cfg.timeouts.segment_s
+        while True:
+            tau = self.t - t0
+            for side, tr in trajs.items():
+                p, rot, v, w = tr.sample(tau)
+                pose = np.eye(4)
+                pose[:3, :3], pose[:3, 3] = rot, p
+                twist = np.r_[v, w] if tau < tr.duration else np.zeros(6)
+                if side == "right":
+                    self.target_r, self.twist_r = pose, twist
+                else:
+                    self.target_l, self.twist_l = pose, twist
+            ctx = self.tick()
+            self._check_solver()
+            if tau >= duration:
+                ok = True
+                for side in trajs:
+                    e_p, e_o = self._errors(ctx.q, side)
+                    if e_p >= wp.eps_position or e_o >= wp.eps_orientation:
+                        ok = False
+                if ok:
+                    return
+            if tau > deadline:
+                e_p, e_o = self._errors(ctx.q, "right")
+                raise _Abandon("timeout", f"{wp.name} not reached within {deadline:.1f} s "
+                               f"(|e_P| = {e_p:.3f} m, |e_O| = {e_o:.3f})")
+
+    def hold(self, duration_s: float, until: Callable[[TickContext], bool] | None = None) -> bool:
+        """Tick with the targets held for ``duration_s`` (or until ``until(ctx)``)."""
+        self.twist_l = np.zeros(6)
+        self.twist_r = np.zeros(6)
+        n = max(1, int(round(duration_s / self.dt)))
+        for _ in range(n):
+            ctx = self.tick()
+            self._check_solver()
+            if until is not None and until(ctx):
+                return True
+        return False
+
+    def set_fingers(self, side: str, opening_m: float) -> None:
+        for name in self.model.groups.get("fingers", []):
+            if name.startswith(f"gripper_{side}_"):
+                self.runner.set_app_joint_target(name, opening_m)
+
+    # ---- perception -------------------------------------------------------------------------
+    def _head_angles_for(self, target: np.ndarray, q: np.ndarray) -> tuple[float, float]:
+        """Pan/tilt that put ``target`` on the optical axis (Gauss-Newton on the RobotModel)."""
+        m = self.model
+        i_pan, i_tilt = m.q_index("head_1_joint"), m.q_index("head_2_joint")
+        lo = np.array([m.q_lower[i_pan], m.q_lower[i_tilt]])
+        hi = np.array([m.q_upper[i_pan], m.q_upper[i_tilt]])
+        x = np.array([q[i_pan], q[i_tilt]], float)
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            qq = q.copy()
+            qq[i_pan], qq[i_tilt] = x
+            cam = m.frame_pose(m.camera_frame, qq)
+            pc = cam[:3, :3].T @ (target - cam[:3, 3])
+            return np.array([pc[0], pc[1]]) / max(pc[2], 1e-3)
+
+        for _ in range(15):
+            r = residual(x)
+            if np.linalg.norm(r) < 1e-4:
+                break
+            jac = np.column_stack([(residual(x + h) - r) / 1e-5 for h in np.eye(2) * 1e-5])
+            x = np.clip(x + np.clip(np.linalg.lstsq(jac, -r, rcond=None)[0], -0.5, 0.5), lo, hi)
+        return float(x[0]), float(x[1])
+
+    def look(self, target: np.ndarray) -> list:
+        """Point the head at ``target`` (moving it through the loop), render and detect."""
+        q = self._read_q()
+        pan, tilt = self._head_angles_for(np.asarray(target, float), q)
+        self.runner.set_app_joint_target("head_1_joint", pan)
+        self.runner.set_app_joint_target("head_2_joint", tilt)
+        i_pan, i_tilt = self.model.q_index("head_1_joint"), self.model.q_index("head_2_joint")
+
+        def arrived(ctx: TickContext) -> bool:
+            return (abs(ctx.q[i_pan] - pan) < HEAD_TOLERANCE_RAD
+                    and abs(ctx.q[i_tilt] - tilt) < HEAD_TOLERANCE_RAD)
+
+        self.hold(3.0, arrived)
+        self.hold(self.cfg.look_time_s)
+        frame = self.world.camera.render()
+        detections = self.detector.detect(frame.to_rgbd(self.t))
+        if self.video is not None:
+            self.video.set_head_view(frame.rgb, detections)
+        return detections
+
+    def scan(self) -> list:
+        """The look phase: every scan view, detections fused (perception.fuse_detections)."""
+        from perception.fusion import fuse_detections
+
+        self.phase = "look"
+        views = [self.look(target) for target in self.world.scan_targets()]
+        return fuse_detections(views)
+
+    # ---- one bunch --------------------------------------------------------------------------
+    def _box_target(self) -> BoxTarget:
+        box = self.world.box
+        centre = box.opening_centre_world(self.client)
+        import pybullet as p
+
+        pos, _ = p.getBasePositionAndOrientation(box.body, physicsClientId=self.client)
+        half = (0.5 * box.size[0] - box.wall, 0.5 * box.size[1] - box.wall)
+        return BoxTarget(centre, float(pos[2] + box.wall), half)
+
+    def _bunch_speed(self, body: int) -> float:
+        import pybullet as p
+
+        v, _ = p.getBaseVelocity(body, physicsClientId=self.client)
+        return float(np.linalg.norm(v))
+
+    def _grasp(self, truth_id: int) -> bool:
+        """Close the right fingers and attach the bunch if they closed on its peduncle."""
+        g = self.cfg.gripper
+        self.phase = "grasp"
+        self.set_fingers("right", g.closed_m)
+        self.hold(g.actuation_s)
+        tcp = self.robot.link_pose(self._tcp_r)[:3, 3]
+        cut = self.world.truth(truth_id).cut_point
+        miss = float(np.linalg.norm(tcp - cut))
+        if miss > g.grasp_tolerance_m:
+            log.info("bunch %d: grasp missed by %.3f m", truth_id, miss)
+            self.set_fingers("right", g.open_m)
+            self.hold(g.actuation_s)
+            return False
+        self.world.attach(truth_id, self.robot.body_id, self.robot.link_index(self._tcp_r))
+        return True
+
+    def harvest_bunch(self, truth_id: int, estimate: np.ndarray, length: float | None,
+                      row: BunchRow) -> None:
+        """The waypoints of one bunch (raises _Abandon on a failure)."""
+        cfg = self.cfg
+        box = self._box_target()
+        wps = self.planner.plan(estimate, box, length)
+        self.move(wps[0])  # pre-grasp
+        # look again from the pre-grasp pose and refine the cut point
+        self.phase = "look_again"
+        refined = None
+        for _ in range(1 + cfg.recovery.look_again):
+            dets = self.look(estimate)
+            near = [d for d in dets
+                    if np.linalg.norm(d.peduncle_world - estimate) < cfg.recovery.refine_radius_m]
+            if near:
+                best = min(near, key=lambda d: np.linalg.norm(d.peduncle_world - estimate))
+                refined = np.asarray(best.peduncle_world, float)
+                length = float(best.size_m[1])
+                break
+        if refined is not None:
+            row.refined = True
+            estimate = refined
+            truth = self.world.truth(truth_id).cut_point
+            row.localization_error_m = float(np.linalg.norm(estimate - truth))
+            wps = self.planner.plan(estimate, box, length)
+            self.move(wps[0])
+        attempts = 0
+        while True:
+            attempts += 1
+            row.grasp_attempts = attempts
+            self.move(wps[1])
+            if self._grasp(truth_id):
+                break
+            self.move(wps[0])
+            if attempts > cfg.recovery.grasp_retries:
+                raise _Abandon("grasp_missed", f"the fingers missed the peduncle {attempts} times")
+        row.grasped = True
+        self.phase = "cut"
+        self.world.cut(truth_id)
+        row.cut = True
+        for wp in wps[2:]:
+            self.move(wp)
+            if wp.action == "release":
+                self.phase = "release"
+                self.set_fingers("right", cfg.gripper.open_m)
+                self.hold(0.5 * cfg.gripper.actuation_s)
+                self.world.release(truth_id)
+                self._wait_settle(truth_id)
+        body = self.world.bunches[truth_id].body
+        inside = self.world.box.contains(self.client, self.world.truth(truth_id).centroid)
+        row.in_box = bool(inside and self._bunch_speed(body) < cfg.settle_speed_mps * 5)
+        if not row.in_box:
+            raise _Abandon("dropped", "the released bunch did not come to rest in the box")
+
+    def _wait_settle(self, truth_id: int) -> None:
+        self.phase = "settle"
+        body = self.world.bunches[truth_id].body
+        calm = {"ticks": 0}
+        need = int(round(SETTLE_HOLD_S / self.dt))
+
+        def at_rest(ctx: TickContext) -> bool:
+            calm["ticks"] = calm["ticks"] + 1 if self._bunch_speed(body) < \
+                self.cfg.settle_speed_mps else 0
+            return calm["ticks"] >= need
+
+        self.hold(self.cfg.timeouts.settle_s, at_rest)
+
+    def _abandon_cleanup(self, truth_id: int) -> None:
+        """After a failure: let go of a held bunch, open the fingers, hold the pose."""
+        bunch = self.world.bunches[truth_id]
+        if bunch.attach_constraint is not None:
+            self.world.release(truth_id)
+        self.set_fingers("right", self.cfg.gripper.open_m)
+        q = self._read_q()
+        self.target_r = self.model.frame_pose(self._tcp_r, q)
+        self.target_l = self.model.frame_pose(self._tcp_l, q)
+        self._set_mode(False)
+        with contextlib.suppress(_Abandon):
+            self.hold(0.5)
+
+    # ---- the episode ------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Run the episode; returns the results (rows, summary, safety, stats)."""
+        wall0 = time.perf_counter()
+        truths = self.world.ground_truth()
+        self.rows = {tr.index: BunchRow(tr.index) for tr in truths}
+        self.set_fingers("right", self.cfg.gripper.open_m)
+        self.set_fingers("left", self.cfg.gripper.open_m)
+        fused = self.scan()
+        self.on_progress("scanned", {"detections": len(fused), "bunches": len(truths)})
+        # match detections to the ground truth (nearest cut point within MATCH_RADIUS_M)
+        matched: dict[int, Any] = {}
+        for fb in sorted(fused, key=lambda f: -f.confidence):
+            dists = {tr.index: float(np.linalg.norm(fb.peduncle_world - tr.cut_point))
+                     for tr in truths if tr.index not in matched}
+            if dists:
+                best = min(dists, key=dists.get)
+                if dists[best] < MATCH_RADIUS_M:
+                    matched[best] = fb
+                    row = self.rows[best]
+                    row.detected = True
+                    row.localization_error_m = dists[best]
+                    continue
+            self.false_positives += 1
+        for tr in truths:
+            if tr.index not in matched:
+                self.rows[tr.index].failure = "not_detected"
+                self.rows[tr.index].reason = "no detection within " \
+                                             f"{MATCH_RADIUS_M:.2f} m of the cut point"
+        start = self.model.frame_pose(self._tcp_r, self._read_q())[:3, 3]
+        order = self.planner.order({str(i): fb.peduncle_world for i, fb in matched.items()},
+                                   start)
+        for k, (bid, reach) in enumerate(order):
+            i = int(bid)
+            row = self.rows[i]
+            row.reachable = reach.reachable
+            if not reach.reachable:
+                row.failure, row.reason = "unreachable", reach.reason
+                continue
+            if self.t > self.cfg.timeouts.episode_s:
+                row.failure, row.reason = "timeout", "episode time limit reached"
+                continue
+            self.bunch_label = f"{k + 1}/{len(order)} (#{i})"
+            self.on_progress("bunch", {"id": i, "k": k})
+            t0 = self.t
+            before = dict(self.phase_time)
+            fb = matched[i]
+            try:
+                self.harvest_bunch(i, np.asarray(fb.peduncle_world, float), fb.size_m[1], row)
+                self.harvested += 1
+            except _Abandon as exc:
+                row.failure, row.reason = exc.failure, exc.reason
+                log.info("bunch %d: %s (%s)", i, exc.failure, exc.reason)
+                self._abandon_cleanup(i)
+            row.cycle_time_s = self.t - t0
+            row.phase_times_s = {ph: self.phase_time[ph] - before.get(ph, 0.0)
+                                 for ph in self.phase_time
+                                 if self.phase_time[ph] - before.get(ph, 0.0) > 0}
+            self.on_progress("bunch_done", {"id": i, "in_box": row.in_box})
+        self.phase = "done"
+        self.hold(0.2)
+        self.wall_time_s = time.perf_counter() - wall0
+        return self.results()
+
+    # ---- results ----------------------------------------------------------------------------
+    def results(self) -> dict[str, Any]:
+        """Per-bunch rows, summary, safety measured on the simulated robot, controller stats."""
+        rows = [self.rows[i].as_dict() for i in sorted(self.rows)]
+        n_all = len(rows)
+        in_box = sum(r["in_box"] for r in rows)
+        reach_det = [r for r in rows if r["detected"] and r["reachable"]]
+        cycles = [r["cycle_time_s"] for r in rows if r["in_box"] and r["cycle_time_s"]]
+        errs = [r["localization_error_m"] for r in rows if r["localization_error_m"] is not None]
+        sim_t = self.t
+        wall = getattr(self, "wall_time_s", None)
+        summary = {
+            "bunches": n_all,
+            "detected": sum(r["detected"] for r in rows),
+            "reachable_and_detected": len(reach_det),
+            "in_box": in_box,
+            "false_positives": self.false_positives,
+            "success_rate_all": in_box / n_all if n_all else None,
+            "success_rate_reachable": in_box / len(reach_det) if reach_det else None,
+            "cycle_time_mean_s": float(np.mean(cycles)) if cycles else None,
+            "cycle_time_max_s": float(np.max(cycles)) if cycles else None,
+            "localization_error_mean_m": float(np.mean(errs)) if errs else None,
+            "sim_time_s": sim_t,
+            "phase_times_s": dict(self.phase_time),
+            "wall_time_s": wall,
+            "real_time_factor": sim_t / wall if wall else None,
+            "failures": {f: sum(r["failure"] == f for r in rows) for f in FAILURES},
+        }
+        return {"bunches": rows, "summary": summary, "safety": self.safety(),
+                "controller": self.runner.stats.summary(), "mode": self.cfg.mode}
+
+    def safety(self) -> dict[str, Any]:
+        """Margins measured on the simulated robot over the whole run (runner's monitor)."""
+        rec = self.runner.recorder
+        arrays = rec.arrays()
+
+        def minimum(key: str) -> float | None:
+            a = arrays.get(key)
+            return float(np.nanmin(a)) if a is not None and a.size else None
+
+        def maximum(key: str) -> float | None:
+            a = arrays.get(key)
+            return float(np.nanmax(a)) if a is not None and a.size else None
+
+        margin = minimum("joint_margin")
+        vel = maximum("velocity_ratio")
+        wall = arrays.get("wall_distance")
+        wall_gap = float(np.nanmin(wall - self.runner.monitor.wall_d_min)) if wall is not None \
+            and wall.size else None
+        pairs = arrays.get("self_collision_distance")
+        pair_gap = float(np.nanmin(pairs - self.runner.monitor.pair_d_min)) if pairs is not None \
+            and pairs.size else None
+        contacts = arrays.get("self_contacts")
+        self_contact_ticks = int(np.nansum(contacts > 0)) if contacts is not None else 0
+        vine_contacts = self._vine_contacts()
+        # project's choice: 1 mm and 1 % tolerances for "violated" (discretization of the checks)
+        violations = {
+            "joint_limits": int(np.nansum(arrays["joint_margin"] < -1e-3)),
+            "velocity_limits": int(np.nansum(arrays["velocity_ratio"] > 1.01)),
+            "walls": int(np.nansum(wall < self.runner.monitor.wall_d_min - 1e-3))
+            if wall is not None else 0,
+            "self_collision": int(np.nansum(pairs < self.runner.monitor.pair_d_min - 1e-3))
+            if pairs is not None else 0,
+            "self_contacts": self_contact_ticks,
+        }
+        return {
+            "min_joint_limit_margin": margin,
+            "max_velocity_ratio": vel,
+            "min_wall_distance_minus_d_min_m": wall_gap,
+            "min_self_collision_distance_minus_d_min_m": pair_gap,
+            "min_wall_distance_m": minimum("wall_distance"),
+            "min_self_collision_distance_m": minimum("self_collision_distance"),
+            "self_contact_ticks": self_contact_ticks,
+            "vine_structure_contacts": vine_contacts,
+            "violations": violations,
+            "violations_count": int(sum(violations.values())),
+        }
+
+    def _vine_contacts(self) -> int:
+        """Contacts of the robot with the trellis now (the structure, not the bunches)."""
+        bodies = [b for b in (getattr(self.world, "trellis", None),) if b is not None]
+        return int(sum(len(self.robot.contacts_with(b)) for b in bodies))
+
+    def write_outputs(self, run_dir: Path) -> list[Path]:
+        """timeseries.npz and the plots of seed Figs. 29–31 into ``run_dir``."""
+        from harvest_sim import plots
+
+        run_dir = Path(run_dir)
+        rec = self.runner.recorder
+        out = [rec.write(run_dir)]
+        arr = rec.arrays()
+        t = arr["t"]
+        if t.size < 2:
+            return out
+        pdir = run_dir / "plots"
+        m = self.model
+        out.append(plots.component_panels(
+            pdir / "desired_pose.png", t,
+            [("right TCP desired position (Fig. 29a)", ["x", "y", "z"],
+              arr["tcp_right_desired_position"], "m"),
+             ("right TCP desired quaternion (Fig. 29b)", ["x", "y", "z", "w"],
+              arr["tcp_right_desired_quaternion"], "-")],
+            title="Harvest: desired right-tool pose", cols=2))
+        out.append(plots.component_panels(
+            pdir / "pose_errors.png", t,
+            [("position error (Fig. 29c)", ["x", "y", "z"], arr["tcp_right_position_error"], "m"),
+             ("orientation error (Fig. 29c)", ["x", "y", "z"],
+              arr["tcp_right_orientation_error"], "-")],
+            title="Harvest: right-tool errors (spikes at waypoint switches)", cols=2))
+        arm = m.groups["arm_right"]
+        idx = [m.q_index(n) for n in arm]
+        out.append(plots.joint_panels(
+            pdir / "joints_right.png", t, arr["q"][:, idx], arm, m.q_lower[idx], m.q_upper[idx],
+            title="Right-arm joints (measured) and limits (Fig. 30)", unit="rad",
+            reference=arr["q_d"][:, idx]))
+        out.append(plots.component_panels(
+            pdir / "intermediate_error.png", t,
+            [("q_d − q, joints 1–3 (Fig. 31a)", [n.split("_")[2] for n in arm[:3]],
+              (arr["q_d"] - arr["q"])[:, idx[:3]], "rad"),
+             ("q_d − q, joints 4–7 (Fig. 31b)", [n.split("_")[2] for n in arm[3:]],
+              (arr["q_d"] - arr["q"])[:, idx[3:]], "rad")],
+            title="Intermediate controller error (right arm)", cols=2))
+        return out
+
+
+def ripe_bunch_ids(world) -> list[int]:
+    """Every bunch of the section is ripe in this world model."""
+    return [b.index for b in world.bunches]
+
+
+def safe_float(x: Any) -> float | None:
+    """float or None (for optional numbers)."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None

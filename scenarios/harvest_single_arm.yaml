@@ -1,0 +1,57 @@
+# Seed §3.2.2 (FR field, single-arm harvest with HQP): the farming robot in a table-grape row
+# (tendone/pergola canopy at ~1.7-1.85 m, bunches hanging below it), perceiving the bunches with the
+# head RGB-D camera. world and camera sections: the world engineer (project's choices; see
+# harvest_sim/config/world.py and camera.py for units and sources). The lead and the harvest engineer
+# add the control and harvest sections.
+schema: harvest-sim/scenario/1
+name: harvest_single_arm
+description: >-
+  Farming robot facing a table-grape row section with six bunches of mixed varieties, partly
+  hidden by leaves; head-camera scan, detection and a single-arm harvest.
+robot: farming_robot
+seed: 0
+world:
+  row: {length_m: 4.0, canopy_height_m: [1.70, 1.85], canopy_width_m: 1.6, post_spacing_m: 2.5,
+        vine_spacing_m: 1.0}
+  bunches:
+    count: [6, 6]
+    span_m: 1.3
+    min_spacing_m: 0.17
+    lateral_offset_m: [-0.24, -0.12]
+    drop_m: [0.02, 0.12]
+    peduncle_length_m: [0.035, 0.055]
+    length_m: [0.15, 0.22]
+    width_m: [0.09, 0.13]
+    berry_radius_m: [0.0085, 0.011]
+    berries: [70, 110]
+    mass_kg: [0.3, 1.0]
+    varieties: [white, red, black]
+  leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
+  box: {size_m: [0.40, 0.30, 0.16], wall_m: 0.008, offset_m: [-0.27, 0.0]}
+  lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
+             diffuse: [0.35, 0.55]}
+  depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
+  placement: {distance_from_row_m: 1.05, along_row_m: 0.0}
+camera:
+  width: 640
+  height: 480
+  vertical_fov_deg: 58.0
+  near_m: 0.1
+  far_m: 6.0
+  renderer: tiny
+  scan: {views: 3, span_m: 0.9, target_height_m: 1.60}
+# control and harvest sections: the harvest engineer (project's choices; units and sources in
+# harvest_sim/config/control.py and harvest_sim/config/harvest.py).
+control: {rate_hz: 100.0, physics_substeps: 4, intermediate_gain: 5.0}
+harvest:
+  mode: single_arm
+  pregrasp_distance_m: 0.12
+  retreat_m: 0.04
+  prerelease_height_m: 0.12
+  release_height_m: 0.04
+  thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
+  limits: {v_max_position: 0.25, a_max_position: 0.5, v_max_angle: 0.6, a_max_angle: 1.2}
+  gripper: {open_m: 0.04, closed_m: 0.0, actuation_s: 0.5, grasp_tolerance_m: 0.02}
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.08}
+  timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
+  video: {fps: 30, width: 960, height: 540, inset_width: 320}

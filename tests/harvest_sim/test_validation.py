@@ -1,0 +1,203 @@
+"""The seed's validation cases (``harvest-sim validate``) and the hard cases of the controller.
+
+Every check is measured on the simulated robot (PyBullet). The ``--short`` runs are the CI
+version of the full runs reported in the validation report; they take ~5–15 s each.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from harvest_sim.cli import main
+from harvest_sim.config.validation import PoseOffsets
+from harvest_sim.scenario import load_scenario
+from harvest_sim.validation import VALIDATION_CASES, pair_label, simulate_case
+
+CASES = sorted(VALIDATION_CASES)
+
+
+def _variant(name: str, **validation_fields):
+    scenario = load_scenario(name)
+    validation = scenario.validation.model_copy(update=validation_fields)
+    return scenario.model_copy(update={"validation": validation})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", CASES)
+def test_validate_short_passes(name, tmp_path, capsys):
+    status = main(["validate", name, "--short", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert status == 0, out
+    run_dir = tmp_path / name
+    report = json.loads((run_dir / "report.json").read_text())
+    assert report["schema"] == "harvest-sim/report/1" and report["kind"] == "validate"
+    assert report["outcome"] == "passed" and report["short"] is True
+    names = {c["name"] for c in report["checks"]}
+    assert {"joint_position_limits", "joint_velocity_limits", "solver_failures",
+            "self_contacts"} <= names
+    assert all(c["passed"] for c in report["checks"])
+    assert all(set(c) >= {"name", "passed", "value", "limit"} for c in report["checks"])
+    with np.load(run_dir / "timeseries.npz") as npz:
+        for key in ("t", "q", "q_names", "zeta", "zeta_names", "q_d", "solver_status",
+                    "solve_time", "phase", "joint_margin", "velocity_ratio"):
+            assert key in npz.files
+        assert np.all(np.isfinite(npz["q"]))
+    pngs = sorted(p.name for p in (run_dir / "plots").glob("*.png"))
+    assert "joint_positions_left.png" in pngs and len(pngs) >= 7
+    assert f"{name} " in out and "1/1 cases passed" in out
+
+
+def test_unknown_case_is_bad_input(tmp_path, capsys):
+    assert main(["validate", "nope", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert "nope: no such validation case; allowed: " in err and "swivel_angle" in err
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("  case: swivel_angle\n  ramp: 3.0\n", r"validation\.swivel_angle\.ramp: unknown field"),
+        ("  case: coordinated_motion\n  alpha: 2.0\n",
+         r"validation\.coordinated_motion\.alpha: Input should be less than or equal to 1 \(got 2"),
+        ("  case: orbit\n", r"validation: .*'orbit'.*expected tags: 'movo_tray_clik'"),
+    ],
+)
+def test_bad_scenario_file_gives_one_line_exit_2(tmp_path, capsys, text, expected):
+    path = tmp_path / "bad_case.yaml"
+    path.write_text("schema: harvest-sim/scenario/1\nname: bad_case\nrobot: farming_robot\n"
+                    "validation:\n" + text)
+    assert main(["validate", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0, err
+    assert str(path) in err
+    assert pytest.importorskip("re").search(expected, err), err
+
+
+def test_bad_rate_ratio_in_a_scenario_file(tmp_path, capsys):
+    path = tmp_path / "bad_rate.yaml"
+    path.write_text("schema: harvest-sim/scenario/1\nname: bad_rate\nrobot: farming_robot\n"
+                    "control: {rate_hz: 100, physics_substeps: 4, physics_rate_hz: 350}\n"
+                    "validation: {case: swivel_angle}\n")
+    assert main(["validate", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "bad_rate.yaml: control:" in err and "allowed: 400" in err
+
+
+def test_unknown_start_joint_names_the_allowed_joints(tmp_path, capsys):
+    path = tmp_path / "bad_joint.yaml"
+    path.write_text("schema: harvest-sim/scenario/1\nname: bad_joint\nrobot: farming_robot\n"
+                    "validation: {case: swivel_angle, start_joints: {elbow: 1.0}}\n")
+    assert main(["validate", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "validation.start_joints.elbow: unknown joint; allowed: torso_lift_joint" in err
+    report = json.loads((tmp_path / "out" / "bad_joint" / "report.json").read_text())
+    assert report["outcome"] == "error"
+
+
+# ------------------------------------------------------------------------------------------------
+# Hard cases: the hierarchy keeps the robot safe when the lower tasks cannot be met
+# ------------------------------------------------------------------------------------------------
+def _checks(case, arrays):
+    return {c.name: c for c in case.checks(arrays)}
+
+
+def test_target_out_of_reach_keeps_limits_and_stays_finite():
+    # 1.5 m straight up: beyond the torso lift and the arms; the base cannot help vertically
+    scenario = _variant("uncoordinated_motion",
+                        left=PoseOffsets(delta_p_m=(0.0, 0.0, 1.5)),
+                        right=PoseOffsets(delta_p_m=(0.0, 0.0, 1.5)))
+    case, arrays = simulate_case(scenario, duration_s=2.0)
+    checks = _checks(case, arrays)
+    for name in ("joint_position_limits", "joint_velocity_limits", "solver_failures",
+                 "state_finite"):
+        assert checks[name].passed, checks[name]
+    error = arrays["ee_error"]
+    assert np.all(np.isfinite(error)) and np.all(np.isfinite(arrays["zeta"]))
+    assert not checks["left_position_error"].passed  # unreachable, and reported as such
+    assert 0.3 < np.linalg.norm(error[-1, :3]) < 1.5  # it got as close as the limits allow
+
+
+def test_wall_conflicting_with_a_pose_target():
+    from harvest_sim.validation import UncoordinatedCase
+
+    # a pose case with the seed's base wall added: the target (0.4 m down) lies behind the wall
+    class WalledPose(UncoordinatedCase):
+        def controller(self):
+            from control.hqp import Level
+            from control.tasks import Point, Uncoordinated, VirtualWall
+            from harvest_sim.runner import SafetySpec, WallSpec
+
+            pts = {f"{s}_tcp": Point(self.model.tcp_frame(s)) for s in ("left", "right")}
+            wall = VirtualWall("wall", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], list(pts.values()),
+                               frame="base_link", d_min=0.6)
+            self.safety = SafetySpec(walls=(WallSpec("wall", "base_link", (0, 0, 0), (0, 0, 1),
+                                                     pts, 0.6),))
+            return self.hqp([self.limit_level(), Level([wall]),
+                             Level([Uncoordinated("uncoordinated")], damping=self.damping())])
+
+    scenario = _variant("uncoordinated_motion",
+                        left=PoseOffsets(delta_p_m=(0.0, 0.0, -0.4)),
+                        right=PoseOffsets(delta_p_m=(0.0, 0.0, -0.4)))
+    case, arrays = simulate_case(scenario, duration_s=2.0, case_cls=WalledPose)
+    wall = arrays["wall_distance"]
+    assert np.min(wall) > 0.6 - 2e-3  # measured on the simulated TCPs
+    assert np.all(np.isfinite(arrays["ee_error"]))
+    final = np.linalg.norm(arrays["ee_error"][-1, :3])
+    assert 0.1 < final < 0.4  # stopped at the wall, short of the target
+
+
+def test_start_outside_a_joint_limit_is_pushed_back_inside():
+    scenario = _variant("swivel_angle", start_joints={"arm_left_4_joint": 2.40})  # limit 2.3562
+    case, arrays = simulate_case(scenario, duration_s=2.0)
+    i = case.model.q_index("arm_left_4_joint")
+    q, q_d = arrays["q"][:, i], arrays["q_d"][:, i]
+    assert np.all(np.isfinite(arrays["q"])) and np.all(np.isfinite(arrays["zeta"]))
+    assert q_d[-1] <= case.model.q_upper[i] - 0.01 + 1e-6  # back inside the soft limit
+    assert q[-1] <= case.model.q_upper[i]
+    assert np.all(q_d <= q_d[0] + 1e-12)  # never further out than the start
+    inside = int(np.argmax(q_d <= case.model.q_upper[i]))
+    assert inside > 0 and np.all(np.diff(q_d[: inside + 1]) < 0)  # straight back in
+    assert _checks(case, arrays)["solver_failures"].passed
+
+
+def test_stretched_arm_singularity_gives_bounded_zeta():
+    stretched = {f"arm_{s}_{k}_joint": 0.0 for s in ("left", "right") for k in range(1, 8)}
+    # both arms straight out sideways (TIAGo q = 0), then asked to reach 0.3 m further out
+    scenario = _variant("uncoordinated_motion", start_joints=stretched,
+                        left=PoseOffsets(delta_p_m=(0.0, 0.3, 0.0)),
+                        right=PoseOffsets(delta_p_m=(0.0, -0.3, 0.0)))
+    case, arrays = simulate_case(scenario, duration_s=1.5)
+    zeta = arrays["zeta"]
+    assert np.all(np.isfinite(zeta))
+    assert np.all(np.abs(zeta) <= case.model.zeta_max[None, :] + 1e-9)
+    checks = _checks(case, arrays)
+    assert checks["joint_velocity_limits"].passed and checks["solver_failures"].passed
+
+
+def test_pair_labels_follow_the_seed_numbering():
+    from control.tasks import Midpoint, Point
+
+    a = Point("arm_left_5_link")
+    b = Midpoint(Point("arm_right_2_link"), Point("arm_right_3_link"))
+    assert pair_label(a, b) == "left joint 6 | right mid 3–4"
+    assert pair_label(Point("arm_right_tcp_link"), Point("arm_left_7_link")) == (
+        "right EE | left joint 8")
+
+
+def test_a_failed_check_exits_1_and_says_so(tmp_path, capsys):
+    # 0.3 s is far too short for the pose errors to converge below 1 mm
+    path = tmp_path / "too_short.yaml"
+    path.write_text("schema: harvest-sim/scenario/1\nname: too_short\nrobot: farming_robot\n"
+                    "validation: {case: uncoordinated_motion, duration_s: 0.3, "
+                    "short_duration_s: 0.3}\n")
+    assert main(["validate", str(path), "--short", "--out", str(tmp_path / "out")]) == 1
+    out = capsys.readouterr().out
+    assert "left_position_error" in out and "FAIL" in out and "0/1 cases passed" in out
+    report = json.loads((tmp_path / "out" / "too_short" / "report.json").read_text())
+    assert report["outcome"] == "failed"
+    failed = {c["name"] for c in report["checks"] if not c["passed"]}
+    assert "left_position_error" in failed and "joint_position_limits" not in failed
