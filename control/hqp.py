@@ -13,7 +13,19 @@ infeasible one keeps its least violation). The frozen values are computed from t
 itself, so ζ_j* is always feasible for level j + 1. The tolerance ``band`` (project's choice) turns
 the frozen equalities into thin two-sided inequalities, which keeps the active-set solvers well
 posed when a frozen equality is linearly dependent on active inequalities (control-anchors §3,
-finding 3).
+finding 3). Lower levels may use the band, so it bounds how far a higher level's residual can
+drift: with 1e-7 the per-level residuals differed from a quadprog cascade of the same
+hierarchy by up to 7e-6 (300 random hierarchies, qpOASES and DAQP alike); 1e-9 brings qpOASES
+to 3e-8, while a band of 0 makes the DAQP plugin fail on degenerate frozen rows.
+
+Accuracy limit of the default backend: casadi 3.8.2 bundles an older DAQP (no refactorisation
+settings) that, on the ill-conditioned level QPs (H has eigenvalues μ), returns points violating
+active rows by up to ~6e-7 with the right active set and multipliers; ``primal_tol``,
+``pivot_tol``, ``zero_tol`` and iterative refinement do not change it, while the ``daqp``
+Python package 0.11 solves the same QPs to 1e-15. With μ = 1e-6 this leaves 2 of 300 random
+hierarchies with a residual difference of 1.4e-6 to 1.8e-6 (median 1e-9); smaller μ makes it
+worse (μ = 1e-8: 2e-5 and safe stops). The residuals themselves depend on μ by O(μ‖b‖/σ²),
+so cross-checks must use the same μ.
 
 Speed-ups that keep the same solution:
 
@@ -63,7 +75,8 @@ SOLVERS = ("daqp", "qpoases", "osqp", "proxqp")
 
 # Numerical settings: all the project's own choices, kept here.
 DEFAULT_MU = 1e-6  # Tikhonov weight μ on ‖ζ‖² (strict convexity), and the damping floor δ
-DEFAULT_BAND = 1e-7  # tolerance band on frozen higher-level equality rows [task units/s]
+DEFAULT_BAND = 1e-9  # tolerance band on frozen higher-level equality rows [task units/s]
+# (1e-7 before: see the module docstring for the measured effect of the band)
 DEFAULT_ACTIVE_TOL = 1e-6  # A ζ − b >= −tol counts as an active inequality row
 DEFAULT_FAIL_TOL = 1e-4  # own-constraint violation above this marks a level failed
 _FINITE_LIMIT = 1e12  # |sum(x)| above this (or NaN) marks a level failed
@@ -71,6 +84,8 @@ _FINITE_LIMIT = 1e12  # |sum(x)| above this (or NaN) marks a level failed
 # Per-plugin options so that failures never throw and nothing prints.
 _PLUGIN_OPTIONS: dict[str, dict] = {
     "daqp": {"daqp": {"primal_tol": 1e-9, "iter_limit": 2000}},
+    # printLevel "none" silences qpOASES's iterations, not its licence banner: qpOASES prints
+    # that in its constructor, before casadi applies options, once per solver memory.
     "qpoases": {"printLevel": "none", "sparse": False, "schur": False},
     "osqp": {
         "osqp": {
@@ -421,18 +436,10 @@ class HqpController:
             a_con = ca.vertcat(*rows_a) if rows_a else ca.MX(0, nv)
             lba = ca.vertcat(*rows_lb) if rows_lb else ca.MX(0, 1)
             uba = ca.vertcat(*rows_ub) if rows_ub else ca.MX(0, 1)
-            import os
-            wlo = -np.inf if os.environ.get("HQP_NOWB") else 0.0
-            lbx = ca.vertcat(lo, ca.MX(ca.DM(np.full((mi, 1), wlo))))
+            lbx = ca.vertcat(lo, ca.MX.zeros(mi, 1))
             ubx = ca.vertcat(hi, ca.MX(ca.DM(np.full((mi, 1), np.inf))))
             sol = solver(h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
             x = sol["x"]
-            if os.environ.get("HQP_REFINE"):
-                for _ in range(int(os.environ["HQP_REFINE"])):
-                    ax1 = a_con @ x
-                    d = solver(h=h, g=h @ x + g, a=a_con, lba=lba - ax1, uba=uba - ax1,
-                               lbx=lbx - x, ubx=ubx - x)["x"]
-                    x = x + d
             z = x[:n]
             finite = ca.fabs(ca.sum1(x)) < _FINITE_LIMIT
             viol = ca.MX(0)

@@ -100,18 +100,21 @@ def quadprog_cascade(levels, mu=1e-9):
 def test_random_hierarchies_match_daqp_and_quadprog(seed):
     rng = np.random.default_rng(seed)
     levels = random_levels(rng, int(rng.integers(2, 5)))
-    ctrl = make_controller(levels, mu=1e-8)
+    ctrl = make_controller(levels)  # default mu = 1e-6, band = 1e-9
     res = ctrl.step(np.zeros(0))
     assert res.ok, res.status
-    ref_daqp = slack_norms(levels, daqp_hierarchical(levels))
-    ref_qp = slack_norms(levels, quadprog_cascade(levels))
-    # DAQP hierarchical and the quadprog cascade agree to 1e-8; the casadi daqp plugin's own
-    # primal accuracy (~1e-6 on degenerate frozen rows) limits ours to a few 1e-5.
-    np.testing.assert_allclose(ref_daqp, ref_qp, atol=1e-6)
-    np.testing.assert_allclose(res.level_slack_norms, ref_daqp, atol=5e-5)
+    # The per-level optima depend on the Tikhonov weight mu by O(mu |b| / sigma^2) (sigma: the
+    # smallest singular value of a level's task restricted to what the levels above leave), so
+    # an independent solver must solve the same regularised hierarchy: quadprog with our mu.
+    ref_qp = slack_norms(levels, quadprog_cascade(levels, mu=ctrl.mu))
+    np.testing.assert_allclose(res.level_slack_norms, ref_qp, atol=1e-6)
+    # DAQP's hierarchical mode regularises internally (its own soft-constraint weight), so it
+    # is compared with the nearly unregularised cascade; this validates the reference cascade.
+    np.testing.assert_allclose(slack_norms(levels, daqp_hierarchical(levels)),
+                               slack_norms(levels, quadprog_cascade(levels)), atol=1e-6)
     np.testing.assert_allclose(slack_norms(levels, res.zeta), res.level_slack_norms, atol=1e-9)
     per_level = ctrl.step_per_level_calls(np.zeros(0))
-    np.testing.assert_allclose(per_level.level_slack_norms, res.level_slack_norms, atol=1e-5)
+    np.testing.assert_allclose(per_level.level_slack_norms, res.level_slack_norms, atol=1e-9)
 
 
 def test_feasible_higher_inequality_never_violated_and_infeasible_slack_kept():
@@ -188,6 +191,105 @@ def test_bad_inputs_raise_clear_errors():
         ctrl.set_params(t__b=[1.0, 2.0])
     with pytest.raises(TaskDefinitionError, match="task names must be unique; repeated: t"):
         Hierarchy([LinearTask("t", 1), LinearTask("t", 2)])
+
+
+def robot_quadprog_cascade(ctrl, q):
+    """quadprog cascade (same mu) of ``ctrl``'s levels at q; returns ζ and the general levels."""
+    vals = list(ctrl.evaluate_problem(q).values())  # output order = plan slots
+    n, mu = ctrl.nzeta, ctrl.mu
+    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    fa, fb, levels, z = [], [], [], np.zeros(n)
+    for plan in ctrl._plans:
+        s = plan.out_slot
+        if plan.closed_form:  # bounds levels: feasible on this run, so simply the box
+            lo, hi = np.maximum(lo, vals[s["lo"]].ravel()), np.minimum(hi, vals[s["hi"]].ravel())
+            continue
+        ae, be, ai, bi = vals[s["Ae"]], vals[s["be"]].ravel(), vals[s["Ai"]], vals[s["bi"]].ravel()
+        levels.append((ae, be, ai, bi))
+        mi = len(bi)
+        h = np.zeros((n + mi, n + mi))
+        h[:n, :n], h[n:, n:] = ae.T @ ae + mu * np.eye(n), np.eye(mi)
+        box = np.hstack([np.eye(n), np.zeros((n, mi))])
+        up, dn = np.isfinite(hi), np.isfinite(lo)
+        rows = [np.hstack([f, np.zeros((f.shape[0], mi))]) for f in fa]
+        rows += [np.hstack([ai, -np.eye(mi)]), box[up], -box[dn]]
+        rhs = [*fb, bi, hi[up], -lo[dn]]
+        x = quadprog.solve_qp(h, np.r_[ae.T @ be, np.zeros(mi)], -np.vstack(rows).T,
+                              -np.concatenate(rhs))[0]
+        z = x[:n]
+        if len(be):
+            fa += [ae, -ae]
+            fb += [ae @ z + 1e-9, -(ae @ z) + 1e-9]
+        if mi:
+            fa.append(ai)
+            fb.append(bi + np.maximum(ai @ z - bi, 0) + 1e-9)
+    return z, levels
+
+
+def robot_daqp_hierarchical(ctrl, q):
+    """DAQP hierarchical mode on ``ctrl``'s levels at q (bounds levels as simple bounds)."""
+    vals = list(ctrl.evaluate_problem(q).values())
+    n = ctrl.nzeta
+    lo, hi = np.full(n, -1e30), np.full(n, 1e30)
+    rows, bu, bl, sense, breaks = [], [], [], [np.zeros(n)], [n]
+    for plan in ctrl._plans:
+        s = plan.out_slot
+        if plan.closed_form:
+            lo, hi = np.maximum(lo, vals[s["lo"]].ravel()), np.minimum(hi, vals[s["hi"]].ravel())
+            continue
+        be, bi = vals[s["be"]].ravel(), vals[s["bi"]].ravel()
+        rows += [vals[s["Ae"]], vals[s["Ai"]]]
+        bu += [be, bi]
+        bl += [be, np.full(len(bi), -1e30)]
+        sense += [np.full(len(be), 5), np.zeros(len(bi))]
+        breaks.append(breaks[-1] + len(be) + len(bi))
+    x, _, flag, _ = daqp.solve(np.eye(n), np.zeros(n), np.vstack(rows),
+                               np.r_[np.minimum(hi, 1e30), np.concatenate(bu)],
+                               np.r_[np.maximum(lo, -1e30), np.concatenate(bl)],
+                               np.concatenate(sense).astype(np.int32),
+                               break_points=np.array(breaks, dtype=np.int32), eps_prox=0)
+    assert flag in (1, 2), flag
+    return x
+
+
+def level_norms(levels, z):
+    return np.array([np.linalg.norm(np.r_[ae @ z - be, np.maximum(ai @ z - bi, 0)])
+                     for ae, be, ai, bi in levels])
+
+
+def test_robot_safety_hierarchy_matches_daqp_and_quadprog():
+    """The seed's FR safety hierarchy (limits > wall > self-collision > sinusoid) on the robot."""
+    from control.kinematics import RobotModel
+    from control.tasks import (
+        JointPositionLimits,
+        JointVelocityLimits,
+        Point,
+        Posture,
+        SelfCollision,
+        VirtualWall,
+        seed_self_collision_pairs,
+    )
+
+    model = RobotModel.load("farming_robot")
+    pts = [Point(f(s)) for s in ("left", "right")
+           for f in (model.elbow_frame, model.wrist_frame, model.tcp_frame)]
+    wall = VirtualWall("wall", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], pts, frame="base_link",
+                       d_min=0.3)
+    ctrl = HqpController(model, [Level([JointPositionLimits(), JointVelocityLimits()]), wall,
+                                 SelfCollision("self_collision", seed_self_collision_pairs(model)),
+                                 Posture.seed_sinusoid(model)])
+    q = model.home_q()
+    for k in range(60):
+        ctrl.set_params(sinusoid__time=0.01 * k)
+        res = ctrl.step(q)
+        assert res.ok, res.status
+        if k % 6 == 0:
+            z_qp, levels = robot_quadprog_cascade(ctrl, q)
+            ours = res.level_slack_norms[1:]  # level 0 (bounds) has no general rows
+            np.testing.assert_allclose(ours, level_norms(levels, z_qp), atol=1e-6)
+            np.testing.assert_allclose(ours, level_norms(levels, robot_daqp_hierarchical(ctrl, q)),
+                                       atol=1e-6)
+        q = model.integrate(q, res.zeta, 0.01)
 
 
 def test_pose_task_converges_on_the_robot_with_decreasing_error():
