@@ -10,7 +10,9 @@ One control tick of period T (100 Hz by default):
    with q̇_d = S(q_d) ζ for the base and the ζ joints and the application's rates for head/fingers;
 5. physics steps ``physics_substeps`` times (T / substeps each);
 6. q_d ← integrate(q_d, ζ, T) (exact unicycle or omnidirectional base step);
-7. the recorder stores the tick, and the safety monitor measures the simulated robot.
+7. the recorder stores the tick: the state measured at its start (with the safety monitor's
+   joint margins, speed ratios, wall and self-collision distances computed from PyBullet link
+   poses), the command it produced, and the self-contacts PyBullet found in the step.
 
 No joint is ever reset during a run: :meth:`Runner.reset` is the only place that sets joint
 states, before t = 0. A QP failure or a non-finite ζ becomes a safe stop (ζ = 0) and is counted.
@@ -307,9 +309,6 @@ class Runner:
         self.monitor = SafetyMonitor(plant, model, safety or SafetySpec())
         self.stats = RunStats()
         nq = len(model.q_names)
-        self._zeta_q = np.array(
-            [model.q_names.index(n) for n in model.zeta_names if n in model.q_names], dtype=int
-        )
         # q entries the application drives directly (head, fingers; CONTRACTS §2)
         groups = getattr(model, "groups", {})
         self.app_joints = [n for g in ("head", "fingers") for n in groups.get(g, [])]

@@ -111,7 +111,12 @@ def _allowed_fields(exc: ValidationError, err: dict[str, Any]) -> str:
 
 
 def _model_at(model: Any, loc: tuple[Any, ...]) -> Any:
+    members: list[Any] = []  # the models of a discriminated union, when the last field was one
     for part in loc:
+        tagged = [m for m in members if _tag(m) == part]
+        if tagged:  # pydantic puts the union tag (e.g. "swivel_angle") in the error location
+            model, members = tagged[0], []
+            continue
         fields = getattr(model, "model_fields", None)
         if fields is None:
             return None
@@ -119,7 +124,20 @@ def _model_at(model: Any, loc: tuple[Any, ...]) -> Any:
         if field is None:
             return None
         model = _unwrap(field.annotation)
+        members = _union_models(field.annotation)
     return model if hasattr(model, "model_fields") else None
+
+
+def _union_models(annotation: Any) -> list[Any]:
+    out = []
+    for arg in getattr(annotation, "__args__", None) or ():
+        out += [arg] if hasattr(arg, "model_fields") else _union_models(arg)
+    return out
+
+
+def _tag(model: Any) -> Any:
+    field = getattr(model, "model_fields", {}).get("case")
+    return None if field is None else field.default
 
 
 def _unwrap(annotation: Any) -> Any:

@@ -16,7 +16,7 @@ control:
 validation:
   case: safety_tasks_hqp
   duration_s: 30.0          # project's choice: three periods of the sinusoid
-  short_duration_s: 6.0
+  short_duration_s: 6.0     # CI: long enough for the limits, wall and self-collision to activate
   wall_height_m: 0.0        # seed: at base height (base_link); home points are 0.54–0.74 m above it
   wall_d_min_m: 0.5         # seed
   wall_points: [elbow, wrist, tcp]          # seed: elbows, wrists, end-effectors
