@@ -31,7 +31,9 @@ DEFAULT_SCENARIO = "harvest_single_arm"
 class ScenarioHeader(StrictModel):
     """Fields shared by every scenario file."""
 
-    schema_: Literal["harvest-sim/scenario/1"] = Field(SCENARIO_SCHEMA, alias="schema")
+    schema_: Literal["harvest-sim/scenario/1"] = Field(
+        SCENARIO_SCHEMA, alias="schema", description="Scenario file format version."
+    )
     name: str = Field(description="Scenario name (the file stem by convention).")
     description: str = Field("", description="What the scenario shows, in one or two sentences.")
     robot: str = Field("farming_robot", description="Robot folder under assets/robots/.")

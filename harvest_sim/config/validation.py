@@ -84,7 +84,7 @@ class MovoTrayClikCase(CaseBase):
     walls forming a box around each arm base frame (set-based), (3) the coordinated task.
     """
 
-    case: Literal["movo_tray_clik"] = "movo_tray_clik"
+    case: Literal["movo_tray_clik"] = Field("movo_tray_clik", description="Which validation case this is.")
     alpha: float = Field(
         0.5, ge=0.0, le=1.0,
         description="Weight of the left EE in the absolute frame [-] (seed: value lost, 0.5 "
@@ -167,7 +167,7 @@ class SafetyTasksHqpCase(CaseBase):
     (4) q̇_i(t) = A sin(2π f t + φ_i) on every arm joint.
     """
 
-    case: Literal["safety_tasks_hqp"] = "safety_tasks_hqp"
+    case: Literal["safety_tasks_hqp"] = Field("safety_tasks_hqp", description="Which validation case this is.")
     wall_height_m: float = Field(
         0.0,
         description="Height of the horizontal wall above base_link [m] (seed: at base height). "
@@ -211,7 +211,7 @@ class PoseOffsets(StrictModel):
 class UncoordinatedMotionCase(CaseBase):
     """Seed §3.1.2.2 (Figs. 18–19): each end-effector to its own offset pose, HQP."""
 
-    case: Literal["uncoordinated_motion"] = "uncoordinated_motion"
+    case: Literal["uncoordinated_motion"] = Field("uncoordinated_motion", description="Which validation case this is.")
     left: PoseOffsets = Field(
         default_factory=lambda: PoseOffsets(delta_p_m=(0.1, 0.0, 0.1), rpy_rad=(0.3, 0.0, 0.0)),
         description="Left EE offset (project's choice: 0.1 m, 0.3 rad).",
@@ -228,7 +228,7 @@ class UncoordinatedMotionCase(CaseBase):
 class CoordinatedMotionCase(CaseBase):
     """Seed §3.1.2.2 (Figs. 20–21): absolute/relative motion with α = 0.5, HQP."""
 
-    case: Literal["coordinated_motion"] = "coordinated_motion"
+    case: Literal["coordinated_motion"] = Field("coordinated_motion", description="Which validation case this is.")
     alpha: float = Field(0.5, ge=0.0, le=1.0, description="Absolute-frame weight [-] (seed: 0.5).")
     delta_p_abs_m: Vec3 = Field(
         (0.1, 0.0, 0.1), description="Absolute position offset, world [m] (project's choice)."
@@ -245,7 +245,7 @@ class CoordinatedMotionCase(CaseBase):
 class SwivelAngleCase(CaseBase):
     """Seed §3.1.2.3 (Figs. 22–23): EE poses held, both swivel angles follow a smooth reference."""
 
-    case: Literal["swivel_angle"] = "swivel_angle"
+    case: Literal["swivel_angle"] = Field("swivel_angle", description="Which validation case this is.")
     delta_psi_left_rad: float = Field(
         -0.5, ge=-1.5, le=1.5, description="ψ_d(end) − ψ(0), left arm [rad] (project's choice)."
     )
