@@ -1,25 +1,34 @@
 """Classical grape-bunch and peduncle detector on RGB-D frames (numpy + OpenCV).
 
-Pipeline of :meth:`GrapeDetector.detect`, per variety model:
+Pipeline of :meth:`GrapeDetector.detect`, one pass for every configured variety:
 
-1. **Colour and depth gate.** The image is converted to CIE L*C*h (OpenCV's 8-bit Lab). A pixel is
-   a berry candidate when its colour falls in one of the variety's regions, its local lightness
-   texture (standard deviation of L* over about one berry) is high enough, and its depth is inside
+1. **Colour and depth gate.** The image is converted to OpenCV's 8-bit Lab once; lookup tables
+   built from the configured CIE L*C*h regions (:class:`_ColourLut`) give every pixel its colour
+   classes (one bit per variety, one for the stem) in three ``cv2.LUT`` calls. A berry candidate
+   is a pixel of any variety's colour, with enough local lightness texture (standard deviation of
+   L* over about one berry) for the varieties that ask for it, and a depth inside
    ``[min_range_m, max_range_m]``. Hue separates white-green berries from leaves; texture rejects
-   flat surfaces of a similar colour (berries are round and shiny, leaves flat).
+   flat surfaces of a similar colour (berries are round and shiny, leaves flat). The union of the
+   varieties runs through the steps below once; a blob holding two colours is split by colour,
+   and each bunch takes the variety of most of its berry pixels (so one bunch is never reported
+   twice under two colour models).
 2. **Morphology.** Opening removes speckles, closing joins the berries of one bunch (kernel sizes
-   from the berry radius in pixels at the measured depth), holes are filled.
+   from the berry radius in pixels at the measured depth; the closing runs at half resolution),
+   holes are filled.
 3. **Occlusion bridging.** Pixels clearly in front of the nearby berries (a leaf, another bunch)
    that lie inside a closing of the berry mask are added, so a bunch cut in two by a leaf stays one
    bunch (Ciarfuglia et al. 2023 and Coll-Ribes et al. 2023 note occlusion by leaves as the main
-   failure of bunch detection in table-grape vineyards).
+   failure of bunch detection in table-grape vineyards). Computed at half resolution.
 4. **Connected components**, filtered by their metric area (pixels times (z/f)^2).
 5. **Splitting touching bunches**: in depth (a gap in the berry depth distribution), then in the
    image plane by the distance transform: two peaks are two bunches when the distance drops along
    the line between them (a waist), and the pixels are shared out by a watershed from the peaks.
 6. **Peduncle.** In a window above each bunch's top, pixels of stem colour at the bunch's depth,
    minus wide horizontal structures (the cane), form thin components; those whose lower end
-   touches the bunch's top are stems (two of them on one blob split it into two bunches). The cut
+   touches the bunch's top (within about a berry radius) are stems (two of them on one blob split
+   it into two bunches). A stem that ends above the bunch with the gap to the berries filled by a
+   nearer surface (a leaf across the bunch's shoulders, up to ``_STEM_GAP_M``) is the bunch's stem
+   too; its cut point is measured down from its visible top with the nominal length. The cut
    point is ``cut_fraction`` of the stem's visible length down from its top, or of a nominal
    length when its top is hidden. Without a visible stem it is placed that far above the top
    centre of the bunch (fallback), with a lower confidence when the bunch's outline is partly
@@ -55,7 +64,10 @@ _LOG = logging.getLogger(__name__)
 # Project's choices (internal; geometry-free constants of the algorithm):
 _MIN_CANDIDATE_PX = 30  # fewer berry pixels in the image: nothing to detect
 _TOP_BAND_FRACTION = 0.12  # top part of a bunch whose columns define its top centre
-_STEM_TOUCH_PX = 3  # a stem component must come this close to the bunch mask [px]
+_STEM_TOUCH_PX = 3  # a stem component must come this close to the bunch mask [px] ...
+_STEM_TOUCH_BERRY_RADII = 1.0  # ... or this many berry radii, whichever is larger
+_STEM_GAP_TOP_FRACTION = 0.5  # ... and end above this fraction of the blob's height
+_STEM_GAP_M = 0.10  # longest hidden stretch between a stem's end and the berries below [m]
 _DUPLICATE_OVERLAP = 0.3  # mask overlap (of the smaller mask) that makes two detections one
 _HIDDEN_TOP_FRACTION = 0.5  # this much of the bunch top under a nearer surface: top is hidden
 _OCCLUDED_BORDER_FRACTION = 0.2  # this much of the outline under a nearer surface: partly hidden
@@ -82,22 +94,7 @@ class _Stem:
     attach_v: float  # bottom edge of its lowest row
     top_v: float  # top edge of its highest visible row
     top_occluded: bool  # its upper end is hidden (by a nearer surface or the window)
-
-
-def _colour_mask(
-    lum: np.ndarray, chroma: np.ndarray, hue: np.ndarray, ranges: tuple[ColorRange, ...]
-) -> np.ndarray:
-    """Union of L*C*h regions (lum in L* units, chroma in C* units, hue in degrees)."""
-    out = np.zeros(lum.shape, dtype=bool)
-    for c in ranges:
-        m = (lum >= c.lightness[0]) & (lum <= c.lightness[1])
-        m &= (chroma >= c.chroma[0]) & (chroma <= c.chroma[1])
-        h0, h1 = c.hue_deg
-        mh = (hue >= h0) & (hue <= h1) if h0 <= h1 else (hue >= h0) | (hue <= h1)
-        if c.achromatic_below > 0.0:
-            mh |= chroma < c.achromatic_below
-        out |= m & mh
-    return out
+    bottom_hidden: bool = False  # its lower end is behind a nearer surface (a leaf)
 
 
 _STEM_BIT = np.uint8(1 << 7)  # class bit of the stem colour; bits 0..6 are the varieties
@@ -151,11 +148,14 @@ class _ColourLut:
                 f"{len(ranges)}"
             )
         l_pass, ab_pass = _range_pass(ranges)
-        weights = (1 << np.arange(len(ranges), dtype=np.uint32)).astype(np.uint16)
-        self.l_bits = np.tensordot(weights, l_pass.astype(np.uint16), 1).astype(np.uint16)
-        self.ab_bits = np.tensordot(weights, ab_pass.astype(np.uint16), 1).astype(np.uint16)
-        self.ab_bits = self.ab_bits.reshape(-1)
-        codes = np.arange(1 << len(ranges), dtype=np.uint32)
+        # Range bits in uint8 when they fit (the usual case), else uint16; cv2.LUT takes 256- and
+        # 65536-entry tables.
+        dtype = np.uint8 if len(ranges) <= 8 else np.uint16
+        weights = (1 << np.arange(len(ranges), dtype=np.int64))
+        self.l_bits = (weights @ l_pass.astype(np.int64)).astype(dtype)
+        ab = np.tensordot(weights, ab_pass.astype(np.int64), 1)
+        self.ab_bits = ab.astype(dtype).reshape(-1)
+        codes = np.arange(256 if dtype == np.uint8 else 65536, dtype=np.int64)
         to_class = np.zeros(codes.shape, dtype=np.uint8)
         for j, o in enumerate(owner):
             to_class |= np.where((codes >> j) & 1, o, 0).astype(np.uint8)
@@ -164,14 +164,32 @@ class _ColourLut:
 
     def classify(self, lab: np.ndarray) -> np.ndarray:
         """(H, W) uint8 class bits of an (H, W, 3) uint8 Lab image."""
-        ab = (lab[..., 1].astype(np.uint16) << 8) | lab[..., 2]
-        rb = self.l_bits[lab[..., 0]] & self.ab_bits[ab]
-        return self.to_class[rb]
+        lum, a, b = cv2.split(lab)
+        ab = (a.astype(np.uint16) << 8) | b
+        rb = cv2.bitwise_and(cv2.LUT(lum, self.l_bits), cv2.LUT(ab, self.ab_bits))
+        return cv2.LUT(rb, self.to_class)
 
 
 def _ellipse(radius_px: float) -> np.ndarray:
     d = max(1, int(round(2.0 * radius_px)) | 1)
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
+
+
+def _close_half(m8: np.ndarray, radius_px: float) -> np.ndarray:
+    """Morphological closing by an ellipse of ``radius_px`` (full-resolution px), computed at half
+    resolution (2x2 max-pooling, half radius) for speed; the input pixels are always kept.
+
+    The closing only joins the berries of a bunch, so its outline may be a pixel coarser."""
+    if radius_px < 3.0:
+        return cv2.morphologyEx(m8, cv2.MORPH_CLOSE, _ellipse(radius_px))
+    h, w = m8.shape
+    pooled = cv2.dilate(m8, np.ones((2, 2), np.uint8), anchor=(0, 0))[::2, ::2]
+    closed = cv2.morphologyEx(np.ascontiguousarray(pooled), cv2.MORPH_CLOSE,
+                              _ellipse(0.5 * radius_px))
+    # Only where the pooled mask grew: those cells are filled at full resolution.
+    grown = cv2.resize(closed & ~pooled, (2 * closed.shape[1], 2 * closed.shape[0]),
+                       interpolation=cv2.INTER_NEAREST)[:h, :w]
+    return m8 | grown
 
 
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
@@ -283,23 +301,33 @@ class GrapeDetector:
         r_px = max(1.0, min(v.berry_radius_m for v in cfg.varieties) * f / z_far)
         textured = [i for i, v in enumerate(cfg.varieties) if v.min_texture > 0.0]
         if textured:
-            lum = lab[win][..., 0].astype(np.float32) * np.float32(100.0 / 255.0)
-            tw = max(3, int(round(2.0 * r_px)) | 1)
-            mu = cv2.blur(lum, (tw, tw))
-            var = cv2.blur(lum * lum, (tw, tw)) - mu * mu
-            for i in textured:
-                bit = np.uint8(1 << i)
-                flat = ((classes & bit) > 0) & (var < cfg.varieties[i].min_texture ** 2)
-                classes = np.where(flat, classes & ~bit, classes)
-            berry = (classes & self._lut.berry_bits) > 0
+            # Only inside the bounding box of the textured varieties' pixels (+ the window).
+            bits = np.uint8(sum(1 << i for i in textured))
+            tmask = (classes & bits) > 0
+            if np.any(tmask):
+                tw = max(3, int(round(2.0 * r_px)) | 1)
+                tr = np.flatnonzero(np.any(tmask, axis=1))
+                tc = np.flatnonzero(np.any(tmask, axis=0))
+                r0, r1 = max(0, tr[0] - tw), min(tmask.shape[0], tr[-1] + tw + 1)
+                c0, c1 = max(0, tc[0] - tw), min(tmask.shape[1], tc[-1] + tw + 1)
+                lum = lab[win][r0:r1, c0:c1, 0].astype(np.float32) * np.float32(100.0 / 255.0)
+                mu = cv2.blur(lum, (tw, tw))
+                var = cv2.blur(lum * lum, (tw, tw)) - mu * mu
+                sub = classes[r0:r1, c0:c1].copy()
+                for i in textured:
+                    bit = np.uint8(1 << i)
+                    flat = ((sub & bit) > 0) & (var < cfg.varieties[i].min_texture ** 2)
+                    sub[flat] &= ~bit
+                classes = classes.copy()
+                classes[r0:r1, c0:c1] = sub
+                berry = (classes & self._lut.berry_bits) > 0
         # Morphology: speckles out, berries of a bunch joined, holes filled.
         m8 = berry.view(np.uint8)
         m8 = cv2.morphologyEx(m8, cv2.MORPH_OPEN, _ellipse(0.6 * r_px))
         if np.count_nonzero(m8) < _MIN_CANDIDATE_PX:
             return []
         berry_clean = m8.view(bool) & berry
-        m8 = cv2.morphologyEx(m8, cv2.MORPH_CLOSE, _ellipse(1.2 * r_px))
-        mask = _fill_holes(m8.view(bool))
+        mask = _fill_holes(_close_half(m8, 1.2 * r_px).view(bool))
         mask = self._bridge_occlusions(mask, berry_clean, depth, f, z_ref)
         blobs = self._components(mask, berry_clean, depth, k.fx, k.fy)
         if n_var > 1:
@@ -324,7 +352,8 @@ class GrapeDetector:
         u0, v0, u1, v1 = blob.bbox
         sel = blob.mask[v0:v1, u0:u1] & berry[v0:v1, u0:u1]
         c = classes[v0:v1, u0:u1][sel]
-        counts = [int(np.count_nonzero(c & np.uint8(1 << i))) for i in range(len(self.config.varieties))]
+        n_var = len(self.config.varieties)
+        counts = [int(np.count_nonzero(c & np.uint8(1 << i))) for i in range(n_var)]
         return int(np.argmax(counts))
 
     def _split_colours(
@@ -364,27 +393,34 @@ class GrapeDetector:
     ) -> np.ndarray:
         """Add occluder pixels (in front of nearby berries) that a closing of the mask covers."""
         cfg = self.config
-        bridge_px = cfg.occlusion_bridge_m * f / z_ref
+        # At half resolution: the local berry depth is a wide mean and the bridged gaps are
+        # several berries across, so the full grid buys nothing here (and costs 4x).
+        bridge_px = 0.5 * cfg.occlusion_bridge_m * f / z_ref
         if bridge_px < 2.0:
             return mask
+        berry_h = berry[::2, ::2]
+        depth_h = depth[::2, ::2]
+        mask_h = mask[::2, ::2]
         # Local berry depth by normalised box filtering (mean depth of berries nearby).
         win = max(3, int(round(bridge_px)) | 1)
-        w = berry.astype(np.float32)
-        dz = np.where(berry, depth, np.float32(0.0)).astype(np.float32)
+        w = berry_h.astype(np.float32)
+        dz = np.where(berry_h, depth_h, np.float32(0.0)).astype(np.float32)
         num = cv2.blur(dz, (win, win))
         den = cv2.blur(w, (win, win))
         with np.errstate(invalid="ignore", divide="ignore"):
-            local = np.where(den > 1e-3, num / np.maximum(den, 1e-6), np.nan)
-            occluder = depth < local - cfg.occlusion_margin_m
+            occluder = (den > 1e-3) & (depth_h * den < num - cfg.occlusion_margin_m * den)
         # Rectangular kernel (separable, so cheap): tall, since a leaf across a hanging bunch
         # leaves a vertical gap; narrower across, so neighbouring bunches are not joined.
         kh = max(3, int(round(bridge_px)) | 1)
         kw = max(3, int(round(0.5 * bridge_px)) | 1)
-        closed = cv2.morphologyEx(mask.view(np.uint8), cv2.MORPH_CLOSE, np.ones((kh, kw), np.uint8))
-        added = closed.astype(bool) & occluder & ~mask
-        if not np.any(added):
+        closed = cv2.morphologyEx(np.ascontiguousarray(mask_h).view(np.uint8), cv2.MORPH_CLOSE,
+                                  np.ones((kh, kw), np.uint8))
+        added_h = (closed.view(bool) & occluder & ~mask_h).view(np.uint8)
+        if not np.any(added_h):
             return mask
-        return _fill_holes(mask | added)
+        added = cv2.resize(added_h, (2 * added_h.shape[1], 2 * added_h.shape[0]),
+                           interpolation=cv2.INTER_NEAREST)[: mask.shape[0], : mask.shape[1]]
+        return _fill_holes(mask | added.view(bool))
 
     def _components(
         self, mask: np.ndarray, berry: np.ndarray, depth: np.ndarray, fx: float, fy: float
@@ -589,24 +625,60 @@ class GrapeDetector:
         n, labels, stats, _ = cv2.connectedComponentsWithStats(thin.view(np.uint8), 8)
         if n <= 1:
             return []
-        t = 2 * _STEM_TOUCH_PX + 1
+        # Touch tolerance about one berry radius: the topmost berries under the stem are often in
+        # the shade of the shoulders and fall out of the colour mask.
+        r_berry = min(v.berry_radius_m for v in cfg.varieties)
+        touch_px = max(_STEM_TOUCH_PX, int(round(_STEM_TOUCH_BERRY_RADII * r_berry * s)))
+        t = 2 * touch_px + 1
         touch = cv2.dilate(bmask.view(np.uint8), np.ones((t, t), np.uint8)).view(bool)
         # The stem must meet the bunch in the blob's top part (not along its side).
         top_rows = int(v0 + max(3.0, 0.3 * (v1 - v0))) - v_lo
         touch[max(0, top_rows):] = False
         min_len = st.min_length_m * s
         occl = cfg.occlusion_margin_m
+        gap_px = _STEM_GAP_M * s
+        # Highest blob row per column (window coordinates; -1 where the column is empty).
+        has = np.any(bmask, axis=0)
+        first = np.where(has, np.argmax(bmask, axis=0), -1)
         out = []
         for i in range(1, n):
             x0, y0, bw, bh, area = (int(x) for x in stats[i])
             if bh < min_len or area / max(bh, 1) > width_px:
                 continue
             comp = labels[y0:y0 + bh, x0:x0 + bw] == i
-            if not np.any(comp & touch[y0:y0 + bh, x0:x0 + bw]):
-                continue
             rows, cols = np.nonzero(comp)
-            rows, cols = rows + y0 + v_lo, cols + x0 + u_lo
+            rows, cols = rows + y0, cols + x0
+            touching = bool(np.any(comp & touch[y0:y0 + bh, x0:x0 + bw]))
             low = rows >= rows.max() - 2
+            bottom_hidden = False
+            if not touching:
+                # A leaf across the top of the bunch: the stem shows above it, the berries
+                # below it. Accept when the stem ends above the blob, within its columns, the gap
+                # is short and a nearer surface fills it.
+                c_low = int(np.median(cols[low]))
+                r_low = int(rows.max())
+                lo_c, hi_c = max(0, c_low - 2), min(bmask.shape[1], c_low + 3)
+                tops = first[lo_c:hi_c]
+                tops = tops[tops >= 0]
+                if tops.size == 0:
+                    continue
+                gap = int(tops.min()) - r_low - 1
+                top_limit = v0 - v_lo + _STEM_GAP_TOP_FRACTION * (v1 - v0)
+                if not (0 <= gap <= gap_px) or tops.min() > top_limit:
+                    continue
+                zs_c = depth[win][rows, cols]
+                zs_c = zs_c[np.isfinite(zs_c)]
+                if zs_c.size < st.min_depth_samples:
+                    continue
+                z_c = float(np.median(zs_c))
+                if gap > 0:
+                    g = depth[win][r_low + 1:r_low + 1 + gap, lo_c:hi_c]
+                    # Explained gap: a nearer surface, or the stem itself in the shade (its depth).
+                    with np.errstate(invalid="ignore"):
+                        if float(np.mean(g < z_c + occl)) < 0.5:
+                            continue
+                bottom_hidden = True
+            rows, cols = rows + v_lo, cols + u_lo
             top = rows <= rows.min() + 2
             zs = depth[rows, cols]
             zs = zs[np.isfinite(zs)]
@@ -619,7 +691,7 @@ class GrapeDetector:
             out.append(_Stem(
                 rows=rows, cols=cols, attach_u=float(np.median(cols[low])) + 0.5,
                 attach_v=float(rows.max()) + 1.0, top_v=float(rows.min()),
-                top_occluded=occluded or r_top <= v_lo,
+                top_occluded=occluded or r_top <= v_lo, bottom_hidden=bottom_hidden,
             ))
         return out
 
@@ -669,6 +741,13 @@ class GrapeDetector:
             if visible > st.max_length_m * s or (stem.top_occluded and visible < nominal_px):
                 length = nominal_px
             v_cut = stem.attach_v - (1.0 - st.cut_fraction) * length
+            if stem.bottom_hidden:
+                # Lower end behind a leaf: measure down from the visible top (or, if that is
+                # hidden too, take the middle of what is seen).
+                if stem.top_occluded:
+                    v_cut = 0.5 * (stem.top_v + stem.attach_v)
+                else:
+                    v_cut = stem.top_v + st.top_overlap_m * s + st.cut_fraction * nominal_px
             near_rows = np.abs(stem.rows + 0.5 - v_cut) <= max(2.0, 0.1 * length)
             if not np.any(near_rows):  # cut point above the visible stem: follow its top
                 near_rows = stem.rows <= stem.rows.min() + 2

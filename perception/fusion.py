@@ -8,13 +8,20 @@ of the observations, and every observation is kept. Greedy nearest-first matchin
 result as an optimal (Hungarian) assignment whenever bunches are farther apart than twice the
 merge radius, which is the case the radius should be chosen for (bunches hang >= 10 cm apart, a
 peduncle estimate errs by about a centimetre).
+
+Fragments: a leaf across a bunch can leave its lower part as a separate detection without a stem,
+whose fallback cut point lies a bunch-length below the real one. After association, a fused
+bunch that no view saw with a stem and whose cut point lies inside the hanging volume of a bunch
+seen with a stem (below its cut point by at most its height, within half its width of its
+vertical axis, plus ``FRAGMENT_MARGIN_M``; world z up, REP-103) is absorbed into it: its
+observations are kept, but do not move the fused cut point.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -28,6 +35,9 @@ __all__ = ["FusedBunch", "Observation", "fuse_detections"]
 DEFAULT_MERGE_RADIUS_M = 0.05
 # Weight floor so a zero-confidence observation still counts a little (project's choice).
 _MIN_WEIGHT = 1e-3
+#: Slack around a bunch's extent within which a stemless detection counts as a fragment of it [m]
+#: (project's choice: about one berry diameter and a half).
+FRAGMENT_MARGIN_M = 0.03
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,7 +103,8 @@ def _weighted_fuse(observations: list[Observation]) -> FusedBunch:
 
 
 def fuse_detections(
-    views: Sequence[Sequence[BunchDetection]], merge_radius_m: float = DEFAULT_MERGE_RADIUS_M
+    views: Sequence[Sequence[BunchDetection]], merge_radius_m: float = DEFAULT_MERGE_RADIUS_M,
+    absorb_fragments: bool = True,
 ) -> list[FusedBunch]:
     """Merge per-view detection lists into one list of bunches.
 
@@ -101,6 +112,8 @@ def fuse_detections(
         views: one list of detections per view (world-frame estimates must already be set, as the
             detector does from each frame's ``cam_to_world``). Empty views are fine.
         merge_radius_m: two cut points closer than this [m] can be the same bunch; > 0.
+        absorb_fragments: fold stemless fragments into the bunch they hang inside (see the
+            module docstring).
 
     Returns:
         Fused bunches ordered by first appearance (view, then order within the view).
@@ -149,4 +162,37 @@ def fuse_detections(
             if di not in matched_det:
                 groups.append([Observation(vi, d)])
                 centres.append(np.array(d.peduncle_world))
-    return [_weighted_fuse(g) for g in groups]
+    fused = [_weighted_fuse(g) for g in groups]
+    return _absorb_fragments(fused, r) if absorb_fragments else fused
+
+
+def _is_fragment_of(frag: FusedBunch, host: FusedBunch, merge_radius_m: float) -> bool:
+    """True if ``frag``'s cut point lies in the volume ``host`` hangs in (world z up)."""
+    d = frag.peduncle_world - host.peduncle_world
+    drop = -float(d[2])
+    lateral = math.hypot(float(d[0]), float(d[1]))
+    m = FRAGMENT_MARGIN_M
+    return (merge_radius_m < drop <= host.size_m[1] + m
+            and lateral <= 0.5 * host.size_m[0] + m)
+
+
+def _absorb_fragments(fused: list[FusedBunch], merge_radius_m: float) -> list[FusedBunch]:
+    hosts = [i for i, f in enumerate(fused) if f.stem_found]
+    absorbed: dict[int, list[Observation]] = {i: [] for i in hosts}
+    keep = []
+    for j, f in enumerate(fused):
+        if not f.stem_found:
+            host = next((i for i in hosts if _is_fragment_of(f, fused[i], merge_radius_m)), None)
+            if host is not None:
+                absorbed[host].extend(f.observations)
+                continue
+        keep.append(j)
+    out = []
+    for j in keep:
+        f = fused[j]
+        extra = absorbed.get(j)
+        if extra:
+            obs = tuple(sorted((*f.observations, *extra), key=lambda o: o.view_index))
+            f = replace(f, observations=obs)
+        out.append(f)
+    return out

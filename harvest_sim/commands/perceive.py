@@ -37,9 +37,6 @@ logger = logging.getLogger(__name__)
 #: them per run for the exit status).
 RECALL_GOAL = 0.95
 PRECISION_GOAL = 0.98
-#: Views are fused when their peduncle points lie within this distance [m] (project's choice,
-#: perception.fusion's default).
-MERGE_RADIUS_M = 0.05
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -58,17 +55,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def _detector(scenario: Scenario):
-    from perception.config import VARIETIES, DetectorConfig
     from perception.detector import GrapeDetector
 
-    to_cfg = getattr(scenario.perception, "to_detector_config", None)
-    if callable(to_cfg):
-        return GrapeDetector(to_cfg())
-    # The detector looks for every built-in variety: the simulated row may mix them.
-    names = list(VARIETIES)
-    cfg = DetectorConfig(variety=VARIETIES[names[0]],
-                         extra_varieties=tuple(VARIETIES[n] for n in names[1:]))
-    return GrapeDetector(cfg)
+    return GrapeDetector(scenario.perception.to_detector_config())
 
 
 def perceive(scenario: Scenario, seed: int, out_dir: Path | None = None,
@@ -104,7 +93,7 @@ def perceive(scenario: Scenario, seed: int, out_dir: Path | None = None,
                 "visible_gt_ids": [v.index for v in vt if v.visible],
                 "gt": [v.as_dict() for v in vt],
             })
-        fused = fuse_detections(per_view, merge_radius_m=MERGE_RADIUS_M)
+        fused = fuse_detections(per_view, merge_radius_m=scenario.perception.fusion_radius_m)
         points = np.array([f.peduncle_world for f in fused]).reshape(-1, 3)
         result = score(points, truths, views_truth, MATCH_RADIUS_M)
         matched = {row["gt_id"]: (points[row["detection"]], row["error_m"])

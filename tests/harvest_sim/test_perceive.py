@@ -49,3 +49,33 @@ def test_perceive_small_scene_meets_recall_and_error_bounds(tmp_path: Path) -> N
 def test_cli_perceive_bad_scenario_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["perceive", "no_such_scenario"]) == 2
     assert "no such scenario" in capsys.readouterr().err
+
+
+def test_perception_section_builds_the_detector_config() -> None:
+    from pydantic import ValidationError
+
+    from harvest_sim.config.perception import PerceptionConfig
+
+    cfg = PerceptionConfig(varieties=["red", "black"], max_range_m=1.5, cut_fraction=0.4)
+    det = cfg.to_detector_config()
+    assert [v.name for v in det.varieties] == ["red", "black"]
+    assert det.max_range_m == 1.5 and det.stem.cut_fraction == 0.4
+    assert [v.name for v in cfg.to_detector_config(["white"]).varieties] == ["white"]
+    assert [v.name for v in PerceptionConfig().to_detector_config().varieties] == [
+        "white", "red", "black"]
+    with pytest.raises(ValidationError, match="min_range_m .* must be < max_range_m"):
+        PerceptionConfig(min_range_m=2.0, max_range_m=1.0)
+    with pytest.raises(ValidationError, match="varieties"):
+        PerceptionConfig(varieties=["green"])
+    with pytest.raises(ValidationError, match="Extra inputs are not permitted"):
+        PerceptionConfig(colour="red")
+
+
+def test_perceive_full_resolution_leaf_hidden_stems() -> None:
+    # Seed 19 has two bunches whose stems meet the berries behind a leaf (missed by the
+    # per-variety detector of the first version); all three varieties are configured.
+    report = perceive(load_scenario("harvest_single_arm"), seed=19, out_dir=None)
+    res = report["perception"]
+    assert res["bunches_visible"] >= 5
+    assert res["recall"] == 1.0 and res["false_positives"] == 0
+    assert res["localization_error_m"]["max"] <= 0.015

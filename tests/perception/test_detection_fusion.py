@@ -66,3 +66,15 @@ def test_far_detections_stay_apart_and_empty_views_are_fine() -> None:
 def test_bad_arguments(args: tuple, match: str) -> None:
     with pytest.raises(PerceptionError, match=match):
         fuse_detections(*args)
+
+
+def test_stemless_fragment_below_a_bunch_is_absorbed_without_moving_it() -> None:
+    top = np.array([0.5, 0.0, 1.2])
+    host = _det(top)  # size 0.1 x 0.18 m, stem seen
+    fragment = _det(top + [0.01, 0.0, -0.11], conf=0.6, stem=False)  # lower part under a leaf
+    beside = _det(top + [0.2, 0.0, -0.11], conf=0.6, stem=False)  # another bunch, 20 cm away
+    fused = fuse_detections([[host], [fragment, beside]])
+    assert len(fused) == 2
+    np.testing.assert_allclose(fused[0].peduncle_world, top)
+    assert fused[0].n_views == 2 and fused[1].n_views == 1
+    assert len(fuse_detections([[host], [fragment]], absorb_fragments=False)) == 2

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 from grape_scenes import Leaf, Renderer, cam_pose, default_camera, make_scene, world_truth
 
-from perception.config import VARIETIES, ColorRange, DetectorConfig, StemModel
+from perception.config import VARIETIES, ColorRange, DetectorConfig, StemModel, VarietyModel
 from perception.detector import GrapeDetector
 from perception.exceptions import InvalidFrameError, PerceptionError
 from perception.types import RgbdFrame
@@ -158,3 +159,61 @@ def test_bad_inputs_raise() -> None:
         ColorRange(lightness=(0.0, 50.0), chroma=(0.0, 10.0), hue_deg=(0.0, 400.0))
     with pytest.raises(PerceptionError, match="cut_fraction in"):
         dataclasses.replace(StemModel(colors=VARIETIES["red"].colors), cut_fraction=1.5)
+
+
+@pytest.mark.parametrize("leaf_dy", [0.0, 0.02])
+def test_leaf_over_the_stem_foot_still_finds_the_stem(renderer: Renderer, leaf_dy: float) -> None:
+    # A leaf across the bunch's shoulders hides where the stem meets the berries; the stem above
+    # the leaf must still be taken (the old detector fell back to a guess 3-5 cm off).
+    rng = np.random.default_rng(4)
+    scene = make_scene(rng, [(0.0, -0.1, 0.8)], stem_length=0.045, shoot_length=0.05)
+    scene.leaves = [Leaf(np.array([0.02, (-0.1 + leaf_dy) * 0.7 / 0.8, 0.7]), (0.05, 0.02))]
+    frame = renderer.render(scene, rng, depth_noise=0.001)
+    dets = GrapeDetector(DetectorConfig.for_varieties(["white", "red", "black"])).detect(frame)
+    assert len(dets) == 1 and dets[0].stem_found and dets[0].variety == "white"
+    assert _match(dets, world_truth(frame, scene))[0] < 0.005
+
+
+def _lch_reference(lab: np.ndarray, ranges: tuple[ColorRange, ...]) -> np.ndarray:
+    """Direct L*C*h test of 8-bit Lab pixels (the definition the lookup tables implement)."""
+    lum = lab[..., 0].astype(np.float32) * np.float32(100.0 / 255.0)
+    a = lab[..., 1].astype(np.float32) - 128.0
+    b = lab[..., 2].astype(np.float32) - 128.0
+    chroma, hue = cv2.cartToPolar(a, b, angleInDegrees=True)
+    out = np.zeros(lum.shape, dtype=bool)
+    for c in ranges:
+        m = (lum >= c.lightness[0]) & (lum <= c.lightness[1])
+        m &= (chroma >= c.chroma[0]) & (chroma <= c.chroma[1])
+        h0, h1 = c.hue_deg
+        mh = (hue >= h0) & (hue <= h1) if h0 <= h1 else (hue >= h0) | (hue <= h1)
+        if c.achromatic_below > 0.0:
+            mh |= chroma < c.achromatic_below
+        out |= m & mh
+    return out
+
+
+def test_colour_lookup_tables_match_the_lch_definition(rng: np.random.Generator) -> None:
+    lab = rng.integers(0, 256, size=(200, 300, 3), dtype=np.uint8)
+    wrap = VarietyModel("wrap", (ColorRange((10.0, 60.0), (5.0, 40.0), (330.0, 40.0), 8.0),))
+    varieties = (*VARIETIES.values(), wrap)
+    det = GrapeDetector(DetectorConfig(variety=varieties[0], extra_varieties=varieties[1:]))
+    classes = det._lut.classify(lab)
+    for i, v in enumerate(varieties):
+        np.testing.assert_array_equal((classes & (1 << i)) > 0, _lch_reference(lab, v.colors))
+    stem = (classes & 128) > 0
+    np.testing.assert_array_equal(stem, _lch_reference(lab, det.config.stem.colors))
+    too_many = tuple(dataclasses.replace(VARIETIES["red"], name=f"v{i}") for i in range(8))
+    with pytest.raises(PerceptionError, match="at most 7 varieties"):
+        GrapeDetector(DetectorConfig(variety=too_many[0], extra_varieties=too_many[1:]))
+
+
+def test_red_and_black_bunches_side_by_side_keep_their_varieties(renderer: Renderer) -> None:
+    rng = np.random.default_rng(13)
+    red = make_scene(rng, [(-0.06, -0.1, 0.8)], variety="red")
+    black = make_scene(rng, [(0.06, -0.1, 0.82)], variety="black")
+    scene = make_scene(rng, [])
+    scene.bunches = red.bunches + black.bunches
+    frame = renderer.render(scene, rng, depth_noise=0.001)
+    dets = GrapeDetector(DetectorConfig.for_varieties(["white", "red", "black"])).detect(frame)
+    assert [d.variety for d in dets] == ["red", "black"]
+    assert np.all(_match(dets, world_truth(frame, scene)) < 0.01)
