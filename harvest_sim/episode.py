@@ -43,6 +43,7 @@ from control.tasks import (
     JointVelocityLimits,
     Point,
     PoseTask,
+    Posture,
     SelfCollision,
     Swivel,
     Uncoordinated,
@@ -71,10 +72,13 @@ MATCH_RADIUS_M = 0.10
 SOLVER_FAILURE_TICKS = 20
 #: A released bunch must stay below ``settle_speed_mps`` this long to count as at rest [s].
 SETTLE_HOLD_S = 0.3
-#: Project's choice: the swivel level (lowest priority) is off by default; see the module notes.
-USE_SWIVEL = False
+#: The swivel level (lowest priority, seed §2.3): on. Its error is wrapped to (−π, π] in
+#: control/tasks/swivel.py (the home swivel angle is ≈ −2.75 rad, next to the ±π seam).
+USE_SWIVEL = True
 #: Head pointing: joint error that counts as "arrived" [rad].
 HEAD_TOLERANCE_RAD = 0.01
+#: Ready pose: joint error that counts as "arrived" [rad or m] (project's choice).
+READY_TOLERANCE_RAD = 0.02
 
 
 @dataclass
@@ -136,10 +140,14 @@ class HarvestEpisode:
         self.detector = GrapeDetector(self._detector_config())
         self.dual = self.cfg.mode == "dual_arm"
         self._build_controller()
-        q0 = self._read_q()
+        # the robot arrives at the row in its ready pose (project's choice): set before t = 0,
+        # the only time the runner sets joints; the tucked home pose is the driving pose
+        self.ready_q = self._ready_q(self._read_q())
+        q0 = self.ready_q.copy()
         self.runner = Runner(self.plant, self.model, scenario.control, self._control,
                              safety=self._safety_spec(), on_tick=self._on_tick)
         self.runner.reset(q0)
+        self._set_swivel_targets(q0)
         self.dt = self.runner.dt
         base = self.model.frame_pose("base_link", q0)
         self.reach = ArmReach.from_model(self.model, "right", q0)
@@ -162,8 +170,24 @@ class HarvestEpisode:
         self.twist_r = np.zeros(6)
         self.coordinated = False
         self._head_view: tuple[np.ndarray, list] | None = None
+        #: while set, ``f(t) -> params`` of the joint-space (ready) motion replaces the
+        #: Cartesian targets
+        self.joint_motion: Callable[[float], dict] | None = None
+        self._poses: tuple[np.ndarray, np.ndarray] | None = None
 
     # ---- construction -----------------------------------------------------------------------
+    def _ready_q(self, q0: np.ndarray) -> np.ndarray:
+        """The ready configuration: ``harvest.ready_pose`` joints, the rest as in ``q0``."""
+        q = np.array(q0, float)
+        unknown = [n for n in self.cfg.ready_pose if n not in self.model.q_names]
+        if unknown:
+            raise HarvestSimError(f"harvest.ready_pose: unknown joints {unknown} for robot "
+                                  f"{self.model.name!r}; allowed: {', '.join(self.ready_joints)}")
+        for name, value in self.cfg.ready_pose.items():
+            i = self.model.q_index(name)
+            q[i] = float(np.clip(value, self.model.q_lower[i], self.model.q_upper[i]))
+        return q
+
     def _read_q(self) -> np.ndarray:
         return self.robot.read_q(self.model.q_names)
 
@@ -196,6 +220,11 @@ class HarvestEpisode:
         self.right_pose = PoseTask("right_pose", model.tcp_frame("right"), gain=gains.task)
         self.uncoord = Uncoordinated("uncoordinated", gain=gains.task)
         self.coord = Coordinated("coordinated", alpha=self.cfg.dual_arm.alpha, gain=gains.task)
+        # joint-space moves to the ready pose (start, and after every bunch): the operational
+        # level holds this posture task instead of the Cartesian one while it is enabled
+        self.ready_joints = [n for n in model.zeta_names
+                             if n in model.q_names and not n.startswith("base_")]
+        self.posture = Posture("ready", joints=self.ready_joints, gain=gains.task)
         q0 = self._read_q()
         self.swivel = [Swivel(f"swivel_{s}", s, psi=self._swivel(s, q0), gain=gains.swivel)
                        for s in ("left", "right")]
@@ -203,7 +232,8 @@ class HarvestEpisode:
             Level([JointPositionLimits(gain=gains.joint_limit), JointVelocityLimits(),
                    DofSwitch(locked=("base",))], name="limits"),
             Level([wall, self_col], name="safety"),
-            Level([self.right_pose, self.uncoord, self.coord], name="operational"),
+            Level([self.right_pose, self.uncoord, self.coord, self.posture],
+                  name="operational"),
         ]
         if USE_SWIVEL:
             levels.append(Level(list(self.swivel), name="swivel"))
@@ -212,10 +242,11 @@ class HarvestEpisode:
         # single arm: the right TCP pose task, the left arm locked still in joint space (seed
         # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
         self.single = self.cfg.mode != "dual_arm"
-        self.hqp.set_params({"coordinated.enabled": 0.0,
-                             "uncoordinated.enabled": 0.0 if self.single else 1.0,
-                             "right_pose.enabled": 1.0 if self.single else 0.0,
-                             "dof_switch.lock_arm_left": 1.0 if self.single else 0.0})
+        self.hqp_flags = {"coordinated.enabled": 0.0, "ready.enabled": 0.0,
+                          "uncoordinated.enabled": 0.0 if self.single else 1.0,
+                          "right_pose.enabled": 1.0 if self.single else 0.0,
+                          "dof_switch.lock_arm_left": 1.0 if self.single else 0.0}
+        self.hqp.set_params(self.hqp_flags)
 
     def _swivel(self, side: str, q: np.ndarray) -> float:
         m = self.model
@@ -240,7 +271,9 @@ class HarvestEpisode:
 
     # ---- the loop hooks ---------------------------------------------------------------------
     def _control(self, q_d: np.ndarray, ctx: TickContext) -> ControlStep:
-        if self.single:
+        if self.joint_motion is not None:
+            params = self.joint_motion(ctx.t)
+        elif self.single:
             params = {"right_pose.position": self.target_r[:3, 3],
                       "right_pose.quaternion": matrix_to_quat(self.target_r[:3, :3]),
                       "right_pose.twist": self.twist_r}
@@ -262,8 +295,9 @@ class HarvestEpisode:
         if self.single or coordinated == self.coordinated:
             return
         self.coordinated = coordinated
-        self.hqp.set_params({"coordinated.enabled": 1.0 if coordinated else 0.0,
-                             "uncoordinated.enabled": 0.0 if coordinated else 1.0})
+        self.hqp_flags.update({"coordinated.enabled": 1.0 if coordinated else 0.0,
+                               "uncoordinated.enabled": 0.0 if coordinated else 1.0})
+        self.hqp.set_params(self.hqp_flags)
 
     def tick(self) -> TickContext:
         """One control tick plus recording of the task targets and the video frame."""
@@ -275,8 +309,9 @@ class HarvestEpisode:
             self.solver_failures_in_row = 0
         self.phase_time[self.phase] = self.phase_time.get(self.phase, 0.0) + self.dt
         rec = self.runner.recorder
-        pose_r = self.model.frame_pose(self._tcp_r, ctx.q)
-        pose_l = self.model.frame_pose(self._tcp_l, ctx.q)
+        # both tool poses in one compiled call, kept for the waypoint checks of this tick
+        pose_r, pose_l = self.model.frame_poses([self._tcp_r, self._tcp_l], ctx.q)
+        self._poses = (pose_r, pose_l)
         for side, target, pose in (("right", self.target_r, pose_r), ("left", self.target_l,
                                                                        pose_l)):
             qd, qa = matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3])
@@ -303,8 +338,12 @@ class HarvestEpisode:
         return self.runner.t
 
     def _errors(self, q: np.ndarray, side: str) -> tuple[float, float]:
+        """(‖e_P‖ [m], ‖e_O‖ [-]) of one tool at the measured ``q`` (poses of the last tick)."""
         target = self.target_r if side == "right" else self.target_l
-        pose = self.model.frame_pose(self._tcp_r if side == "right" else self._tcp_l, q)
+        if self._poses is not None:
+            pose = self._poses[0] if side == "right" else self._poses[1]
+        else:
+            pose = self.model.frame_pose(self._tcp_r if side == "right" else self._tcp_l, q)
         e_o = quat_error(matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3]))
         return float(np.linalg.norm(target[:3, 3] - pose[:3, 3])), float(np.linalg.norm(e_o))
 
@@ -359,6 +398,58 @@ class HarvestEpisode:
                 e_p, e_o = self._errors(ctx.q, "right")
                 raise _Abandon("timeout", f"{wp.name} not reached within {deadline:.1f} s "
                                f"(|e_P| = {e_p:.3f} m, |e_O| = {e_o:.3f})")
+
+    def move_ready(self, timeout_s: float = 10.0) -> None:
+        """Joint-space motion of the torso and arms to the ready pose (a smooth quintic in time
+        per joint, feed-forward + gain in the operational level), then Cartesian holding there.
+
+        Used at the start and after every bunch, harvested or abandoned, so each bunch starts
+        from the same well-conditioned arm configuration (project's choice)."""
+        self.phase = "ready"
+        m = self.model
+        names = self.ready_joints
+        idx = np.array([m.q_index(n) for n in names])
+        start = np.asarray(self.runner.q_d, float)[idx].copy()
+        goal = self.ready_q[idx]
+        delta = goal - start
+        # project's choice: at most half of each joint's speed limit on the way
+        duration = float(max(0.5, np.max(1.875 * np.abs(delta) / (0.5 * m.qdot_max[idx]))))
+        t0 = self.t
+
+        def params(t: float) -> dict:
+            s = float(np.clip((t - t0) / duration, 0.0, 1.0))
+            pos = 10 * s**3 - 15 * s**4 + 6 * s**5
+            vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
+            return {"ready.target": start + pos * delta, "ready.velocity": vel * delta}
+
+        saved = {k: self.hqp_flags[k] for k in self.hqp_flags}
+        off = dict.fromkeys(saved, 0.0)
+        off["ready.enabled"] = 1.0
+        off["dof_switch.lock_arm_left"] = 0.0
+        self.hqp.set_params(off)
+        self.joint_motion = params
+        try:
+            n = int(round((duration + timeout_s) / self.dt))
+            for k in range(n):
+                ctx = self.tick()
+                self._check_solver()
+                if self.t - t0 >= duration and \
+                        np.max(np.abs(ctx.q[idx] - goal)) < READY_TOLERANCE_RAD:
+                    break
+                if k == n - 1:
+                    log.info("ready pose not reached within %.1f s", duration + timeout_s)
+        finally:
+            self.joint_motion = None
+            self.hqp.set_params(saved)
+        q = self._read_q()
+        self.target_r, self.target_l = self.model.frame_poses([self._tcp_r, self._tcp_l], q)
+        self.twist_r = np.zeros(6)
+        self.twist_l = np.zeros(6)
+        self._set_swivel_targets(q)
+
+    def _set_swivel_targets(self, q: np.ndarray) -> None:
+        """Hold each arm's swivel angle ψ at its value in ``q`` (the ready pose's)."""
+        self.hqp.set_params({f"swivel_{s}.psi": self._swivel(s, q) for s in ("left", "right")})
 
     def hold(self, duration_s: float, until: Callable[[TickContext], bool] | None = None) -> bool:
         """Tick with the targets held for ``duration_s`` (or until ``until(ctx)``)."""
@@ -597,6 +688,8 @@ class HarvestEpisode:
                 log.info("bunch %d: %s (%s)", i, exc.failure, exc.reason)
                 self._abandon_cleanup(i)
             row.cycle_time_s = self.t - t0
+            with contextlib.suppress(_Abandon):
+                self.move_ready()  # harvested or abandoned: back to the ready pose
             row.phase_times_s = {ph: self.phase_time[ph] - before.get(ph, 0.0)
                                  for ph in self.phase_time
                                  if self.phase_time[ph] - before.get(ph, 0.0) > 0}

@@ -25,6 +25,17 @@ DEFAULT_V_MAX_ANGLE = 0.6
 DEFAULT_A_MAX_ANGLE = 1.2
 
 
+#: Project's choice: ready pose of farming_robot (torso lift, and the right arm with the tool at
+#: (0.45, −0.25, 1.35) m in the base frame at lift 0.25 m, pointing along the base x axis; IK on
+#: the RobotModel with the largest joint-limit margin among random starts).
+DEFAULT_READY_POSE = {
+    "torso_lift_joint": 0.25, "torso_yaw_joint": 0.0,
+    "arm_right_1_joint": -0.033, "arm_right_2_joint": -0.414, "arm_right_3_joint": 0.754,
+    "arm_right_4_joint": 1.933, "arm_right_5_joint": -1.845, "arm_right_6_joint": 0.872,
+    "arm_right_7_joint": -1.868,
+}
+
+
 class TrajectoryLimits(StrictModel):
     """Ruckig limits per DoF: 3 position DoFs and 1 rotation angle (trapezoid: no jerk limit)."""
 
@@ -240,6 +251,13 @@ class HarvestConfig(StrictModel):
     )
     look_time_s: float = Field(
         0.3, ge=0.0, le=5.0, description="Head settling time before each view is taken [s]."
+    )
+    ready_pose: dict[str, float] = Field(
+        default_factory=lambda: dict(DEFAULT_READY_POSE),
+        description="Joint values of the ready pose [rad or m]: the torso and arms go there in "
+        "joint space at the start and after every bunch; joints not named keep their start "
+        "value (project's choice: the right tool 0.45 m ahead of the base, 1.35 m high, "
+        "pointing at the row, elbow out, found by IK with the largest joint-limit margin).",
     )
     thresholds: ThresholdConfig = Field(default_factory=ThresholdConfig)
     limits: TrajectoryLimits = Field(default_factory=TrajectoryLimits)

@@ -130,6 +130,30 @@ def test_swivel_ad_matches_blondel_karplus(model):
         assert float(fun(q, p)[0]) == pytest.approx(swivel_angle(*pts), abs=1e-12)
 
 
+@pytest.mark.parametrize("offset", [-0.05, 0.05])
+def test_swivel_error_is_wrapped_across_pi(model, offset):
+    """Near the ±π seam (farming_robot's home swivel is ≈ −2.75 rad) the row's right-hand side
+    is k (ψ_d − ψ) wrapped to (−π, π], never the 2π-long way round."""
+    q = model.home_q()
+    task = Swivel("swivel", "right", gain=2.0)
+    ctx = BuildContext.create(model)
+    out = task.build(ctx)
+    (row,) = out.rows
+    fun = ca.Function("f", [ctx.q, ctx.params.vector()], [out.value, row.b])
+    p = ctx.params.defaults()
+    psi = float(fun(q, p)[0])
+    assert psi == pytest.approx(-2.75, abs=0.1)
+    # a desired angle just across the seam from the current one: the true error is small
+    psi_d = psi + offset
+    psi_d = (psi_d + np.pi) % (2 * np.pi) - np.pi
+    seam = -np.pi + 1e-3 if offset < 0 else np.pi - 1e-3
+    for target in (psi_d, seam):
+        p[ctx.params.slice("swivel.psi")] = target
+        err = (target - psi + np.pi) % (2 * np.pi) - np.pi
+        assert float(fun(q, p)[1]) == pytest.approx(2.0 * err, abs=1e-9)
+        assert abs(float(fun(q, p)[1])) <= 2.0 * np.pi + 1e-9
+
+
 def test_quaternion_error_sign_fix():
     qd = matrix_to_quat(rot_z(0.3))
     qc = matrix_to_quat(rot_z(0.1))

@@ -102,7 +102,8 @@ def test_same_seed_same_report(tmp_path: Path) -> None:
         {k: v for k, v in b["summary"].items() if k not in timing}
 
 
-@pytest.mark.xfail(reason="release over the box not yet reached in time (see the report)",
+@pytest.mark.xfail(reason="pre-grasp not reached: redundancy drift of the torso yaw / arm "
+                          "into joint limits (see the harvest engineer's report)",
                    strict=False)
 @pytest.mark.parametrize("mode", ["single_arm", "dual_arm"])
 def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> None:
