@@ -521,17 +521,17 @@ def run_bench(quick: bool = False, out: Path | None = None,
 
 def format_table(payload: dict) -> str:
     """The results as a plain-text table, then the HQP growth table."""
-    lines = [f"{'entry':<30} {'vs':<28} {'median':>11} {'p99':>11} {'ratio':>8}"]
+    lines = [f"{'entry':<32} {'vs':<32} {'median':>11} {'p99':>11} {'ratio':>8}"]
     for e in payload["results"]:
         vs = e.get("vs") or ""
         if e.get("skipped"):
-            lines.append(f"{e['name']:<30} {vs:<28} skipped: {e['reason']}")
+            lines.append(f"{e['name']:<32} {vs:<32} skipped: {e['reason']}")
         elif "value" in e:
             value = "n/a" if e["value"] is None else f"{e['value']:.3g}"
-            lines.append(f"{e['name']:<30} {vs:<28} {value:>11} {e['unit']}")
+            lines.append(f"{e['name']:<32} {vs:<32} {value:>11} {e['unit']}")
         else:
             ratio = "" if e.get("ratio") is None else f"{e['ratio']:.2f}x"
-            lines.append(f"{e['name']:<30} {vs:<28} {_us(e['median_us']):>11} "
+            lines.append(f"{e['name']:<32} {vs:<32} {_us(e['median_us']):>11} "
                          f"{_us(e['p99_us']):>11} {ratio:>8}")
     growth = payload.get("hqp_growth") or {}
     if growth.get("self_collision_rows") or growth.get("levels"):

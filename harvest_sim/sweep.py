@@ -197,7 +197,8 @@ def episode_task(episode: EpisodeFn, scenario: str, seed: int, out_dir: str) -> 
     run_dir = Path(out_dir)
     t0 = time.perf_counter()
     try:
-        report = episode(scenario, seed, run_dir)
+        with _episode_log(run_dir):
+            report = episode(scenario, seed, run_dir)
         if not isinstance(report, dict):
             raise HarvestSimError(f"episode returned {type(report).__name__}; allowed: a report "
                                   "dict")
@@ -207,6 +208,26 @@ def episode_task(episode: EpisodeFn, scenario: str, seed: int, out_dir: str) -> 
     return {"seed": int(seed), "outcome": report.get("outcome"), "error": report.get("error"),
             "wall_time_s": time.perf_counter() - t0, "host": socket.gethostname(),
             "pid": os.getpid(), "report": report}
+
+
+@contextlib.contextmanager
+def _episode_log(run_dir: Path) -> Iterator[None]:
+    """Send the episode's log records (WARNING and up) to ``run_dir/episode.log``.
+
+    Without a handler, a spawned worker would print them on the sweep's terminal, through the
+    progress bar.
+    """
+    run_dir.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(run_dir / "episode.log", encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    handler.setLevel(logging.WARNING)
+    root = logging.getLogger()
+    root.addHandler(handler)
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        handler.close()
 
 
 def _error_report(run_dir: Path, scenario: str, seed: int, error: str,
@@ -266,10 +287,12 @@ def _new_pool(workers: int, start_method: str, fresh: bool = True) -> cf.Process
 def _kill_pool(pool: cf.ProcessPoolExecutor) -> None:
     """Stop the children now (an interrupted sweep must not wait for running episodes)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
+    # terminate first: the pool then sees itself broken and its manager thread ends, so the
+    # join below is quick (shutting down first races with the re-spawn of a finished child)
     for proc in procs:
         with contextlib.suppress(Exception):
             proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_local(episode: EpisodeFn, scenario: str, seeds: Sequence[int],
@@ -492,7 +515,7 @@ def run_sweep(
         fresh_process: a new local process for every episode (default), else one per worker.
 
     Ctrl-C stops the workers, writes the summary of what finished (``"status": "interrupted"``)
-    and re-raises :class:`KeyboardInterrupt`.
+    and re-raises :class:`KeyboardInterrupt`; any other error leaves ``"status": "error"``.
     """
     episode = episode or default_episode
     seeds = [int(s) for s in seeds]
@@ -538,6 +561,9 @@ def run_sweep(
                 bar.set_postfix_str(_postfix(records))
     except KeyboardInterrupt:
         status = "interrupted"
+        raise
+    except BaseException:
+        status = "error"  # e.g. the scheduler could not be reached
         raise
     finally:
         if stream is not None:

@@ -280,3 +280,35 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path, monkeypatch):
     with pytest.raises(HarvestSimError, match="cannot connect to the Dask scheduler"):
         sweep.run_sweep(SCENARIO, [0], tmp_path, scheduler="tcp://127.0.0.1:9",
                         episode=fake_episode, progress=False)
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "error"
+
+
+# --- the real episode -------------------------------------------------------------------------
+@pytest.mark.slow
+def test_tiny_real_sweep_writes_reports_and_resumes(tmp_path, caplog):
+    """Two real episodes of a one-bunch, one-view variant of the shipped scenario (~10 s)."""
+    yaml = pytest.importorskip("yaml")
+    from control.resources import scenarios_dir
+
+    data = yaml.safe_load((scenarios_dir() / f"{SCENARIO}.yaml").read_text())
+    data["name"] = "tiny_harvest"
+    data["world"]["bunches"]["count"] = [1, 1]
+    data["camera"]["scan"]["views"] = 1
+    path = tmp_path / "tiny_harvest.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "sweep"
+    res = sweep.run_sweep(str(path), [0, 1], out, workers=2, progress=False)
+    assert res.summary["episodes"]["finished"] == 2
+    for seed in (0, 1):
+        report = json.loads((sweep.episode_dir(out, seed) / "report.json").read_text())
+        assert report["schema"] == REPORT_SCHEMA and report["seed"] == seed
+        assert report["outcome"] in ("success", "failed"), report.get("error")
+        assert len(report["bunches"]) == 1 and "min_joint_limit_margin" in report["safety"]
+        assert (sweep.episode_dir(out, seed) / "episode.log").exists()
+    assert res.summary["success_rate_all"]["trials"] == 2
+    assert res.summary["scenario"] == "tiny_harvest"
+    caplog.set_level("WARNING", logger="harvest_sim.sweep")
+    again = sweep.run_sweep(str(path), [0, 1], out, workers=2, progress=False, plots=False)
+    assert again.skipped == [0, 1] and "resume: 2 of 2 seeds" in caplog.text
+    assert [sweep.episode_result(r["report"]) for r in again.records.values()] == \
+        [sweep.episode_result(r["report"]) for r in res.records.values()]
