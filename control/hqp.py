@@ -49,7 +49,11 @@ Python (for the benchmark and as a cross-check).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import logging
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -79,6 +83,7 @@ DEFAULT_BAND = 1e-9  # tolerance band on frozen higher-level equality rows [task
 # (1e-7 before: see the module docstring for the measured effect of the band)
 DEFAULT_ACTIVE_TOL = 1e-6  # A ζ − b >= −tol counts as an active inequality row
 DEFAULT_FAIL_TOL = 1e-4  # own-constraint violation above this marks a level failed
+_ZERO_ROW_NORM2 = 1e-18  # squared row norm below which a frozen row is a switched-off task
 _FINITE_LIMIT = 1e12  # |sum(x)| above this (or NaN) marks a level failed
 
 # Per-plugin options so that failures never throw and nothing prints.
@@ -223,9 +228,14 @@ class HqpController:
         active_tol: float = DEFAULT_ACTIVE_TOL,
         fail_tol: float = DEFAULT_FAIL_TOL,
         solver_options: dict | None = None,
+        fallback_solver: str | None = None,
     ) -> None:
         if solver not in SOLVERS:
             raise ControlError(f"unknown QP solver {solver!r}; allowed: {', '.join(SOLVERS)}")
+        if fallback_solver is not None and fallback_solver not in SOLVERS:
+            raise ControlError(
+                f"unknown fallback QP solver {fallback_solver!r}; allowed: {', '.join(SOLVERS)}"
+            )
         if not mu > 0:
             raise ControlError(f"mu must be > 0 (strict convexity), got {mu}")
         if band < 0:
@@ -241,16 +251,38 @@ class HqpController:
         self.nzeta = self.ctx.nzeta
         self.nq = 0 if model is None else int(model.nq)
         self._build_problem()
-        self._build_step()
+        with _quiet_stdout():  # qpOASES prints its licence banner when a solver is made
+            self._build_step()
         self._p = self.ctx.params.defaults()
         self._q_buf = np.zeros(self.nq)
         self._out_buf = np.zeros(self._n_out)
-        self._buf, self._eval = self._step_fun.buffer()
-        self._buf.set_arg(0, memoryview(self._q_buf))
-        self._buf.set_arg(1, memoryview(self._p))
-        self._buf.set_res(0, memoryview(self._out_buf))
+        self._buf, self._eval = self._bind(self._step_fun, self._out_buf)
         self._level_solvers: dict[int, ca.Function] = {}
         self._prob_fast = None
+        # the same cascade with another backend, tried only when the primary one fails a level
+        # (the DAQP build inside casadi can fail on degenerate frozen rows that qpOASES solves)
+        self.fallback_solver = fallback_solver if fallback_solver != solver else None
+        self.fallback_steps = 0
+        self._fallback_eval = None
+        if self.fallback_solver is not None:
+            primary = (self.solver, self._opts, self._step_fun)
+            self.solver = self.fallback_solver
+            self._opts = {"error_on_fail": False, **_PLUGIN_OPTIONS[self.solver]}
+            with _quiet_stdout():
+                self._build_step()
+            self._fallback_out = np.zeros(self._n_out)
+            self._fallback_buf, self._fallback_eval = self._bind(self._step_fun,
+                                                                 self._fallback_out)
+            with _quiet_stdout():  # first call sets qpOASES up (banner again)
+                self._fallback_eval()
+            self.solver, self._opts, self._step_fun = primary
+
+    def _bind(self, fun: ca.Function, out: np.ndarray):
+        buf, evaluate = fun.buffer()
+        buf.set_arg(0, memoryview(self._q_buf))
+        buf.set_arg(1, memoryview(self._p))
+        buf.set_res(0, memoryview(out))
+        return buf, evaluate
 
     # ----------------------------------------------------------------------- parameters
 
@@ -449,16 +481,21 @@ class HqpController:
             viol = ca.fmax(viol, ca.mmax(ca.fmax(lbx - x, x - ubx)))
             oks.append(ca.logic_and(finite, viol < self.fail_tol))
             viols.append(ca.if_else(finite, viol, ca.inf))
-            # freeze this level for the levels below
+            # freeze this level for the levels below, at the solution clipped to the bounds:
+            # a locked DoF (lo = hi) solved to 1e-7 would otherwise freeze rows that the bounds
+            # make unsatisfiable within the band
+            z = ca.fmin(ca.fmax(z, lo), hi)
             if plan.n_eq:
                 aez = ae @ z
-                frozen_a.append(ae)
-                frozen_lb.append(aez - self.band)
-                frozen_ub.append(aez + self.band)
+                a_safe, live = _nonzero_rows(ae)
+                frozen_a.append(a_safe)
+                frozen_lb.append(ca.if_else(live, aez - self.band, -ca.inf))
+                frozen_ub.append(ca.if_else(live, aez + self.band, ca.inf))
             if mi:
-                frozen_a.append(ai)
+                a_safe, live = _nonzero_rows(ai)
+                frozen_a.append(a_safe)
                 frozen_lb.append(ca.MX(ca.DM(np.full((mi, 1), -np.inf))))
-                frozen_ub.append(bi + ca.fmax(ai @ z - bi, 0))
+                frozen_ub.append(ca.if_else(live, bi + ca.fmax(ai @ z - bi, 0), ca.inf))
             level_rows.append((k, ae, be, ai, bi))
         if z is None:  # only bound levels: the least-norm point of the box
             z = ca.fmin(ca.fmax(ca.MX.zeros(n, 1), lo), hi)
@@ -508,9 +545,21 @@ class HqpController:
         t0 = time.perf_counter()
         self._eval()
         elapsed = time.perf_counter() - t0
-        return self._unpack(self._out_buf, elapsed)
+        result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
+        if result.ok or self._fallback_eval is None:
+            return result
+        self._fallback_eval()
+        elapsed = time.perf_counter() - t0
+        retry = self._unpack(self._fallback_out, elapsed)
+        if retry.ok:
+            self.fallback_steps += 1
+            log.debug("HQP %s; solved with the fallback %s", result.status, self.fallback_solver)
+            return HqpResult(retry.zeta, retry.level_slack_norms, retry.active_rows,
+                             f"ok ({self.fallback_solver} fallback)", True, elapsed,
+                             self.level_names)
+        return retry
 
-    def _unpack(self, out: np.ndarray, elapsed: float) -> HqpResult:
+    def _unpack(self, out: np.ndarray, elapsed: float, warn: bool = True) -> HqpResult:
         n, nl = self.nzeta, len(self._plans)
         zeta = out[:n].copy()
         norms = out[n : n + nl].copy()
@@ -533,7 +582,8 @@ class HqpController:
             )
             status = f"level {bad} ({self._plans[bad].name!r}) failed: {why}; safe stop (zeta = 0)"
             zeta = np.zeros(n)
-            log.warning("HQP %s", status)
+            if warn:
+                log.warning("HQP %s", status)
         return HqpResult(zeta, norms, active, status, ok, elapsed, self.level_names)
 
     # ----------------------------------------------------------------- per-level path
@@ -604,14 +654,17 @@ class HqpController:
                 )
             oks.append(finite and viol < self.fail_tol)
             viols.append(viol if finite else np.inf)
+            z = np.clip(z, lo, hi)  # as in the compiled step: freeze at the clipped solution
             if plan.n_eq:
-                fa.append(ae)
-                flb.append(ae @ z - self.band)
-                fub.append(ae @ z + self.band)
+                a_safe, live = _nonzero_rows_np(ae)
+                fa.append(a_safe)
+                flb.append(np.where(live, ae @ z - self.band, -np.inf))
+                fub.append(np.where(live, ae @ z + self.band, np.inf))
             if mi:
-                fa.append(ai)
+                a_safe, live = _nonzero_rows_np(ai)
+                fa.append(a_safe)
                 flb.append(np.full(mi, -np.inf))
-                fub.append(bi + np.maximum(ai @ z - bi, 0.0))
+                fub.append(np.where(live, bi + np.maximum(ai @ z - bi, 0.0), np.inf))
             slack_fns.append(("g", ae, be, ai, bi))
         if z is None:
             z = np.clip(np.zeros(n), lo, hi)
@@ -643,3 +696,49 @@ class HqpController:
                 ai, bi = vals[plan.out_slot["Ai"]], vals[plan.out_slot["bi"]].ravel()
                 parts.append(ai @ zeta - bi >= -self.active_tol)
         return np.concatenate(parts).astype(float) if parts else np.zeros(0)
+
+
+def _nonzero_rows(a: ca.MX) -> tuple[ca.MX, ca.MX]:
+    """Rows of ``a`` that are all zero (a switched-off task) replaced by a unit row, and the mask
+    of the live rows.
+
+    A frozen constraint ``0·ζ ∈ [l, u]`` is vacuous, but active-set solvers that normalise their
+    rows (DAQP) divide by its zero norm and return garbage; the caller gives the replaced rows
+    infinite bounds, so they constrain nothing.
+    """
+    n = a.shape[1]
+    live = ca.sum2(a * a) > _ZERO_ROW_NORM2
+    first_column = ca.DM.zeros(1, n)
+    first_column[0, 0] = 1.0
+    return a + (1 - live) @ ca.MX(first_column), live
+
+
+def _nonzero_rows_np(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy twin of :func:`_nonzero_rows` for the per-level path."""
+    live = np.sum(a * a, axis=1) > _ZERO_ROW_NORM2
+    safe = a.copy()
+    safe[~live, 0] = 1.0
+    return safe, live
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Point file descriptor 1 at /dev/null (C-level prints, e.g. qpOASES's banner)."""
+    try:
+        sys.stdout.flush()
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # stdout is not a real file (captured)
+        yield
+        return
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), fd)
+            try:
+                yield
+            finally:
+                with contextlib.suppress(OSError, AttributeError):
+                    ctypes.CDLL(None).fflush(None)
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)

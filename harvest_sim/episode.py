@@ -34,8 +34,9 @@ from typing import Any
 import numpy as np
 
 from control.hqp import Hierarchy, HqpController, Level
+from control.ik import solve_ik
 from control.kinematics import RobotModel
-from control.spatial import matrix_to_quat, quat_error
+from control.spatial import matrix_to_quat, quat_error, rot_z
 from control.tasks import (
     Coordinated,
     DofSwitch,
@@ -75,6 +76,17 @@ SETTLE_HOLD_S = 0.3
 #: The swivel level (lowest priority, seed §2.3): on. Its error is wrapped to (−π, π] in
 #: control/tasks/swivel.py (the home swivel angle is ≈ −2.75 rad, next to the ±π seam).
 USE_SWIVEL = True
+#: Gain of the lowest-priority posture task towards the IK reference of each segment [1/s]
+#: (project's choice: slow, it only steers the redundancy).
+REST_POSTURE_GAIN = 1.0
+#: Waypoints reached by a joint-space transit to their IK posture before the Cartesian check
+#: (project's choice: the vine-to-box transit; approach and release stay straight lines).
+TRANSIT_WAYPOINTS: tuple[str, ...] = ()
+#: Distance the IK reference postures keep from every joint limit [rad or m] (project's choice).
+IK_LIMIT_MARGIN = 0.08
+#: Approach directions tried about the vertical when the planned release pose has no IK
+#: solution [deg] (project's choice: the held bunch hangs the same whatever the tool's yaw).
+RELEASE_YAW_OFFSETS_DEG = (0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180)
 #: Head pointing: joint error that counts as "arrived" [rad].
 HEAD_TOLERANCE_RAD = 0.01
 #: Ready pose: joint error that counts as "arrived" [rad or m] (project's choice).
@@ -148,6 +160,7 @@ class HarvestEpisode:
                              safety=self._safety_spec(), on_tick=self._on_tick)
         self.runner.reset(q0)
         self._set_swivel_targets(q0)
+        self.hqp.set_params({"rest.target": self.ready_q[self._rest_idx]})
         self.dt = self.runner.dt
         base = self.model.frame_pose("base_link", q0)
         self.reach = ArmReach.from_model(self.model, "right", q0)
@@ -237,12 +250,21 @@ class HarvestEpisode:
         ]
         if USE_SWIVEL:
             levels.append(Level(list(self.swivel), name="swivel"))
-        self.hqp = HqpController(model, Hierarchy(levels), dt=ctl.dt, mu=ctl.qp_regularization
-                                 if ctl.qp_regularization > 0 else 1e-6)
+        # lowest level: the redundant joints follow the IK reference posture of the current
+        # segment (control.ik), so they never drift into their limits (project's choice)
+        self.rest = Posture("rest", joints=self.ready_joints, gain=REST_POSTURE_GAIN)
+        self._rest_idx = np.array([model.q_index(n) for n in self.ready_joints])
+        arm_sides = ("right",) if self.cfg.mode != "dual_arm" else ("left", "right")
+        self.ik_joints = [n for n in self.ready_joints
+                          if n.startswith("torso_") or any(n.startswith(f"arm_{s}_") for s in arm_sides)]
+        levels.append(Level([self.rest], name="posture"))
+        self.hqp = HqpController(model, Hierarchy(levels), dt=ctl.dt,
+                                 mu=ctl.qp_regularization if ctl.qp_regularization > 0 else 1e-6,
+                                 solver=ctl.qp_solver, fallback_solver=ctl.fallback_qp_solver)
         # single arm: the right TCP pose task, the left arm locked still in joint space (seed
         # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
         self.single = self.cfg.mode != "dual_arm"
-        self.hqp_flags = {"coordinated.enabled": 0.0, "ready.enabled": 0.0,
+        self.hqp_flags = {"coordinated.enabled": 0.0, "ready.enabled": 0.0, "rest.enabled": 1.0,
                           "uncoordinated.enabled": 0.0 if self.single else 1.0,
                           "right_pose.enabled": 1.0 if self.single else 0.0,
                           "dof_switch.lock_arm_left": 1.0 if self.single else 0.0}
@@ -361,10 +383,17 @@ class HarvestEpisode:
         return CartesianTrajectory(start, goal_t, lim.v_max_position, lim.a_max_position,
                                    lim.v_max_angle, lim.a_max_angle)
 
-    def move(self, wp: Waypoint) -> None:
-        """Follow Ruckig segments to ``wp`` and wait until the tools are within its thresholds."""
+    def move(self, wp: Waypoint, reference: np.ndarray | None = None) -> None:
+        """Follow Ruckig segments to ``wp`` and wait until the tools are within its thresholds.
+
+        ``reference``: an IK configuration at ``wp`` (:meth:`references`); the lowest-priority
+        posture task and the swivel targets move from the current state towards it along the
+        segment, so the redundant joints follow a known-good path instead of drifting."""
         self.phase = wp.name
         self._set_mode(wp.coordinated)
+        follow = None
+        if reference is not None:
+            follow = self._reference_follower(np.asarray(reference, float))
         trajs = {}
         if wp.right is not None:
             trajs["right"] = self._trajectory(self.target_r, wp.right)
@@ -375,6 +404,8 @@ class HarvestEpisode:
         deadline = duration + self.cfg.timeouts.segment_s
         while True:
             tau = self.t - t0
+            if follow is not None:
+                self.hqp.set_params(follow(tau, duration))
             for side, tr in trajs.items():
                 p, rot, v, w = tr.sample(tau)
                 pose = np.eye(4)
@@ -399,18 +430,101 @@ class HarvestEpisode:
                 raise _Abandon("timeout", f"{wp.name} not reached within {deadline:.1f} s "
                                f"(|e_P| = {e_p:.3f} m, |e_O| = {e_o:.3f})")
 
+    def _reference_follower(self, reference: np.ndarray) -> Callable[[float, float], dict]:
+        """``f(tau, duration) -> params``: quintic blend of the posture and swivel targets from
+        the current q_d to ``reference`` over the segment (then held)."""
+        idx = self._rest_idx
+        start = np.asarray(self.runner.q_d, float)[idx].copy()
+        delta = reference[idx] - start
+        psi0 = {s: self._swivel(s, self.runner.q_d) for s in ("left", "right")}
+        psi1 = {s: self._swivel(s, reference) for s in ("left", "right")}
+        dpsi = {s: math.atan2(math.sin(psi1[s] - psi0[s]), math.cos(psi1[s] - psi0[s]))
+                for s in psi0}
+
+        def params(tau: float, duration: float) -> dict:
+            span = max(duration, 0.5)
+            x = float(np.clip(tau / span, 0.0, 1.0))
+            pos = 10 * x**3 - 15 * x**4 + 6 * x**5
+            vel = (30 * x**2 - 60 * x**3 + 30 * x**4) / span if tau < span else 0.0
+            out = {"rest.target": start + pos * delta, "rest.velocity": vel * delta}
+            for s in psi0:
+                out[f"swivel_{s}.psi"] = psi0[s] + pos * dpsi[s]
+            return out
+
+        return params
+
+    def _ik_targets(self, wp: Waypoint) -> dict[str, np.ndarray]:
+        targets = {}
+        for side, pose in (("right", wp.right), ("left", wp.left)):
+            if pose is None:
+                continue
+            t = np.eye(4)
+            t[:3, :3], t[:3, 3] = pose.rotation, pose.position
+            targets[self._tcp_r if side == "right" else self._tcp_l] = t
+        return targets
+
+    def references(self, wps: list[Waypoint]) -> tuple[list[Waypoint], list[np.ndarray]]:
+        """An IK configuration for every waypoint, each seeded from the previous one.
+
+        The approach waypoints (pre-grasp, grasp) must be solvable as planned, or the bunch is
+        unreachable. Release-side waypoints may turn the tool about the vertical (the held bunch
+        hangs the same): the first yaw offset of :data:`RELEASE_YAW_OFFSETS_DEG` with a solution
+        is used for them all. Raises ``_Abandon("unreachable", …)`` when no solution exists."""
+        joints = self.ik_joints
+        q = np.asarray(self.runner.q_d, float).copy()
+        out_wps: list[Waypoint] = []
+        refs: list[np.ndarray] = []
+        yaw_offset = 0.0
+        for wp in wps:
+            releasing = wp.name in ("transport", "pre_release", "release")
+            offsets = [0.0]
+            if releasing:  # the last offset used first, so pre-release and release agree
+                offsets = [yaw_offset] + [math.radians(d) for d in RELEASE_YAW_OFFSETS_DEG
+                                          if abs(math.radians(d) - yaw_offset) > 1e-9]
+            found = None
+            for off in offsets:
+                cand = _turn_waypoint(wp, off) if off else wp
+                # seeded from the previous waypoint's solution (a short joint motion), then from
+                # the ready pose (another branch of the arm's redundancy)
+                for seed_q in (q, self.ready_q):
+                    res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
+                                   q_preferred=self.ready_q, limit_margin=IK_LIMIT_MARGIN,
+                                   rng=np.random.default_rng(self.seed))
+                    if res.converged:
+                        found = (cand, res, off)
+                        break
+                if found is not None:
+                    break
+            if found is None:
+                raise _Abandon("unreachable", f"{wp.name}: no inverse-kinematics solution inside "
+                                              f"the joint limits (residual {res.position_error_m:.3f} m)")
+            cand, res, off = found
+            if releasing:
+                yaw_offset = off
+            out_wps.append(cand)
+            refs.append(res.q)
+            q = res.q
+        return out_wps, refs
+
     def move_ready(self, timeout_s: float = 10.0) -> None:
-        """Joint-space motion of the torso and arms to the ready pose (a smooth quintic in time
-        per joint, feed-forward + gain in the operational level), then Cartesian holding there.
+        """Joint-space motion of the torso and arms to the ready pose, then Cartesian holding.
 
         Used at the start and after every bunch, harvested or abandoned, so each bunch starts
         from the same well-conditioned arm configuration (project's choice)."""
-        self.phase = "ready"
+        self.move_joints(self.ready_q, "ready", timeout_s)
+
+    def move_joints(self, q_goal: np.ndarray, phase: str, timeout_s: float = 10.0) -> None:
+        """Joint-space motion of the torso and arms to ``q_goal`` (a smooth quintic in time per
+        joint, feed-forward + gain in the operational level), then Cartesian holding there.
+
+        The transit between the vine and the box uses it too: a straight Cartesian line there
+        would sweep the tool past the torso and head, while the IK goal is known to be clear."""
+        self.phase = phase
         m = self.model
         names = self.ready_joints
         idx = np.array([m.q_index(n) for n in names])
         start = np.asarray(self.runner.q_d, float)[idx].copy()
-        goal = self.ready_q[idx]
+        goal = np.asarray(q_goal, float)[idx]
         delta = goal - start
         # project's choice: at most half of each joint's speed limit on the way
         duration = float(max(0.5, np.max(1.875 * np.abs(delta) / (0.5 * m.qdot_max[idx]))))
@@ -437,7 +551,8 @@ class HarvestEpisode:
                         np.max(np.abs(ctx.q[idx] - goal)) < READY_TOLERANCE_RAD:
                     break
                 if k == n - 1:
-                    log.info("ready pose not reached within %.1f s", duration + timeout_s)
+                    log.info("%s: joint goal not reached within %.1f s", phase,
+                             duration + timeout_s)
         finally:
             self.joint_motion = None
             self.hqp.set_params(saved)
@@ -446,6 +561,8 @@ class HarvestEpisode:
         self.twist_r = np.zeros(6)
         self.twist_l = np.zeros(6)
         self._set_swivel_targets(q)
+        self.hqp.set_params({"rest.target": np.asarray(q_goal, float)[self._rest_idx],
+                             "rest.velocity": np.zeros(len(self._rest_idx))})
 
     def _set_swivel_targets(self, q: np.ndarray) -> None:
         """Hold each arm's swivel angle ψ at its value in ``q`` (the ready pose's)."""
@@ -558,8 +675,8 @@ class HarvestEpisode:
         """The waypoints of one bunch (raises _Abandon on a failure)."""
         cfg = self.cfg
         box = self._box_target()
-        wps = self.planner.plan(estimate, box, length)
-        self.move(wps[0])  # pre-grasp
+        wps, refs = self.references(self.planner.plan(estimate, box, length))
+        self.move(wps[0], refs[0])  # pre-grasp
         # look again from the pre-grasp pose and refine the cut point
         self.phase = "look_again"
         refined = None
@@ -577,24 +694,26 @@ class HarvestEpisode:
             estimate = refined
             truth = self.world.truth(truth_id).cut_point
             row.localization_error_m = float(np.linalg.norm(estimate - truth))
-            wps = self.planner.plan(estimate, box, length)
-            self.move(wps[0])
+            wps, refs = self.references(self.planner.plan(estimate, box, length))
+            self.move(wps[0], refs[0])
         attempts = 0
         while True:
             attempts += 1
             row.grasp_attempts = attempts
-            self.move(wps[1])
+            self.move(wps[1], refs[1])
             if self._grasp(truth_id):
                 break
-            self.move(wps[0])
+            self.move(wps[0], refs[0])
             if attempts > cfg.recovery.grasp_retries:
                 raise _Abandon("grasp_missed", f"the fingers missed the peduncle {attempts} times")
         row.grasped = True
         self.phase = "cut"
         self.world.cut(truth_id)
         row.cut = True
-        for wp in wps[2:]:
-            self.move(wp)
+        for wp, ref in zip(wps[2:], refs[2:]):
+            if wp.name in TRANSIT_WAYPOINTS:
+                self.move_joints(ref, wp.name)
+            self.move(wp, ref)
             if wp.action == "release":
                 self.phase = "release"
                 self.set_fingers("right", cfg.gripper.open_m)
@@ -822,6 +941,17 @@ class HarvestEpisode:
               (arr["q_d"] - arr["q"])[:, idx[3:]], "rad")],
             title="Intermediate controller error (right arm)", cols=2))
         return out
+
+
+def _turn_waypoint(wp: Waypoint, yaw: float) -> Waypoint:
+    """``wp`` with each tool's orientation turned by ``yaw`` [rad] about the world vertical."""
+    turn = rot_z(yaw)
+
+    def turned(pose: Pose | None) -> Pose | None:
+        return None if pose is None else Pose.from_matrix(turn @ pose.rotation, pose.position)
+
+    return Waypoint(wp.name, turned(wp.right), turned(wp.left), wp.coordinated, wp.eps_position,
+                    wp.eps_orientation, wp.action)
 
 
 def ripe_bunch_ids(world) -> list[int]:

@@ -8,7 +8,7 @@ Single arm (seed §3.2.2, Fig. 28), right tool:
 4. ``transport`` (only when the tool has to turn by more than ``_TRANSPORT_TURN`` to face the
    box): halfway round the torso, so the bunch swings round the arm's own side;
 5. ``pre_release``: the hanging bunch ``prerelease_height_m`` above the box rim;
-6. ``release``: the bunch ``release_height_m`` above the box floor (fingers open).
+6. ``release``: the bunch ``release_height_m`` above the box rim (fingers open; it drops in).
 
 Dual arm (seed §3.2.1, Fig. 24; §3.2.2, Fig. 32): the same right-tool waypoints, reached with the
 coordinated task (absolute pose with weight α, relative pose held) and the left tool kept below the
@@ -355,12 +355,9 @@ class HarvestPlanner:
     def _release_poses(self, box: BoxTarget, hang: float,
                        grasp_approach: np.ndarray) -> list[tuple[str, Pose]]:
         cfg = self.config
-        # aim at the box's corner region nearest the active arm (front edge, arm's side), kept
-        # _BOX_EDGE_MARGIN_M inside the walls: the shortest reach that still drops into the box
-        side = -1.0 if self.reach.side == "right" else 1.0
-        shift_base = np.array([max(box.inner_half[0] - _BOX_EDGE_MARGIN_M, 0.0),
-                               side * max(box.inner_half[1] - _BOX_EDGE_MARGIN_M, 0.0), 0.0])
-        centre = np.asarray(box.opening_centre, float) + self.base_to_world[:3, :3] @ shift_base
+        # aim at the centre of the opening: the box sits in front of the active shoulder
+        # (scenario's choice), and a bunch 9-13 cm wide needs the whole opening to drop clear
+        centre = np.asarray(box.opening_centre, float)
         a_box = self.horizontal_towards(centre)
         r_box = grasp_rotation(a_box)
         poses: list[tuple[str, Pose]] = []
@@ -387,8 +384,7 @@ class HarvestPlanner:
         pre[2] = z_pre
         poses.append(("pre_release", Pose.from_matrix(r_box, pre)))
         rel = centre.copy()
-        rel[2] = max(box.floor_z + cfg.release_height_m + hang, box.rim_z + 0.02)
-        rel[2] = min(rel[2], z_pre)
+        rel[2] = min(box.rim_z + cfg.release_height_m + hang, z_pre)
         poses.append(("release", Pose.from_matrix(r_box, rel)))
         return poses
 

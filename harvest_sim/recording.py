@@ -22,8 +22,27 @@ from harvest_sim.report import write_npz
 TIMESERIES_FILE = "timeseries.npz"
 
 
+_OK, _SOLVE_TIME = ["ok"], ["solve_time_s"]  # column names of the solver series
+#: Rows allocated up front (10 s at 100 Hz); buffers double when full (project's choice).
+INITIAL_CAPACITY = 1024
+
+
+class _Series:
+    """One named group of columns: a NaN-filled (capacity, m) buffer, one row per tick."""
+
+    __slots__ = ("buffer", "m", "names")
+
+    def __init__(self, names: list[str], capacity: int) -> None:
+        self.names = names
+        self.m = len(names)
+        self.buffer = np.full((capacity, self.m), np.nan)
+
+
 class Recorder:
     """Buffer per-tick arrays and write them atomically.
+
+    Rows live in preallocated NaN-filled arrays (a tick that skips a series keeps NaN there),
+    so a tick costs one row write per series, with no per-tick allocation of names or rows.
 
     Args:
         q_names: names of the configuration entries (columns of ``q`` and ``q_d``).
@@ -33,35 +52,38 @@ class Recorder:
     def __init__(self, q_names: Sequence[str], zeta_names: Sequence[str]) -> None:
         self.q_names = list(q_names)
         self.zeta_names = list(zeta_names)
-        self._t: list[float] = []
-        self._rows: dict[str, list[np.ndarray]] = {}
-        self._names: dict[str, list[str]] = {}
-        self._first_tick: dict[str, int] = {}
+        self._capacity = INITIAL_CAPACITY
+        self._t = np.empty(self._capacity)
+        self._n = 0                     # ticks begun
+        self._series: dict[str, _Series] = {}
         self._labels: dict[str, list[str]] = {}
+        self._slack_names: dict[int, list[str]] = {}
         self._open = False
 
     # -- ticks ---------------------------------------------------------------------------------
     def begin_tick(self, t: float) -> None:
         """Start the row of the control tick at simulated time ``t`` [s]."""
-        if self._open:
-            self._close_tick()
-        self._t.append(float(t))
+        if self._n == self._capacity:
+            self._grow()
+        self._t[self._n] = t
+        self._n += 1
         self._open = True
 
-    def _close_tick(self) -> None:
-        n = len(self._t)
-        for key, rows in self._rows.items():
-            if len(rows) < n:  # series skipped this tick: keep rows aligned with t
-                rows.append(np.full(len(self._names[key]), np.nan))
-        for labels in self._labels.values():
-            if len(labels) < n:
-                labels.append(labels[-1] if labels else "")
-        self._open = False
+    def _grow(self) -> None:
+        cap = 2 * self._capacity
+        t = np.empty(cap)
+        t[: self._n] = self._t[: self._n]
+        self._t = t
+        for s in self._series.values():
+            buf = np.full((cap, s.m), np.nan)
+            buf[: self._n] = s.buffer[: self._n]
+            s.buffer = buf
+        self._capacity = cap
 
     @property
     def n_ticks(self) -> int:
         """Number of ticks begun so far."""
-        return len(self._t)
+        return self._n
 
     # -- values --------------------------------------------------------------------------------
     def state(self, q: np.ndarray, q_d: np.ndarray, zeta: np.ndarray, qdot: np.ndarray) -> None:
@@ -75,69 +97,90 @@ class Recorder:
                level_slack_norms: Sequence[float] | None = None) -> None:
         """Solver outcome of this tick: status label, success flag, time [s], slack per level."""
         self.label("solver_status", status)
-        self.series("solver_ok", ["ok"], [1.0 if ok else 0.0])
-        self.series("solve_time", ["solve_time_s"], [solve_time_s])
+        self.series("solver_ok", _OK, (1.0 if ok else 0.0,))
+        self.series("solve_time", _SOLVE_TIME, (solve_time_s,))
         if level_slack_norms is not None:
-            slacks = list(level_slack_norms)
-            self.series("level_slack_norms", [f"level_{i}" for i in range(len(slacks))], slacks)
+            n = len(level_slack_norms)
+            names = self._slack_names.get(n)
+            if names is None:
+                names = self._slack_names[n] = [f"level_{i}" for i in range(n)]
+            self.series("level_slack_norms", names, level_slack_norms)
 
     def label(self, key: str, value: str) -> None:
-        """A string label of this tick (e.g. ``phase``, ``solver_status``)."""
+        """A string label of this tick (e.g. ``phase``, ``solver_status``).
+
+        A tick that sets no label repeats the previous tick's label ("" before the first one).
+        """
         self._require_open()
-        labels = self._labels.setdefault(key, [""] * (len(self._t) - 1))
-        if len(labels) == len(self._t):
+        labels = self._labels.get(key)
+        if labels is None:
+            labels = self._labels[key] = [""] * (self._n - 1)
+        elif len(labels) < self._n - 1:
+            labels.extend([labels[-1] if labels else ""] * (self._n - 1 - len(labels)))
+        if len(labels) == self._n:
             labels[-1] = str(value)
         else:
             labels.append(str(value))
 
     def series(self, key: str, names: Sequence[str], values: Any) -> None:
         """A named group of columns for this tick; ``names`` must stay the same every tick."""
-        self._require_open()
-        row = np.asarray(values, dtype=float).reshape(-1)
-        names = [str(n) for n in names]
-        if row.size != len(names):
+        if not self._open:
+            self._require_open()
+        s = self._series.get(key)
+        if s is None:
+            s = self._new_series(key, names)
+        elif names != s.names and [str(n) for n in names] != s.names:
             raise SimulationError(
-                f"recorder series {key!r}: {row.size} values for {len(names)} names"
+                f"recorder series {key!r}: names changed from {s.names[:3]}... to "
+                f"{[str(n) for n in names][:3]}...; a series keeps its columns for the whole run"
             )
-        if key not in self._rows:
-            self._rows[key] = [np.full(len(names), np.nan) for _ in range(len(self._t) - 1)]
-            self._names[key] = names
-            self._first_tick[key] = len(self._t) - 1
-        elif names != self._names[key]:
+        row = values if type(values) is np.ndarray else np.asarray(values, dtype=float)
+        if row.size != s.m:
             raise SimulationError(
-                f"recorder series {key!r}: names changed from {self._names[key][:3]}... to "
-                f"{names[:3]}...; a series keeps its columns for the whole run"
+                f"recorder series {key!r}: {row.size} values for {s.m} names"
             )
-        rows = self._rows[key]
-        if len(rows) == len(self._t):
-            rows[-1] = row
-        else:
-            rows.append(row)
+        s.buffer[self._n - 1] = row.reshape(-1)
+
+    def _new_series(self, key: str, names: Sequence[str]) -> _Series:
+        s = _Series([str(n) for n in names], self._capacity)
+        self._series[key] = s
+        return s
 
     def _require_open(self) -> None:
         if not self._open:
             raise SimulationError("recorder: call begin_tick(t) before recording values")
 
     # -- output --------------------------------------------------------------------------------
+    def _labels_array(self, key: str) -> np.ndarray:
+        labels = self._labels[key]
+        pad = self._n - len(labels)
+        fill = [labels[-1] if labels else ""] * pad if pad > 0 else []
+        return np.asarray(labels + fill, dtype=str)
+
     def arrays(self) -> dict[str, np.ndarray]:
         """All buffered data as arrays: ``t`` (n,), each series (n, m) with ``<key>_names`` (m,)."""
-        if self._open:
-            self._close_tick()
-        out: dict[str, np.ndarray] = {"t": np.asarray(self._t, dtype=float)}
-        for key, rows in self._rows.items():
-            out[key] = np.vstack(rows) if rows else np.zeros((0, len(self._names[key])))
-            out[f"{key}_names"] = np.asarray(self._names[key], dtype=str)
-        for key, labels in self._labels.items():
-            out[key] = np.asarray(labels, dtype=str)
+        n = self._n
+        out: dict[str, np.ndarray] = {"t": self._t[:n].copy()}
+        for key, s in self._series.items():
+            out[key] = s.buffer[:n].copy()
+            out[f"{key}_names"] = np.asarray(s.names, dtype=str)
+        for key in self._labels:
+            out[key] = self._labels_array(key)
         return out
 
     def get(self, key: str) -> np.ndarray:
-        """One buffered series as an (n, m) array (or labels as (n,))."""
-        return self.arrays()[key]
+        """One buffered series as an (n, m) array (or labels as (n,), or ``t``)."""
+        if key == "t":
+            return self._t[: self._n].copy()
+        if key in self._series:
+            return self._series[key].buffer[: self._n].copy()
+        if key in self._labels:
+            return self._labels_array(key)
+        return self.arrays()[key]  # "<key>_names", or the KeyError naming the key
 
     def names(self, key: str) -> list[str]:
         """Column names of a series."""
-        return list(self._names[key])
+        return list(self._series[key].names)
 
     def write(self, run_dir: Path) -> Path:
         """Write ``run_dir/timeseries.npz`` atomically and return its path."""

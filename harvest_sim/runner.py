@@ -14,6 +14,11 @@ One control tick of period T (100 Hz by default):
    joint margins, speed ratios, wall and self-collision distances computed from PyBullet link
    poses), the command it produced, and the self-contacts PyBullet found in the step.
 
+Physics: the runner sets the client's constraint solver to
+:data:`harvest_sim.sim_robot.LOOP_SOLVER` (fewer iterations than the open-loop hold settings; the
+intermediate controller corrects the creep they leave). Each tick is timed part by part
+(:attr:`Runner.timing`, printed by tools/profile_tick.py).
+
 No joint is ever reset during a run: :meth:`Runner.reset` is the only place that sets joint
 states, before t = 0. A QP failure or a non-finite ζ becomes a safe stop (ζ = 0) and is counted.
 """
@@ -53,7 +58,13 @@ class KinematicModel(Protocol):
 
 
 class Plant(Protocol):
-    """The parts of :class:`harvest_sim.sim_robot.SimRobot` the loop uses."""
+    """The parts of :class:`harvest_sim.sim_robot.SimRobot` the loop uses.
+
+    Optional, used when present (one PyBullet query instead of several): ``read_state(names)``
+    → (q, q̇), ``link_index(name)`` with ``link_frames_by_index(indices)`` → (positions,
+    rotations), ``self_contact_count()``; else ``read_q``/``read_qdot``, ``link_pose`` per link,
+    ``len(self_contacts())``.
+    """
 
     client: int
 
@@ -156,9 +167,77 @@ def _apply(link_to_world: np.ndarray, offset: Sequence[float]) -> np.ndarray:
     return link_to_world[:3, :3] @ np.asarray(offset, dtype=float) + link_to_world[:3, 3]
 
 
+class _PointTable:
+    """Every point the monitor measures, as weights over a few "base" points (frame + offset).
+
+    A :class:`Point` is one base point, a :class:`Midpoint` the mean of its parts, a
+    :class:`SegmentPoint`'s ends two more base points: one tick is then one batched link-pose
+    query, one einsum for the base points and one matrix product for the points.
+    """
+
+    def __init__(self) -> None:
+        self.frames: list[str] = []          # distinct links, query order
+        self._frame_index: dict[str, int] = {}
+        self.base_frame: list[int] = []      # per base point: index into frames
+        self.base_offset: list[tuple[float, float, float]] = []
+        self._base_index: dict[tuple[str, tuple[float, ...]], int] = {}
+        self.rows: list[dict[int, float]] = []   # per point: base point -> weight
+
+    def frame(self, name: str) -> int:
+        if name not in self._frame_index:
+            self._frame_index[name] = len(self.frames)
+            self.frames.append(name)
+        return self._frame_index[name]
+
+    def base(self, frame: str, offset: Sequence[float]) -> int:
+        off = tuple(float(v) for v in offset)
+        if len(off) != 3:
+            raise ScenarioError(f"safety point offset {offset!r} on {frame!r}: allowed: 3 values")
+        key = (frame, off)
+        if key not in self._base_index:
+            self._base_index[key] = len(self.base_frame)
+            self.base_frame.append(self.frame(frame))
+            self.base_offset.append(off)
+        return self._base_index[key]
+
+    def _weights(self, point: PointSpec | str) -> dict[int, float]:
+        if isinstance(point, str):
+            point = Point(point)
+        if isinstance(point, Midpoint):
+            out: dict[int, float] = {}
+            for part in (point.a, point.b):
+                for k, w in self._weights(part).items():
+                    out[k] = out.get(k, 0.0) + 0.5 * w
+            return out
+        if isinstance(point, Point):
+            return {self.base(point.frame, point.offset): 1.0}
+        raise ScenarioError(
+            f"safety point {point!r}: allowed: Point, Midpoint (or a SegmentPoint as a pair's b)"
+        )
+
+    def point(self, point: PointSpec | str) -> int:
+        self.rows.append(self._weights(point))
+        return len(self.rows) - 1
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(frame index per base point, offsets (nb, 3), weights (npoints, nb))."""
+        weights = np.zeros((len(self.rows), len(self.base_frame)))
+        for r, row in enumerate(self.rows):
+            for k, w in row.items():
+                weights[r, k] = w
+        return (np.asarray(self.base_frame, dtype=int),
+                np.asarray(self.base_offset, dtype=float).reshape(-1, 3), weights)
+
+
 class SafetyMonitor:
     """Measure joint margins, velocity ratios, wall and self-collision distances, self-contacts
-    on the SIMULATED robot (PyBullet link poses and encoders), never on q_d."""
+    on the SIMULATED robot (PyBullet link poses and encoders), never on q_d.
+
+    The spec is compiled once into index arrays: each tick reads every needed link pose with one
+    batched query (``plant.link_poses`` when the plant has it, else ``link_pose`` per link) and
+    computes every wall and pair distance with vectorised numpy. :meth:`point` is the per-point
+    reference (same values to rounding).
+    """
 
     def __init__(self, plant: Plant, model: KinematicModel, spec: SafetySpec) -> None:
         self.plant = plant
@@ -174,6 +253,60 @@ class SafetyMonitor:
         self.wall_d_min = np.array([w.d_min for w in spec.walls for _ in w.points], dtype=float)
         self.pair_d_min = np.array([p.d_min for p in spec.pairs], dtype=float)
         self._pose_cache: dict[str, np.ndarray] = {}
+        self._lower = model.q_lower[self._jidx]
+        self._upper = model.q_upper[self._jidx]
+        self._inv_vmax = 1.0 / model.qdot_max[self._jidx]
+        self._compile(spec)
+
+    def _compile(self, spec: SafetySpec) -> None:
+        table = _PointTable()
+        # walls: per wall point, the wall's frame (-1: world), origin and normal in that frame
+        wall_point, wall_frame, wall_origin, wall_normal = [], [], [], []
+        for wall in spec.walls:
+            frame = -1 if wall.frame == "world" else table.frame(wall.frame)
+            for point in wall.points.values():
+                wall_point.append(table.point(point))
+                wall_frame.append(frame)
+                wall_origin.append(np.asarray(wall.origin, float))
+                wall_normal.append(np.asarray(wall.normal, float))
+        # pairs: point-point or point-segment (segment ends are base points of its link)
+        pp_rows, pp_a, pp_b = [], [], []
+        ps_rows, ps_a, ps_s0, ps_s1, ps_r = [], [], [], [], []
+        for r, pair in enumerate(spec.pairs):
+            a = table.point(pair.a)
+            if isinstance(pair.b, SegmentPoint):
+                ps_rows.append(r)
+                ps_a.append(a)
+                ps_s0.append(table.base(pair.b.link, pair.b.a))
+                ps_s1.append(table.base(pair.b.link, pair.b.b))
+                ps_r.append(float(pair.b.radius))
+            else:
+                pp_rows.append(r)
+                pp_a.append(a)
+                pp_b.append(table.point(pair.b))
+        self._frames = table.frames
+        self._base_frame, self._base_offset, self._weights = table.matrices()
+        self._frame_indices = None
+        link_index = getattr(self.plant, "link_index", None)
+        if callable(link_index) and hasattr(self.plant, "link_frames_by_index"):
+            self._frame_indices = [int(link_index(f)) for f in self._frames]
+        self._wall_point = np.asarray(wall_point, dtype=int)
+        self._wall_frame = np.asarray(wall_frame, dtype=int)
+        self._wall_origin = np.asarray(wall_origin, dtype=float).reshape(-1, 3)
+        self._wall_normal = np.asarray(wall_normal, dtype=float).reshape(-1, 3)
+        self._wall_in_link = self._wall_frame >= 0
+        self._pp = (np.asarray(pp_rows, int), np.asarray(pp_a, int), np.asarray(pp_b, int))
+        self._ps = (np.asarray(ps_rows, int), np.asarray(ps_a, int), np.asarray(ps_s0, int),
+                    np.asarray(ps_s1, int), np.asarray(ps_r, float))
+        self._n_pairs = len(spec.pairs)
+
+    def link_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (nframes, 3) [m] and rotations (nframes, 3, 3) of every frame the spec
+        uses, in the world, from one batched query."""
+        if self._frame_indices is not None:
+            return self.plant.link_frames_by_index(self._frame_indices)
+        poses = np.stack([np.asarray(self.plant.link_pose(f), dtype=float) for f in self._frames])
+        return poses[:, :3, 3], poses[:, :3, :3]
 
     def _pose(self, link: str) -> np.ndarray:
         if link not in self._pose_cache:
@@ -181,58 +314,82 @@ class SafetyMonitor:
         return self._pose_cache[link]
 
     def point(self, point: PointSpec | str) -> np.ndarray:
-        """World position of a point definition [m], from the simulated link poses."""
+        """World position of a point definition [m], from the simulated link poses (one point,
+        one ``link_pose`` per frame: the reference the batched :meth:`measure` agrees with)."""
         if isinstance(point, str):
             point = Point(point)
         if isinstance(point, Midpoint):
             return 0.5 * (self.point(point.a) + self.point(point.b))
         return _apply(self._pose(point.frame), point.offset)
 
-    def _closest(self, seg: SegmentPoint, p: np.ndarray) -> np.ndarray:
-        pose = self._pose(seg.link)
-        a, b = _apply(pose, seg.a), _apply(pose, seg.b)
-        ab = b - a
-        denom = float(ab @ ab)
-        s = 0.0 if denom < 1e-12 else float(np.clip((p - a) @ ab / denom, 0.0, 1.0))
-        return a + s * ab
-
     def measure(self, q: np.ndarray, qdot: np.ndarray) -> dict[str, np.ndarray]:
         """One tick of measurements (arrays in the order of the ``*_names`` attributes)."""
         self._pose_cache.clear()
-        lower = self.model.q_lower[self._jidx]
-        upper = self.model.q_upper[self._jidx]
         qj = q[self._jidx]
-        margin = np.minimum(qj - lower, upper - qj)   # < 0: outside the limits
-        ratio = np.abs(qdot[self._jidx]) / self.model.qdot_max[self._jidx]
-        walls = []
-        for wall in self.spec.walls:
-            if wall.frame == "world":
-                origin, normal = np.asarray(wall.origin, float), np.asarray(wall.normal, float)
-            else:
-                pose = self._pose(wall.frame)
-                origin = _apply(pose, wall.origin)
-                normal = pose[:3, :3] @ np.asarray(wall.normal, float)
-            for point in wall.points.values():
-                walls.append(float(normal @ (self.point(point) - origin)))
-        pairs = []
-        for pair in self.spec.pairs:
-            pa = self.point(pair.a)
-            if isinstance(pair.b, SegmentPoint):
-                dist = np.linalg.norm(pa - self._closest(pair.b, pa)) - pair.b.radius
-            else:
-                dist = np.linalg.norm(pa - self.point(pair.b))
-            pairs.append(float(dist))
+        margin = np.minimum(qj - self._lower, self._upper - qj)   # < 0: outside the limits
+        ratio = np.abs(qdot[self._jidx]) * self._inv_vmax
+        walls = np.zeros(0)
+        pairs = np.zeros(0)
+        if self._frames:
+            pos, rot = self.link_frames()
+            fr = self._base_frame
+            base = np.einsum("nij,nj->ni", rot[fr], self._base_offset) + pos[fr]
+            points = self._weights @ base
+            if self._wall_point.size:
+                origin = self._wall_origin.copy()
+                normal = self._wall_normal.copy()
+                inl = self._wall_in_link
+                if inl.any():
+                    f = self._wall_frame[inl]
+                    origin[inl] = np.einsum("nij,nj->ni", rot[f], origin[inl]) + pos[f]
+                    normal[inl] = np.einsum("nij,nj->ni", rot[f], normal[inl])
+                walls = np.einsum("ni,ni->n", normal, points[self._wall_point] - origin)
+            pairs = np.empty(self._n_pairs)
+            rows, ia, ib = self._pp
+            if rows.size:
+                pairs[rows] = np.linalg.norm(points[ia] - points[ib], axis=1)
+            rows, ia, s0, s1, radius = self._ps
+            if rows.size:
+                pa, a, b = points[ia], base[s0], base[s1]
+                ab = b - a
+                denom = np.einsum("ni,ni->n", ab, ab)
+                num = np.einsum("ni,ni->n", pa - a, ab)
+                short = denom < 1e-12
+                s = np.where(short, 0.0, np.clip(num / np.where(short, 1.0, denom), 0.0, 1.0))
+                closest = a + s[:, None] * ab
+                pairs[rows] = np.linalg.norm(pa - closest, axis=1) - radius
         return {
             "joint_margin": margin,
             "velocity_ratio": ratio,
-            "wall_distance": np.asarray(walls, float),
-            "self_collision_distance": np.asarray(pairs, float),
+            "wall_distance": walls,
+            "self_collision_distance": pairs,
         }
 
 
 # ------------------------------------------------------------------------------------------------
 # The loop
 # ------------------------------------------------------------------------------------------------
+_COUNT = ["count"]  # column name of the self-contact series
+#: The parts of one tick timed by :class:`TickTiming`, in tick order.
+TICK_PARTS = ("read", "safety", "callback", "controller", "command", "physics", "contacts",
+              "record", "integrate")
+
+
+@dataclass
+class TickTiming:
+    """Wall time spent in each part of :meth:`Runner.tick` [s], summed over the ticks."""
+
+    ticks: int = 0
+    totals: dict[str, float] = field(default_factory=lambda: dict.fromkeys(TICK_PARTS, 0.0))
+
+    def per_tick_ms(self) -> dict[str, float]:
+        """Mean time per tick of each part [ms] (plus ``"total"``)."""
+        n = max(self.ticks, 1)
+        out = {k: 1e3 * v / n for k, v in self.totals.items()}
+        out["total"] = sum(out.values())
+        return out
+
+
 @dataclass
 class RunStats:
     """Counters of a run (reported)."""
@@ -243,7 +400,7 @@ class RunStats:
     clipped_commands: int = 0
     self_contact_ticks: int = 0
     solve_times_s: list[float] = field(default_factory=list)
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0     # inside Runner.tick (callbacks included) [s]
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready numbers: counts and solve-time statistics [s]."""
@@ -276,6 +433,9 @@ class Runner:
             control rate (else :class:`ScenarioError`). Default: ``config.physics_substeps × rate``.
         step_physics: function that advances the physics by one step (default:
             ``pybullet.stepSimulation`` on the plant's client).
+        solver: PyBullet constraint-solver settings of the run (client-wide), default
+            :data:`harvest_sim.sim_robot.LOOP_SOLVER`: the intermediate controller corrects the
+            creep that fewer solver iterations leave (not used with ``step_physics``).
     """
 
     def __init__(
@@ -290,6 +450,7 @@ class Runner:
         on_tick: TickCallback | None = None,
         physics_rate_hz: float | None = None,
         step_physics: Callable[[], None] | None = None,
+        solver: Any = None,
     ) -> None:
         self.plant = plant
         self.model = model
@@ -308,23 +469,34 @@ class Runner:
         self.recorder = recorder or Recorder(model.q_names, model.zeta_names)
         self.monitor = SafetyMonitor(plant, model, safety or SafetySpec())
         self.stats = RunStats()
+        self.timing = TickTiming()
         nq = len(model.q_names)
+        self._q_names = list(model.q_names)
         # q entries the application drives directly (head, fingers; CONTRACTS §2)
         groups = getattr(model, "groups", {})
         self.app_joints = [n for g in ("head", "fingers") for n in groups.get(g, [])]
         self._app_idx = np.array([model.q_names.index(n) for n in self.app_joints], dtype=int)
         self._app_rate = np.zeros(len(self.app_joints))
         self._app_target: dict[int, float] = {}
+        self._app_vmax = [float(model.qdot_max[i]) for i in self._app_idx]
         self.q_d = np.zeros(nq)
         self.k = 0
         self._forces = [config.motor_force_scale * plant.motor_force(n) for n in model.q_names]
+        self._vmax = np.asarray(model.qdot_max, dtype=float)
+        self._read_state = getattr(plant, "read_state", None)
+        self._contact_count = getattr(plant, "self_contact_count", None)
+        self._contact_list = getattr(plant, "self_contacts", None)
         self._step_physics = step_physics or self._default_step
         self._pb = None
         if step_physics is None:
             import pybullet as pb  # harvest_sim is the only package that touches PyBullet
 
+            from harvest_sim.sim_robot import LOOP_SOLVER, configure_solver
+
             self._pb = pb
             pb.setTimeStep(self.physics_dt, physicsClientId=plant.client)
+            self.solver = solver if solver is not None else LOOP_SOLVER
+            configure_solver(plant.client, self.solver)
 
     def _default_step(self) -> None:
         self._pb.stepSimulation(physicsClientId=self.plant.client)
@@ -371,46 +543,59 @@ class Runner:
 
     def _app_rates(self) -> np.ndarray:
         rates = self._app_rate.copy()
-        for i, qi in enumerate(self._app_idx):
-            target = self._app_target.get(int(qi))
-            if target is not None:
-                vmax = float(self.model.qdot_max[qi])
-                rates[i] = np.clip((target - self.q_d[qi]) / self.dt, -vmax, vmax)
+        if self._app_target:
+            for i, qi in enumerate(self._app_idx):
+                target = self._app_target.get(int(qi))
+                if target is not None:
+                    vmax = self._app_vmax[i]
+                    rates[i] = min(max((target - self.q_d[qi]) / self.dt, -vmax), vmax)
         return rates
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, duration_s: float, stop: Callable[[TickContext], bool] | None = None) -> RunStats:
         """Run ticks for ``duration_s`` [s] of simulated time (or until ``stop(ctx)`` is True)."""
         n_ticks = int(round(duration_s / self.dt))
-        start = time.perf_counter()
         for _ in range(n_ticks):
             ctx = self.tick()
             if stop is not None and stop(ctx):
                 break
-        self.stats.wall_time_s += time.perf_counter() - start
         return self.stats
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._read_state is not None:
+            q, qdot = self._read_state(self._q_names)
+        else:
+            q = self.plant.read_q(self._q_names)
+            qdot = self.plant.read_qdot(self._q_names)
+        return np.asarray(q, dtype=float), np.asarray(qdot, dtype=float)
 
     def tick(self) -> TickContext:
         """One control tick (see the module docstring); returns the tick's context."""
+        clock = time.perf_counter
+        totals = self.timing.totals
+        t0 = clock()
         model = self.model
-        q = np.asarray(self.plant.read_q(self.model.q_names), dtype=float)
-        qdot = np.asarray(self.plant.read_qdot(self.model.q_names), dtype=float)
+        q, qdot = self._read()
         ctx = TickContext(k=self.k, t=self.t, dt=self.dt, q=q, qdot=qdot, q_d=self.q_d.copy(),
                           runner=self)
         rec = self.recorder
         rec.begin_tick(ctx.t)  # the callback may record case signals into this tick's row
+        t1 = clock()
         # measured before the physics step: the state the tick starts from
         safety = self.monitor.measure(q, qdot)
+        t2 = clock()
         if self.on_tick is not None:
             self.on_tick(ctx)
+        t3 = clock()
         step = self.controller(self.q_d.copy(), ctx)
+        t4 = clock()
         zeta = np.asarray(step.zeta, dtype=float).reshape(-1)
         ok = bool(step.ok)
         if zeta.shape != (len(model.zeta_names),):
             raise SimulationError(
                 f"controller returned ζ of shape {zeta.shape}; expected ({len(model.zeta_names)},)"
             )
-        if not np.all(np.isfinite(zeta)):
+        if not np.isfinite(zeta).all():
             self.stats.nonfinite_commands += 1
             ok = False
         if not ok:
@@ -423,43 +608,61 @@ class Runner:
         app_rates = self._app_rates()
         qdot_d[self._app_idx] = app_rates
         qdot_ref = qdot_d + self.config.intermediate_gain * (self.q_d - q)
-        vmax = model.qdot_max
-        bounded = np.isfinite(vmax)
-        clipped = np.where(bounded, np.clip(qdot_ref, -vmax, vmax), qdot_ref)
-        if np.any(np.abs(clipped - qdot_ref) > 1e-9):
+        vmax = self._vmax
+        clipped = np.clip(qdot_ref, -vmax, vmax)   # ±inf bounds leave unbounded joints alone
+        if np.abs(clipped - qdot_ref).max(initial=0.0) > 1e-9:
             self.stats.clipped_commands += 1
-        self.plant.command_velocities(model.q_names, clipped, self._forces)
+        self.plant.command_velocities(self._q_names, clipped, self._forces)
+        t5 = clock()
         for _ in range(self.substeps):
             self._step_physics()
+        t6 = clock()
+        contacts = self._self_contacts()
+        t7 = clock()
         # record the state at the start of the tick with the command it produced
         rec.state(q, self.q_d, zeta, qdot)
-        rec.series("qdot_ref", model.q_names, clipped)
+        rec.series("qdot_ref", self._q_names, clipped)
+        slacks = step.level_slack_norms
         rec.solver(step.status if ok else f"safe_stop:{step.status}", ok, step.solve_time_s,
-                   list(step.level_slack_norms) or None)
+                   slacks if len(slacks) else None)
         rec.label("phase", ctx.phase)
-        rec.series("joint_margin", self.monitor.joint_names, safety["joint_margin"])
-        rec.series("velocity_ratio", self.monitor.joint_names, safety["velocity_ratio"])
-        if self.monitor.wall_names:
-            rec.series("wall_distance", self.monitor.wall_names, safety["wall_distance"])
-        if self.monitor.pair_names:
-            rec.series("self_collision_distance", self.monitor.pair_names,
+        mon = self.monitor
+        rec.series("joint_margin", mon.joint_names, safety["joint_margin"])
+        rec.series("velocity_ratio", mon.joint_names, safety["velocity_ratio"])
+        if mon.wall_names:
+            rec.series("wall_distance", mon.wall_names, safety["wall_distance"])
+        if mon.pair_names:
+            rec.series("self_collision_distance", mon.pair_names,
                        safety["self_collision_distance"])
-        contacts = self._self_contacts()
-        rec.series("self_contacts", ["count"], [contacts])
+        rec.series("self_contacts", _COUNT, (contacts,))
         if contacts:
             self.stats.self_contact_ticks += 1
         self.stats.ticks += 1
         self.stats.solve_times_s.append(float(step.solve_time_s))
+        t8 = clock()
         # the high-level controller integrates its own state
         q_next = np.asarray(model.integrate(self.q_d, zeta, self.dt), dtype=float)
         q_next[self._app_idx] = self.q_d[self._app_idx] + self.dt * app_rates
         self.q_d = q_next
         self.k += 1
         ctx.zeta, ctx.step = zeta, step
+        t9 = clock()
+        totals["read"] += t1 - t0
+        totals["safety"] += t2 - t1
+        totals["callback"] += t3 - t2
+        totals["controller"] += t4 - t3
+        totals["command"] += t5 - t4
+        totals["physics"] += t6 - t5
+        totals["contacts"] += t7 - t6
+        totals["record"] += t8 - t7
+        totals["integrate"] += t9 - t8
+        self.timing.ticks += 1
+        self.stats.wall_time_s += t9 - t0
         return ctx
 
     def _self_contacts(self) -> int:
-        fn = getattr(self.plant, "self_contacts", None)
-        if fn is None:
+        if self._contact_count is not None:
+            return int(self._contact_count())
+        if self._contact_list is None:
             return 0
-        return int(len(fn()))
+        return int(len(self._contact_list()))

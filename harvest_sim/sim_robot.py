@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,25 +35,76 @@ BASE_MOTOR_FORCE = 1.0e5  # N or N m
 COLLISION_EXCLUDE_JOINTS = 2
 
 
-# project's choice: PyBullet constraint-solver settings under which zero-velocity motors hold
-SOLVER_ITERATIONS = 150
-SOLVER_RESIDUAL_THRESHOLD = 0.0
+@dataclass(frozen=True)
+class SolverSettings:
+    """PyBullet constraint-solver settings (client-wide, ``setPhysicsEngineParameter``).
+
+    Attributes:
+        iterations: ``numSolverIterations`` [-].
+        residual_threshold: ``solverResidualThreshold`` [-]; 0 = never stop early.
+    """
+
+    iterations: int
+    residual_threshold: float
 
 
-def configure_solver(client: int) -> None:
-    """Make the velocity motors hold: enough solver iterations, no early stop (client-wide).
+# project's choice: settings under which zero-velocity motors hold WITHOUT feedback (open loop)
+HOLD_SOLVER = SolverSettings(iterations=150, residual_threshold=0.0)
+# project's choice: settings of the closed loop (harvest_sim.runner). The intermediate controller
+# q̇_ref = q̇_d + K (q_d − q) removes the position creep the iterative solver leaves, but the
+# MEASURED joint velocity overshoots a saturated command when the solver stops early: largest
+# |q̇|/q̇_max of the stretched-arm test (tests/harvest_sim/test_validation.py, 4 substeps) is
+# 1.0000017 at 150 iterations, 1.00006 at 80, 1.0026 at 60, 1.0062 at 40 (check: <= 1.001); at
+# 2 substeps 80 iterations give 1.0019. A bunch grasped at the right TCP while the arm swings
+# drifts 0.04 mm from the gripper at 150 iterations, 0.17 mm at 50 (one-off measurement).
+LOOP_SOLVER = SolverSettings(iterations=80, residual_threshold=0.0)
+# kept for callers of the old names
+SOLVER_ITERATIONS = HOLD_SOLVER.iterations
+SOLVER_RESIDUAL_THRESHOLD = HOLD_SOLVER.residual_threshold
+
+
+def configure_solver(client: int, settings: SolverSettings = HOLD_SOLVER) -> None:
+    """Set the constraint solver of ``client`` (client-wide); default: motors hold open loop.
 
     With PyBullet's defaults (50 iterations, ``solverResidualThreshold`` 1e-7) the iterative
     solver stops before the motor rows converge and a zero-velocity joint under gravity creeps:
     measured over 10 s at 240 Hz in the home pose, up to 3e-3 rad (farming_robot) and 1.5e-2 rad
-    (movo, Jaco wrist). With these settings the creep is below 1e-5 rad on every robot
-    (tests/assets/test_loads_and_holds.py), for about twice the wall time per step.
+    (movo, Jaco wrist). With :data:`HOLD_SOLVER` the creep is below 1e-5 rad on every robot
+    (tests/assets/test_loads_and_holds.py), for about twice the wall time per step. A closed loop
+    corrects the creep itself and uses :data:`LOOP_SOLVER` (see :class:`harvest_sim.runner.Runner`).
     """
+    if settings.iterations < 1 or settings.residual_threshold < 0.0:
+        raise HarvestSimError(
+            f"solver settings {settings}: allowed: iterations >= 1, residual_threshold >= 0"
+        )
     p.setPhysicsEngineParameter(
-        numSolverIterations=SOLVER_ITERATIONS,
-        solverResidualThreshold=SOLVER_RESIDUAL_THRESHOLD,
+        numSolverIterations=int(settings.iterations),
+        solverResidualThreshold=float(settings.residual_threshold),
         physicsClientId=client,
     )
+
+
+def quaternions_to_matrices(quats_xyzw: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices of (n, 4) unit quaternions [x, y, z, w] (PyBullet's formula)."""
+    q = np.asarray(quats_xyzw, dtype=float).reshape(-1, 4)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    # btMatrix3x3::setRotation: s = 2 / |q|^2, as getMatrixFromQuaternion computes it
+    s = 2.0 / np.einsum("ij,ij->i", q, q)
+    xs, ys, zs = x * s, y * s, z * s
+    wx, wy, wz = w * xs, w * ys, w * zs
+    xx, xy, xz = x * xs, x * ys, x * zs
+    yy, yz, zz = y * ys, y * zs, z * zs
+    out = np.empty((q.shape[0], 3, 3))
+    out[:, 0, 0] = 1.0 - (yy + zz)
+    out[:, 0, 1] = xy - wz
+    out[:, 0, 2] = xz + wy
+    out[:, 1, 0] = xy + wz
+    out[:, 1, 1] = 1.0 - (xx + zz)
+    out[:, 1, 2] = yz - wx
+    out[:, 2, 0] = xz - wy
+    out[:, 2, 1] = yz + wx
+    out[:, 2, 2] = 1.0 - (xx + yy)
+    return out
 
 
 _JOINT_TYPES = {
@@ -141,6 +193,9 @@ class SimRobot:
             self.joint_effort[jname] = float(info[10])
             self.joint_velocity_limit[jname] = float(info[11])
         self.movable_joints = [j for j, t in self.joint_types.items() if t != "fixed"]
+        # checked PyBullet indices per tuple of joint names: the loop asks for the same names
+        # every tick
+        self._index_cache: dict[tuple[str, ...], list[int]] = {}
         self.link_names = list(self._link_index)
         # PyBullet's default motors hold zero velocity with a small force; give every joint its
         # own motor force so an uncommanded joint holds still
@@ -181,12 +236,16 @@ class SimRobot:
         raise HarvestSimError(f"robot {self.urdf_path.stem} has no link index {index}")
 
     def _indices(self, names: Sequence[str]) -> list[int]:
-        idx = [self.joint_index(n) for n in names]
-        for n in names:
-            if self.joint_types[n] == "fixed":
-                raise HarvestSimError(
-                    f"joint {n!r} is fixed; movable joints: {', '.join(self.movable_joints)}"
-                )
+        key = tuple(names)
+        idx = self._index_cache.get(key)
+        if idx is None:
+            idx = [self.joint_index(n) for n in key]
+            for n in key:
+                if self.joint_types[n] == "fixed":
+                    raise HarvestSimError(
+                        f"joint {n!r} is fixed; movable joints: {', '.join(self.movable_joints)}"
+                    )
+            self._index_cache[key] = idx
         return idx
 
     # ---- state ---------------------------------------------------------------------------------
@@ -225,13 +284,18 @@ class SimRobot:
 
     def read_q(self, names: Sequence[str]) -> np.ndarray:
         """Joint positions [rad or m] of ``names``."""
-        states = p.getJointStates(self.body_id, self._indices(names), physicsClientId=self.client)
-        return np.array([s[0] for s in states], dtype=float)
+        return self.read_state(names)[0]
 
     def read_qdot(self, names: Sequence[str]) -> np.ndarray:
         """Joint velocities [rad/s or m/s] of ``names``."""
+        return self.read_state(names)[1]
+
+    def read_state(self, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """Joint positions [rad or m] and velocities [rad/s or m/s] of ``names``, one query."""
         states = p.getJointStates(self.body_id, self._indices(names), physicsClientId=self.client)
-        return np.array([s[1] for s in states], dtype=float)
+        q = np.fromiter((s[0] for s in states), dtype=float, count=len(states))
+        qdot = np.fromiter((s[1] for s in states), dtype=float, count=len(states))
+        return q, qdot
 
     def motor_force(self, name: str) -> float:
         """Force/torque bound of the velocity motor of ``name`` [N or N m]."""
@@ -254,14 +318,14 @@ class SimRobot:
             raise HarvestSimError(
                 f"command_velocities: {qdot.size} velocities for {len(names)} joints"
             )
-        if not np.all(np.isfinite(qdot)):
+        if not np.isfinite(qdot).all():
             bad = [n for n, v in zip(names, qdot) if not np.isfinite(v)]
             raise SimulationError(f"command_velocities: non-finite velocity for {bad}")
-        forces = (
-            [self.motor_force(n) for n in names]
-            if max_forces is None
-            else [float(f) for f in max_forces]
-        )
+        if max_forces is None:
+            forces = [self.motor_force(n) for n in names]
+        else:
+            forces = max_forces.tolist() if isinstance(max_forces, np.ndarray) else [
+                float(f) for f in max_forces]
         if len(forces) != len(names):
             raise HarvestSimError(
                 f"command_velocities: {len(forces)} forces for {len(names)} joints"
@@ -324,6 +388,44 @@ class SimRobot:
             pos, quat = st[4], st[5]  # URDF link frame (worldLinkFramePosition/Orientation)
         return _pose_matrix(pos, quat, self.client)
 
+    def link_poses(self, link_names: Sequence[str]) -> np.ndarray:
+        """(n, 4, 4) ``link_to_world`` of several URDF link frames, from ONE PyBullet query.
+
+        Equal to :meth:`link_pose` per link (same forward kinematics, same quaternion formula).
+        """
+        idx = [self.link_index(n) for n in link_names]
+        return self.link_poses_by_index(idx)
+
+    def link_poses_by_index(self, indices: Sequence[int]) -> np.ndarray:
+        """:meth:`link_poses` for PyBullet link indices (-1 = root link)."""
+        pos, rot = self.link_frames_by_index(indices)
+        out = np.zeros((len(pos), 4, 4))
+        out[:, :3, :3] = rot
+        out[:, :3, 3] = pos
+        out[:, 3, 3] = 1.0
+        return out
+
+    def link_frames_by_index(self, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 3) [m] and rotations (n, 3, 3) of URDF link frames in the world.
+
+        One ``getLinkStates`` query with ``computeForwardKinematics`` (the link transforms cached
+        by ``stepSimulation`` are those from before the step's integration, up to 6e-4 m off).
+        """
+        links = [i for i in indices if i != -1]
+        rows = []
+        if links:
+            states = p.getLinkStates(
+                self.body_id, links, computeForwardKinematics=True, physicsClientId=self.client
+            )
+            # URDF link frame: worldLinkFramePosition (4), worldLinkFrameOrientation (5)
+            rows = [st[4] + st[5] for st in states]
+        if len(links) != len(indices):
+            base = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)
+            it = iter(rows)
+            rows = [base[0] + base[1] if i == -1 else next(it) for i in indices]
+        frames = np.array(rows, dtype=float).reshape(-1, 7)
+        return frames[:, :3], quaternions_to_matrices(frames[:, 3:])
+
     # ---- contacts ------------------------------------------------------------------------------
     def _contacts(self, points) -> list[dict]:
         out = []
@@ -352,6 +454,13 @@ class SimRobot:
             bodyA=self.body_id, bodyB=self.body_id, physicsClientId=self.client
         )
         return self._contacts(pts)
+
+    def self_contact_count(self) -> int:
+        """Number of robot-robot contact points found by the last ``stepSimulation``."""
+        pts = p.getContactPoints(
+            bodyA=self.body_id, bodyB=self.body_id, physicsClientId=self.client
+        )
+        return len(pts) if pts else 0
 
     def contacts_with(self, other_body: int, link_name: str | None = None) -> list[dict]:
         """Contacts between the robot (optionally one link) and body ``other_body``."""

@@ -11,7 +11,7 @@ description: >-
 robot: farming_robot
 seed: 0
 world:
-  row: {length_m: 4.0, canopy_height_m: [1.70, 1.85], canopy_width_m: 1.6, post_spacing_m: 2.5,
+  row: {length_m: 4.0, canopy_height_m: [1.60, 1.72], canopy_width_m: 1.6, post_spacing_m: 2.5,
         vine_spacing_m: 1.0}
   bunches:
     count: [6, 6]
@@ -27,11 +27,15 @@ world:
     mass_kg: [0.3, 1.0]
     varieties: [white, red, black]
   leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
-  box: {size_m: [0.40, 0.30, 0.16], wall_m: 0.008, offset_m: [-0.27, 0.0]}
+  # project's choice: a 30 x 22 cm crate on the deck in front of the right shoulder, where the
+  # right arm lowers a held bunch without reaching round the torso (IK-checked, control.ik)
+  box: {size_m: [0.30, 0.22, 0.14], wall_m: 0.008, offset_m: [0.30, -0.22]}
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
-  placement: {distance_from_row_m: 1.05, along_row_m: 0.0}
+  # project's choice: 0.95 m from the trunk line keeps the cut points (1.45-1.65 m high) inside
+  # the right arm's IK-reachable band while the head camera still sees the bunches
+  placement: {distance_from_row_m: 0.95, along_row_m: 0.0}
 camera:
   width: 640
   height: 480
@@ -39,7 +43,7 @@ camera:
   near_m: 0.1
   far_m: 6.0
   renderer: tiny
-  scan: {views: 3, span_m: 0.9, target_height_m: 1.60}
+  scan: {views: 3, span_m: 1.2, target_height_m: 1.50}
 # control and harvest sections: the harvest engineer (project's choices; units and sources in
 # harvest_sim/config/control.py and harvest_sim/config/harvest.py).
 control: {rate_hz: 100.0, physics_substeps: 4, intermediate_gain: 5.0}

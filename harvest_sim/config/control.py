@@ -92,6 +92,12 @@ class ControlConfig(StrictModel):
         "daqp",
         description="QP solver of every HQP level (CasADi conic plugin; project's choice: DAQP).",
     )
+    fallback_qp_solver: Literal["daqp", "qpoases", "osqp", "proxqp"] | None = Field(
+        "qpoases",
+        description="Backend that re-solves a control step when qp_solver fails a level (null: "
+        "none; the step is then a safe stop). Project's choice: qpOASES, which solves the "
+        "degenerate frozen-row QPs on which casadi's DAQP build occasionally fails.",
+    )
     qp_regularization: float = Field(
         1e-6, gt=0.0,
         description="Tiny μ‖ζ‖² added to every QP level so it is strictly convex [-] "

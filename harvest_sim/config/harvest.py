@@ -33,6 +33,11 @@ DEFAULT_READY_POSE = {
     "arm_right_1_joint": -0.033, "arm_right_2_joint": -0.414, "arm_right_3_joint": 0.754,
     "arm_right_4_joint": 1.933, "arm_right_5_joint": -1.845, "arm_right_6_joint": 0.872,
     "arm_right_7_joint": -1.868,
+    # the left arm folded up in front of the chest (elbow and wrist 0.33 m above the deck, so the
+    # deck wall stays far while the torso lowers for the release; found by control.ik)
+    "arm_left_1_joint": -1.044, "arm_left_2_joint": 1.491, "arm_left_3_joint": 2.502,
+    "arm_left_4_joint": 1.875, "arm_left_5_joint": -1.455, "arm_left_6_joint": 1.143,
+    "arm_left_7_joint": 0.0,
 }
 
 
@@ -223,9 +228,10 @@ class HarvestConfig(StrictModel):
         "top rim [m] (seed: 'a certain distance from the box'; value is the project's choice).",
     )
     release_height_m: float = Field(
-        0.04, ge=0.0, le=0.5,
-        description="At release the bottom of the hanging bunch is this far above the box's floor "
-        "[m] (project's choice).",
+        0.03, ge=0.0, le=0.5,
+        description="At release the bottom of the hanging bunch is this far above the box's top "
+        "rim, so it drops in without touching a wall [m] (project's choice: the arm keeps its "
+        "reach; lowering the bunch to the floor would need the arm folded under the shoulder).",
     )
     approach_tilt_deg: float | None = Field(
         None, ge=-60.0, le=60.0,

@@ -158,6 +158,12 @@ def berries_mesh(geometry: BunchGeometry, palette: Palette) -> MeshBuilder:
     return builder
 
 
+#: Rolling and spinning friction of a bunch's collision shapes [m] (project's choice).
+BUNCH_ROLLING_FRICTION = 0.02
+#: Angular damping of a bunch body [-] (project's choice; PyBullet's default is 0.04).
+BUNCH_ANGULAR_DAMPING = 0.5
+
+
 def create_bunch_body(
     client: int,
     geometry: BunchGeometry,
@@ -213,4 +219,10 @@ def create_bunch_body(
         physicsClientId=client,
     )
     apply_palette(client, body, BERRIES_LINK, palette)
+    # a bunch is a soft, lumpy cluster, not a rigid capsule: without rolling resistance the
+    # capsule keeps rolling on the box floor (project's choice of values)
+    for link in (-1, BERRIES_LINK):
+        p.changeDynamics(body, link, rollingFriction=BUNCH_ROLLING_FRICTION,
+                         spinningFriction=BUNCH_ROLLING_FRICTION, physicsClientId=client)
+    p.changeDynamics(body, -1, angularDamping=BUNCH_ANGULAR_DAMPING, physicsClientId=client)
     return int(body)

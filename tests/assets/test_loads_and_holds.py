@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from harvest_sim.exceptions import HarvestSimError
-from harvest_sim.sim_robot import SimRobot
+from harvest_sim.sim_robot import HOLD_SOLVER, SimRobot
 
 ROOT = Path(__file__).resolve().parents[2]
 ROBOTS = ["farming_robot", "tiago_farming", "movo"]
@@ -38,7 +38,10 @@ def client():
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_holds_home_for_10_s(name, client):
+    # open loop (no intermediate controller): the strict solver settings must hold the pose
     robot = SimRobot(_urdf(name), client)
+    params = p.getPhysicsEngineParameters(physicsClientId=client)
+    assert params["numSolverIterations"] == HOLD_SOLVER.iterations
     robot.reset(_home(name))
     names = robot.movable_joints
     q0 = robot.read_q(names)

@@ -16,18 +16,20 @@ from harvest_sim.scenario import load_scenario
 # One bunch, small images, one scan view: keeps each episode to a few seconds.
 _SMALL = """
 world:
+  row: {{canopy_height_m: [1.60, 1.70]}}
+  box: {{size_m: [0.30, 0.22, 0.14], offset_m: [0.30, -0.22]}}
   bunches: {{count: [1, 1], span_m: 0.2, lateral_offset_m: [-0.2, -0.16]}}
   leaves: {{canopy_density_per_m2: 5.0, near_bunch: [0, 0]}}
   placement: {{distance_from_row_m: {distance}, along_row_m: 0.0}}
 camera: {{width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
-          scan: {{views: 1, span_m: 0.0, target_height_m: 1.60}}}}
+          scan: {{views: 1, span_m: 0.0, target_height_m: 1.55}}}}
 harvest:
   mode: {mode}
   video: {{width: 320, height: 180, inset_width: 96}}
 """
 
 
-def _scenario(tmp_path: Path, mode: str = "single_arm", distance: float = 1.05) -> Path:
+def _scenario(tmp_path: Path, mode: str = "single_arm", distance: float = 0.95) -> Path:
     path = tmp_path / f"small_{mode}.yaml"
     path.write_text(f"schema: harvest-sim/scenario/1\nname: small_{mode}\nrobot: farming_robot\n"
                     + _SMALL.format(mode=mode, distance=distance))
@@ -102,10 +104,15 @@ def test_same_seed_same_report(tmp_path: Path) -> None:
         {k: v for k, v in b["summary"].items() if k not in timing}
 
 
-@pytest.mark.xfail(reason="pre-grasp not reached: redundancy drift of the torso yaw / arm "
-                          "into joint limits (see the harvest engineer's report)",
-                   strict=False)
-@pytest.mark.parametrize("mode", ["single_arm", "dual_arm"])
+@pytest.mark.parametrize(
+    "mode",
+    [
+        "single_arm",
+        pytest.param("dual_arm", marks=pytest.mark.xfail(
+            reason="cooperative transport to the box not yet reliable (issue: end-to-end "
+                   "harvesting)", strict=False)),
+    ],
+)
 def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> None:
     status, report = run_episode(_scenario(tmp_path, mode=mode), 0, tmp_path / mode)
     (row,) = report["bunches"]

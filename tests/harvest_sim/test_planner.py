@@ -57,7 +57,7 @@ def test_single_arm_waypoints_follow_the_seed(reach: ArmReach) -> None:
     assert all(w.left is None and not w.coordinated for w in wps), "left arm holds still"
     hang = 0.2 + planner.config.hang_margin_m
     rel, pre_rel = wps[-1].right, wps[-2].right
-    assert rel.position[2] - hang == pytest.approx(BOX.floor_z + planner.config.release_height_m)
+    assert rel.position[2] - hang == pytest.approx(BOX.rim_z + planner.config.release_height_m)
     expected_pre = BOX.rim_z + planner.config.prerelease_height_m
     assert pre_rel.position[2] - hang == pytest.approx(expected_pre)
     inside = np.abs(planner.to_base(rel.position)[:2] - planner.to_base(BOX.opening_centre)[:2])

@@ -197,3 +197,103 @@ def test_application_joints_are_driven_directly(model, plant):
     assert data["q_d"][-1, finger] < model.home_q()[finger]
     with pytest.raises(SimulationError, match="not an application joint; allowed: head_1_joint"):
         runner.set_app_joint_rate("arm_left_1_joint", 0.1)
+
+
+def _reference_measure(monitor, spec):
+    """The monitor's distances one point at a time from ``link_pose`` (the unbatched formulas)."""
+    walls, pairs = [], []
+    for wall in spec.walls:
+        if wall.frame == "world":
+            origin, normal = np.asarray(wall.origin, float), np.asarray(wall.normal, float)
+        else:
+            pose = monitor.plant.link_pose(wall.frame)
+            origin = pose[:3, :3] @ np.asarray(wall.origin, float) + pose[:3, 3]
+            normal = pose[:3, :3] @ np.asarray(wall.normal, float)
+        walls += [float(normal @ (monitor.point(pt) - origin)) for pt in wall.points.values()]
+    for pair in spec.pairs:
+        pa = monitor.point(pair.a)
+        if isinstance(pair.b, SegmentPoint):
+            pose = monitor.plant.link_pose(pair.b.link)
+            a = pose[:3, :3] @ np.asarray(pair.b.a) + pose[:3, 3]
+            b = pose[:3, :3] @ np.asarray(pair.b.b) + pose[:3, 3]
+            s = np.clip((pa - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+            pairs.append(np.linalg.norm(pa - (a + s * (b - a))) - pair.b.radius)
+        else:
+            pairs.append(np.linalg.norm(pa - monitor.point(pair.b)))
+    return np.array(walls), np.array(pairs)
+
+
+def test_batched_safety_monitor_equals_the_per_point_reference(model, plant):
+    # every kind of point and wall: world and link walls, Midpoint, segment and point partners
+    el, wr, tcp = model.elbow_frame("left"), model.wrist_frame("left"), model.tcp_frame("left")
+    torso = SegmentPoint.from_primitive(model, "torso")
+    spec = SafetySpec(
+        walls=(WallSpec("floor", "world", (0, 0, 0.1), (0, 0, 1),
+                        {"elbow": Point(el), "tcp": Point(tcp, (0.0, 0.0, 0.02))}, 0.5),
+               WallSpec("side", "base_link", (0.3, 0, 0), (-1, 0, 0),
+                        {"wrist": Point(wr), "mid": Midpoint(Point(el), Point(wr))}, 0.05)),
+        pairs=(PairSpec("mid_torso", Midpoint(Point(el), Point(wr)), torso, 0.1),
+               PairSpec("tcp_torso", Point(tcp), torso, 0.1),
+               PairSpec("tcps", Point(tcp), Point(model.tcp_frame("right")), 0.1)),
+    )
+    worst = []
+
+    def check(ctx):
+        got = ctx.runner.monitor.measure(ctx.q, ctx.qdot)
+        walls, pairs = _reference_measure(ctx.runner.monitor, spec)
+        worst.append(max(np.abs(got["wall_distance"] - walls).max(),
+                         np.abs(got["self_collision_distance"] - pairs).max()))
+
+    runner = Runner(plant, model, ControlConfig(), stand_in(model), safety=spec, on_tick=check)
+    runner.reset(model.home_q())
+    runner.run(0.5)
+    assert len(worst) == 50 and max(worst) < 1e-9
+    data = runner.recorder.arrays()
+    assert data["wall_distance"].shape == (50, 4) and data["self_collision_distance"].shape == (
+        50, 3)
+    # the per-link poses of one batched query are link_pose's
+    names = ["world", "base_link", el, tcp]
+    batched = plant.link_poses(names)
+    for name, pose in zip(names, batched):
+        np.testing.assert_allclose(pose, plant.link_pose(name), atol=1e-12)
+
+
+def test_runner_uses_the_loop_solver_and_times_each_part(model, plant):
+    from harvest_sim.runner import TICK_PARTS
+    from harvest_sim.sim_robot import LOOP_SOLVER
+
+    runner = Runner(plant, model, ControlConfig(), stand_in(model))
+    params = p.getPhysicsEngineParameters(physicsClientId=plant.client)
+    assert params["numSolverIterations"] == LOOP_SOLVER.iterations
+    runner.reset(model.home_q())
+    runner.run(0.1)
+    per = runner.timing.per_tick_ms()
+    assert runner.timing.ticks == 10 and set(TICK_PARTS) <= set(per)
+    assert per["total"] == pytest.approx(sum(per[k] for k in TICK_PARTS))
+    assert runner.stats.wall_time_s > 0.0
+    q, qdot = plant.read_state(model.q_names)
+    np.testing.assert_array_equal(q, plant.read_q(model.q_names))
+    np.testing.assert_array_equal(qdot, plant.read_qdot(model.q_names))
+
+
+def test_recorder_grows_and_keeps_rows_aligned():
+    from harvest_sim.recording import INITIAL_CAPACITY
+
+    rec = Recorder(["a"], ["z"])
+    n = INITIAL_CAPACITY + 5
+    for k in range(n):
+        rec.begin_tick(0.01 * k)
+        rec.series("x", ["x0", "x1"], [k, -k])
+        if k % 2:
+            rec.series("odd", ["v"], [float(k)])
+            rec.label("phase", f"p{k}")
+    arrays = rec.arrays()
+    assert arrays["t"].shape == (n,) and arrays["x"].shape == (n, 2)
+    assert arrays["x"][-1].tolist() == [n - 1, -(n - 1)]
+    assert np.isnan(arrays["odd"][0, 0]) and arrays["odd"][3, 0] == 3.0
+    assert np.isnan(arrays["odd"][-1, 0]) == ((n - 1) % 2 == 0)
+    # a tick without a label repeats the previous one ("" before the first)
+    assert list(arrays["phase"][:4]) == ["", "p1", "p1", "p3"]
+    assert rec.get("x").shape == (n, 2) and rec.names("x") == ["x0", "x1"]
+    with pytest.raises(SimulationError, match="3 values for 2 names"):
+        rec.series("x", ["x0", "x1"], [1.0, 2.0, 3.0])

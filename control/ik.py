@@ -1,0 +1,210 @@
+"""Inverse kinematics on a :class:`~control.kinematics.RobotModel`: reference postures for planning.
+
+The whole-body HQP is a local, velocity-level controller: it follows a Cartesian trajectory but
+leaves the redundant joints to drift wherever the higher levels push them. For waypoint plans the
+application therefore asks this module, once per waypoint, for a configuration that reaches the
+waypoint inside the joint limits and close to a preferred posture, and hands it to the
+lowest-priority posture task. The same solve answers "is this waypoint reachable?" with a
+measured residual instead of a workspace-sphere guess.
+
+Method: Levenberg–Marquardt on the stacked pose errors of the target frames, over a chosen subset
+of joints, with the joint limits enforced by clipping each step (projected damped least squares;
+Nakamura & Hanafusa 1986 for the damping, Chiaverini 1997 for the error definition) and a small
+pull towards the preferred posture in the null space of the pose task. Restarts from seeded random
+configurations when the first solve does not converge.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.exceptions import ControlError
+from control.kinematics import RobotModel
+from control.spatial import log_so3
+
+log = logging.getLogger(__name__)
+
+#: Default convergence tolerances (project's choice): 1 mm and about 0.06° of rotation.
+POSITION_TOLERANCE_M = 1e-3
+ROTATION_TOLERANCE_RAD = 1e-3
+#: Weight of rotation errors against position errors: 1 rad counts as this many metres [m].
+ROTATION_WEIGHT_M = 0.3
+#: Largest joint step of one iteration [rad or m] (project's choice).
+MAX_STEP_RAD = 0.3
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """Outcome of :func:`solve_ik`.
+
+    Attributes:
+        q: the configuration found (whole q of the model; joints not solved keep the seed values).
+        converged: every target within the tolerances.
+        position_error_m: largest position error over the targets [m].
+        rotation_error_rad: largest rotation error over the targets [rad].
+        min_limit_margin: smallest distance of a solved joint to its limits [rad or m].
+        iterations: iterations used by the accepted attempt (all attempts summed).
+        attempts: number of starts tried.
+    """
+
+    q: np.ndarray
+    converged: bool
+    position_error_m: float
+    rotation_error_rad: float
+    min_limit_margin: float
+    iterations: int
+    attempts: int
+
+
+def _pose_errors(poses: Sequence[np.ndarray], targets: Sequence[np.ndarray],
+                 position_only: Sequence[bool]) -> tuple[np.ndarray, float, float]:
+    rows, e_pos, e_rot = [], 0.0, 0.0
+    for pose, target, pos_only in zip(poses, targets, position_only):
+        dp = target[:3, 3] - pose[:3, 3]
+        dr = np.zeros(3) if pos_only else log_so3(target[:3, :3] @ pose[:3, :3].T)
+        rows.append(np.r_[dp, dr])
+        e_pos = max(e_pos, float(np.linalg.norm(dp)))
+        e_rot = max(e_rot, float(np.linalg.norm(dr)))
+    return np.concatenate(rows), e_pos, e_rot
+
+
+def solve_ik(
+    model: RobotModel,
+    targets: Mapping[str, np.ndarray],
+    q_seed: np.ndarray,
+    joints: Sequence[str],
+    *,
+    q_preferred: np.ndarray | None = None,
+    position_only: Sequence[str] = (),
+    limit_margin: float = 0.05,
+    posture_weight: float = 1e-2,
+    max_iterations: int = 200,
+    restarts: int = 6,
+    rng: np.random.Generator | None = None,
+    position_tolerance_m: float = POSITION_TOLERANCE_M,
+    rotation_tolerance_rad: float = ROTATION_TOLERANCE_RAD,
+) -> IkResult:
+    """Find q with ``frame_pose(frame, q) ≈ targets[frame]`` for every target, inside the limits.
+
+    Args:
+        model: the robot model.
+        targets: frame name → desired ``frame_to_world`` 4×4 pose (world frame).
+        q_seed: starting configuration (nq,); joints not in ``joints`` keep their seed values.
+        joints: names of the joints to solve for (must be ζ joints: torso and arm joints).
+        q_preferred: posture pulled towards in the pose task's null space (default: ``q_seed``).
+        position_only: frames whose orientation is free.
+        limit_margin: the solution keeps this distance from every joint limit [rad or m].
+        posture_weight: weight of the posture pull relative to the pose error [-].
+        max_iterations: iterations per start.
+        restarts: extra starts from random configurations (seeded ``rng``) if the first fails.
+        rng: generator for the restarts (default: seeded with 0, so results are reproducible).
+        position_tolerance_m, rotation_tolerance_rad: convergence tolerances.
+
+    Returns:
+        The best :class:`IkResult` over the starts (converged first, then smallest error).
+    """
+    frames = list(targets)
+    if not frames:
+        raise ControlError("solve_ik: no targets; allowed: a mapping frame name -> 4x4 pose")
+    unknown = [n for n in joints if n not in model.zeta_names or n.startswith("base_")]
+    if unknown:
+        allowed = [n for n in model.zeta_names if not n.startswith("base_")]
+        raise ControlError(f"solve_ik: cannot solve for {unknown}; allowed: {', '.join(allowed)}")
+    goal = [np.asarray(targets[f], float).reshape(4, 4) for f in frames]
+    pos_only = [f in position_only for f in frames]
+    q_idx = np.array([model.q_index(n) for n in joints])
+    z_idx = np.array([model.zeta_index(n) for n in joints])
+    lower = model.q_lower[q_idx] + limit_margin
+    upper = model.q_upper[q_idx] - limit_margin
+    lower = np.where(np.isfinite(lower), lower, -np.pi)
+    upper = np.where(np.isfinite(upper), upper, np.pi)
+    seed = np.asarray(q_seed, float).copy()
+    preferred = seed[q_idx].copy() if q_preferred is None else np.asarray(q_preferred, float)[q_idx]
+    preferred = np.clip(preferred, lower, upper)
+    rng = rng if rng is not None else np.random.default_rng(0)
+    starts = [np.clip(seed[q_idx], lower, upper)]
+    starts += [rng.uniform(lower, upper) for _ in range(restarts)]
+    best: IkResult | None = None
+    total_iterations = 0
+    for attempt, x0 in enumerate(starts, start=1):
+        result, used = _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower,
+                                   upper, preferred, posture_weight, max_iterations,
+                                   position_tolerance_m, rotation_tolerance_rad)
+        total_iterations += used
+        result = IkResult(result.q, result.converged, result.position_error_m,
+                          result.rotation_error_rad, result.min_limit_margin + limit_margin,
+                          total_iterations, attempt)
+        if best is None or _better(result, best):
+            best = result
+        if result.converged:
+            break
+    return best
+
+
+def _better(a: IkResult, b: IkResult) -> bool:
+    if a.converged != b.converged:
+        return a.converged
+    return a.position_error_m + 0.1 * a.rotation_error_rad < b.position_error_m + \
+        0.1 * b.rotation_error_rad
+
+
+def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, upper, preferred,
+                posture_weight, max_iterations, tol_p, tol_r) -> tuple[IkResult, int]:
+    q = seed.copy()
+    x = x0.copy()
+    # rotation rows weighted so that 1 rad counts like ROTATION_WEIGHT_M metres (project's choice)
+    weights = np.concatenate([np.r_[np.ones(3), np.full(3, 0.0 if po else ROTATION_WEIGHT_M)]
+                              for po in pos_only])
+    rows = weights > 0.0
+    weights = weights[rows]
+
+    def evaluate(x_val: np.ndarray):
+        q[q_idx] = x_val
+        poses, jacs = model.frame_kinematics(frames, q)
+        err, e_p, e_r = _pose_errors(poses, goal, pos_only)
+        return weights * err[rows], (np.vstack(jacs)[:, z_idx][rows] * weights[:, None]), e_p, e_r
+
+    e, jac, e_pos, e_rot = evaluate(x)
+    cost = float(e @ e)
+    damping = 1e-3
+    iterations = 0
+    while iterations < max_iterations:
+        if e_pos < tol_p and e_rot < tol_r:
+            break
+        iterations += 1
+        # joints resting on a bound and pushed outwards are held (projected LM step)
+        free = np.ones(len(x), bool)
+        for _ in range(2):
+            jf = jac[:, free]
+            jjt = jf @ jf.T + damping * np.eye(jf.shape[0])
+            step = np.zeros(len(x))
+            step[free] = jf.T @ np.linalg.solve(jjt, e)
+            null_pull = posture_weight * (preferred - x)
+            step[free] += null_pull[free] - jf.T @ np.linalg.solve(jjt, jf @ null_pull[free])
+            blocked = ((x <= lower + 1e-9) & (step < 0)) | ((x >= upper - 1e-9) & (step > 0))
+            if not np.any(blocked & free):
+                break
+            free &= ~blocked
+        norm = float(np.linalg.norm(step))
+        if norm > MAX_STEP_RAD:  # Gauss–Newton is local: bound the step far from the goal
+            step *= MAX_STEP_RAD / norm
+        x_new = np.clip(x + step, lower, upper)
+        e_new, jac_new, e_pos_new, e_rot_new = evaluate(x_new)
+        cost_new = float(e_new @ e_new)
+        if cost_new < cost:
+            x, e, jac, e_pos, e_rot, cost = x_new, e_new, jac_new, e_pos_new, e_rot_new, cost_new
+            damping = max(damping * 0.3, 1e-6)
+        else:
+            damping = min(damping * 10.0, 1e3)
+            if damping >= 1e3:
+                break  # stuck in a local minimum: let the caller restart elsewhere
+            evaluate(x)  # restore q to the accepted x
+    q[q_idx] = x
+    margin = float(np.min(np.minimum(x - lower, upper - x)))  # to the shrunk bounds
+    converged = bool(e_pos < tol_p and e_rot < tol_r)
+    return IkResult(q.copy(), converged, float(e_pos), float(e_rot), margin, iterations, 1), \
+        iterations
