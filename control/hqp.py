@@ -588,6 +588,21 @@ class HqpController:
 
     # ----------------------------------------------------------------- per-level path
 
+    def task_values(self, task_name: str, q) -> np.ndarray:
+        """Numeric task value σ(q) of one task of the hierarchy at ``q`` (nq,) with the stored
+        parameters, e.g. the distances of a wall or self-collision task [m] (compiled once)."""
+        fun = self._value_funs.get(task_name) if hasattr(self, "_value_funs") else None
+        if fun is None:
+            task = next((t for lvl in self.hierarchy.levels for t in lvl.tasks
+                         if t.name == task_name), None)
+            if task is None or task.output is None or task.output.value is None:
+                names = [t.name for lvl in self.hierarchy.levels for t in lvl.tasks]
+                raise ControlError(f"no task value for {task_name!r}; tasks: {', '.join(names)}")
+            fun = ca.Function(f"value_{task_name}", [self.ctx.q, self.ctx.params.vector()],
+                              [task.output.value])
+            self._value_funs = {**getattr(self, "_value_funs", {}), task_name: fun}
+        return np.asarray(fun(self._check_q(q), self._p)).ravel()
+
     def evaluate_problem(self, q_d) -> dict[str, np.ndarray]:
         """Numeric values of every per-level matrix at ``q_d`` and the stored parameters."""
         res = self._problem(self._check_q(q_d), self._p)

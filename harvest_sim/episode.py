@@ -73,15 +73,26 @@ MATCH_RADIUS_M = 0.10
 SOLVER_FAILURE_TICKS = 20
 #: A released bunch must stay below ``settle_speed_mps`` this long to count as at rest [s].
 SETTLE_HOLD_S = 0.3
+#: Wait after a release before the arm moves on [s] (project's choice: the bunch clears the
+#: fingers; whether it rests in the box is judged at the end of the episode).
+RELEASE_SETTLE_S = 0.4
 #: The swivel level (lowest priority, seed §2.3): on. Its error is wrapped to (−π, π] in
 #: control/tasks/swivel.py (the home swivel angle is ≈ −2.75 rad, next to the ±π seam).
 USE_SWIVEL = True
 #: Gain of the lowest-priority posture task towards the IK reference of each segment [1/s]
 #: (project's choice: slow, it only steers the redundancy).
 REST_POSTURE_GAIN = 1.0
-#: Waypoints reached by a joint-space transit to their IK posture before the Cartesian check
-#: (project's choice: the vine-to-box transit; approach and release stay straight lines).
-TRANSIT_WAYPOINTS: tuple[str, ...] = ()
+#: Waypoints that fall back to a joint-space transit to their IK posture when the straight line
+#: is blocked (project's choice: the vine-to-box transit; approach and release stay straight).
+TRANSIT_WAYPOINTS = ("transport", "pre_release")
+#: Time after its trajectory ends that a transit waypoint gets by a straight line before the
+#: joint-space detour [s] (project's choice).
+TRANSIT_STRAIGHT_TIMEOUT_S = 2.0
+#: Margin of an IK reference posture above every wall and self-collision minimum [m]
+#: (project's choice).
+IK_CLEARANCE_M = 0.03
+#: Random IK starts tried for a release-side waypoint before giving up (project's choice).
+IK_RANDOM_STARTS = 4
 #: Distance the IK reference postures keep from every joint limit [rad or m] (project's choice).
 IK_LIMIT_MARGIN = 0.08
 #: Approach directions tried about the vertical when the planned release pose has no IK
@@ -102,6 +113,7 @@ class BunchRow:
     reachable: bool | None = None
     grasped: bool = False
     cut: bool = False
+    released: bool = False
     in_box: bool = False
     cycle_time_s: float | None = None
     localization_error_m: float | None = None
@@ -172,6 +184,7 @@ class HarvestEpisode:
         self.solver_failures_in_row = 0
         self.phase_time: dict[str, float] = {}
         self.rows: dict[int, BunchRow] = {}
+        self.released: list[int] = []  # bunches let go over the box, judged by judge_box()
         self.false_positives = 0
         self.events: list[dict[str, Any]] = []
         self._tcp_r = self.model.tcp_frame("right")
@@ -383,7 +396,8 @@ class HarvestEpisode:
         return CartesianTrajectory(start, goal_t, lim.v_max_position, lim.a_max_position,
                                    lim.v_max_angle, lim.a_max_angle)
 
-    def move(self, wp: Waypoint, reference: np.ndarray | None = None) -> None:
+    def move(self, wp: Waypoint, reference: np.ndarray | None = None,
+             timeout_s: float | None = None) -> None:
         """Follow Ruckig segments to ``wp`` and wait until the tools are within its thresholds.
 
         ``reference``: an IK configuration at ``wp`` (:meth:`references`); the lowest-priority
@@ -401,7 +415,7 @@ class HarvestEpisode:
             trajs["left"] = self._trajectory(self.target_l, wp.left)
         duration = max((tr.duration for tr in trajs.values()), default=0.0)
         t0 = self.t
-        deadline = duration + self.cfg.timeouts.segment_s
+        deadline = duration + (self.cfg.timeouts.segment_s if timeout_s is None else timeout_s)
         while True:
             tau = self.t - t0
             if follow is not None:
@@ -463,6 +477,29 @@ class HarvestEpisode:
             targets[self._tcp_r if side == "right" else self._tcp_l] = t
         return targets
 
+    def _random_seeds(self, q: np.ndarray, releasing: bool) -> list[np.ndarray]:
+        """Extra IK starts for the release side: the solved joints drawn inside their limits
+        (seeded by the episode seed, so the plan is reproducible)."""
+        if not releasing:
+            return []
+        rng = np.random.default_rng([self.seed, 7])
+        idx = np.array([self.model.q_index(n) for n in self.ik_joints])
+        seeds = []
+        for _ in range(IK_RANDOM_STARTS):
+            s = np.asarray(q, float).copy()
+            s[idx] = rng.uniform(self.model.q_lower[idx], self.model.q_upper[idx])
+            seeds.append(s)
+        return seeds
+
+    def _clear_of_constraints(self, q: np.ndarray, clearance: float) -> bool:
+        """True when ``q`` keeps every wall and self-collision distance ``clearance`` [m] above
+        its minimum: the HQP can then hold the posture without its safety level fighting it."""
+        walls = self.hqp.task_values("deck_wall", q)
+        if np.any(walls - self.wall_d_min < clearance):
+            return False
+        pairs = self.hqp.task_values("self_collision", q)
+        return bool(np.all(pairs - DEFAULT_COLLISION_DMIN >= clearance))
+
     def references(self, wps: list[Waypoint]) -> tuple[list[Waypoint], list[np.ndarray]]:
         """An IK configuration for every waypoint, each seeded from the previous one.
 
@@ -486,11 +523,15 @@ class HarvestEpisode:
                 cand = _turn_waypoint(wp, off) if off else wp
                 # seeded from the previous waypoint's solution (a short joint motion), then from
                 # the ready pose (another branch of the arm's redundancy)
-                for seed_q in (q, self.ready_q):
+                for attempt, seed_q in enumerate((q, self.ready_q, *self._random_seeds(q, releasing))):
                     res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
                                    q_preferred=self.ready_q, limit_margin=IK_LIMIT_MARGIN,
-                                   rng=np.random.default_rng(self.seed))
-                    if res.converged:
+                                   rng=np.random.default_rng([self.seed, attempt]))
+                    # the release side must be clear of the walls and the body with a margin
+                    # (the held bunch goes down there); at the vine the tool works close to the
+                    # head and the HQP's safety level keeps it clear along the way
+                    clear = not releasing or self._clear_of_constraints(res.q, IK_CLEARANCE_M)
+                    if res.converged and clear:
                         found = (cand, res, off)
                         break
                 if found is not None:
@@ -712,32 +753,61 @@ class HarvestEpisode:
         row.cut = True
         for wp, ref in zip(wps[2:], refs[2:]):
             if wp.name in TRANSIT_WAYPOINTS:
-                self.move_joints(ref, wp.name)
-            self.move(wp, ref)
+                try:
+                    self.move(wp, ref, timeout_s=TRANSIT_STRAIGHT_TIMEOUT_S)
+                except _Abandon as exc:
+                    if exc.failure != "timeout":
+                        raise
+                    # the straight line is blocked (limits, walls): go round in joint space to
+                    # the IK posture of the waypoint, then settle on it in Cartesian space
+                    log.info("bunch %d: %s by a straight line failed (%s); joint-space transit",
+                             truth_id, wp.name, exc.reason)
+                    self.move_joints(ref, wp.name)
+                    self.move(wp, ref)
+            else:
+                self.move(wp, ref)
             if wp.action == "release":
                 self.phase = "release"
                 self.set_fingers("right", cfg.gripper.open_m)
-                self.hold(0.5 * cfg.gripper.actuation_s)
+                self.hold(cfg.gripper.actuation_s)
                 self.world.release(truth_id)
-                self._wait_settle(truth_id)
-        body = self.world.bunches[truth_id].body
-        inside = self.world.box.contains(self.client, self.world.truth(truth_id).centroid)
-        row.in_box = bool(inside and self._bunch_speed(body) < cfg.settle_speed_mps * 5)
-        if not row.in_box:
-            raise _Abandon("dropped", "the released bunch did not come to rest in the box")
+                row.released = True
+                self.released.append(truth_id)
+                # the arm moves on while the bunch settles; it is judged at the end (judge_box)
+                self._wait_settle([truth_id], RELEASE_SETTLE_S)
 
-    def _wait_settle(self, truth_id: int) -> None:
+    def _wait_settle(self, truth_ids: list[int], timeout_s: float) -> None:
+        """Hold until every bunch in ``truth_ids`` has stayed below the settle speed for
+        SETTLE_HOLD_S, or ``timeout_s`` [s] passed."""
+        if not truth_ids:
+            return
         self.phase = "settle"
-        body = self.world.bunches[truth_id].body
+        bodies = [self.world.bunches[i].body for i in truth_ids]
         calm = {"ticks": 0}
         need = int(round(SETTLE_HOLD_S / self.dt))
 
         def at_rest(ctx: TickContext) -> bool:
-            calm["ticks"] = calm["ticks"] + 1 if self._bunch_speed(body) < \
-                self.cfg.settle_speed_mps else 0
+            still = max(self._bunch_speed(b) for b in bodies) < self.cfg.settle_speed_mps
+            calm["ticks"] = calm["ticks"] + 1 if still else 0
             return calm["ticks"] >= need
 
-        self.hold(self.cfg.timeouts.settle_s, at_rest)
+        self.hold(timeout_s, at_rest)
+
+    def judge_box(self) -> None:
+        """After the last bunch: wait for the released bunches to come to rest, then count
+        each one harvested only if it rests inside the box volume (measured in PyBullet)."""
+        self._wait_settle(self.released, self.cfg.timeouts.settle_s)
+        for truth_id in self.released:
+            row = self.rows[truth_id]
+            body = self.world.bunches[truth_id].body
+            inside = self.world.box.contains(self.client, self.world.truth(truth_id).centroid)
+            at_rest = self._bunch_speed(body) < self.cfg.settle_speed_mps * 5
+            row.in_box = bool(inside and at_rest)
+            if not row.in_box:
+                row.failure = "dropped"
+                row.reason = ("the released bunch is outside the box" if not inside else
+                              "the released bunch did not come to rest in the box")
+                self.harvested -= 1
 
     def _abandon_cleanup(self, truth_id: int) -> None:
         """After a failure: let go of a held bunch, open the fingers, hold the pose."""
@@ -802,17 +872,23 @@ class HarvestEpisode:
             try:
                 self.harvest_bunch(i, np.asarray(fb.peduncle_world, float), fb.size_m[1], row)
                 self.harvested += 1
+                row.cycle_time_s = self.t - t0
             except _Abandon as exc:
                 row.failure, row.reason = exc.failure, exc.reason
+                if exc.failure == "unreachable":
+                    row.reachable = False
                 log.info("bunch %d: %s (%s)", i, exc.failure, exc.reason)
                 self._abandon_cleanup(i)
-            row.cycle_time_s = self.t - t0
-            with contextlib.suppress(_Abandon):
-                self.move_ready()  # harvested or abandoned: back to the ready pose
+                row.cycle_time_s = self.t - t0
+                with contextlib.suppress(_Abandon):
+                    self.move_ready()  # after a failure: back to the well-known ready pose
             row.phase_times_s = {ph: self.phase_time[ph] - before.get(ph, 0.0)
                                  for ph in self.phase_time
                                  if self.phase_time[ph] - before.get(ph, 0.0) > 0}
             self.on_progress("bunch_done", {"id": i, "in_box": row.in_box})
+        with contextlib.suppress(_Abandon):
+            self.move_ready()
+        self.judge_box()
         self.phase = "done"
         self.hold(0.2)
         self.wall_time_s = time.perf_counter() - wall0

@@ -27,9 +27,9 @@ world:
     mass_kg: [0.3, 1.0]
     varieties: [white, red, black]
   leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
-  # project's choice: a 30 x 22 cm crate on the deck in front of the right shoulder, where the
+  # project's choice: a 30 x 20 cm crate on the deck in front of the right shoulder, where the
   # right arm lowers a held bunch without reaching round the torso (IK-checked, control.ik)
-  box: {size_m: [0.30, 0.22, 0.14], wall_m: 0.008, offset_m: [0.30, -0.22]}
+  box: {size_m: [0.30, 0.20, 0.14], wall_m: 0.008, offset_m: [0.30, -0.24]}
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
@@ -54,7 +54,7 @@ harvest:
   dual_arm: {alpha: 0.5, support_extra_m: 0.03, support_offset_m: 0.0,
              left_park_offset: [0.0, 0.35, 0.0]}
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
-  limits: {v_max_position: 0.25, a_max_position: 0.5, v_max_angle: 0.6, a_max_angle: 1.2}
+  limits: {v_max_position: 0.4, a_max_position: 1.0, v_max_angle: 1.0, a_max_angle: 2.0}
   gripper: {open_m: 0.04, closed_m: 0.0, actuation_s: 0.5, grasp_tolerance_m: 0.02}
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.08}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}

@@ -16,13 +16,14 @@ from pydantic import Field, model_validator
 
 from harvest_sim.config.base import StrictModel
 
-#: Project's choice: Ruckig limits of the position DoFs (x, y, z) [m/s], [m/s²]; the same values as
-#: the scratch benchmark of shared/reference/simulation-and-perception.md §5.
-DEFAULT_V_MAX_POSITION = 0.25
-DEFAULT_A_MAX_POSITION = 0.5
+#: Project's choice: Ruckig limits of the position DoFs (x, y, z) [m/s], [m/s²]: about a third of the
+#: TIAGo arm's Cartesian speed, fast enough for the 5-11 s per-fruit cycles of dual-arm harvesters
+#: (shared/reference/simulation-and-perception.md §3).
+DEFAULT_V_MAX_POSITION = 0.4
+DEFAULT_A_MAX_POSITION = 1.0
 #: Project's choice: Ruckig limits of the rotation-angle DoF [rad/s], [rad/s²].
-DEFAULT_V_MAX_ANGLE = 0.6
-DEFAULT_A_MAX_ANGLE = 1.2
+DEFAULT_V_MAX_ANGLE = 1.0
+DEFAULT_A_MAX_ANGLE = 2.0
 
 
 #: Project's choice: ready pose of farming_robot (torso lift, and the right arm with the tool at
@@ -93,10 +94,11 @@ class ReachConfig(StrictModel):
     """The reachability test of the planner (project's choices)."""
 
     reach_fraction: float = Field(
-        0.85, gt=0.1, le=1.0,
+        1.0, gt=0.1, le=1.0,
         description="Usable fraction of the arm's full reach (shoulder → elbow → wrist → TCP link "
-        "lengths) for a target [-] (project's choice: keeps the arm off its stretched "
-        "singularity).",
+        "lengths) for the coarse workspace-sphere test [-]; the waypoints that pass it are then "
+        "checked by inverse kinematics inside the joint limits (control.ik), which decides "
+        "(project's choice).",
     )
     min_shoulder_distance_m: float = Field(
         0.25, ge=0.0,

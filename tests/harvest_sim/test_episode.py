@@ -17,7 +17,7 @@ from harvest_sim.scenario import load_scenario
 _SMALL = """
 world:
   row: {{canopy_height_m: [1.60, 1.70]}}
-  box: {{size_m: [0.30, 0.22, 0.14], offset_m: [0.30, -0.22]}}
+  box: {{size_m: [0.30, 0.20, 0.14], offset_m: [0.30, -0.24]}}
   bunches: {{count: [1, 1], span_m: 0.2, lateral_offset_m: [-0.2, -0.16]}}
   leaves: {{canopy_density_per_m2: 5.0, near_bunch: [0, 0]}}
   placement: {{distance_from_row_m: {distance}, along_row_m: 0.0}}
