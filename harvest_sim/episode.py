@@ -67,6 +67,9 @@ FAILURES = ("not_detected", "unreachable", "grasp_missed", "dropped", "solver_fa
 #: Project's choices, kept here: the wall over the base deck keeps elbows, wrists and tools this
 #: far above the deck top, i.e. above the box (height 0.16 m) with 4 cm to spare [m].
 WALL_CLEARANCE_ABOVE_BOX_M = 0.04
+#: The HQP's wall and self-collision minima exceed the checked ones by this much [m]
+#: (project's choice: the simulated robot lags the controller's state q_d).
+CONTROLLER_MARGIN_M = 0.01
 #: A detection matches a ground-truth bunch when its cut point is this close [m].
 MATCH_RADIUS_M = 0.10
 #: Consecutive safe-stop ticks that abandon the bunch (0.2 s at 100 Hz).
@@ -82,12 +85,6 @@ USE_SWIVEL = True
 #: Gain of the lowest-priority posture task towards the IK reference of each segment [1/s]
 #: (project's choice: slow, it only steers the redundancy).
 REST_POSTURE_GAIN = 1.0
-#: Waypoints that fall back to a joint-space transit to their IK posture when the straight line
-#: is blocked (project's choice: the vine-to-box transit; approach and release stay straight).
-TRANSIT_WAYPOINTS = ("transport", "pre_release")
-#: Time after its trajectory ends that a transit waypoint gets by a straight line before the
-#: joint-space detour [s] (project's choice).
-TRANSIT_STRAIGHT_TIMEOUT_S = 2.0
 #: Margin of an IK reference posture above every wall and self-collision minimum [m]
 #: (project's choice).
 IK_CLEARANCE_M = 0.03
@@ -240,9 +237,13 @@ class HarvestEpisode:
         self.wall_plane = np.asarray(plane)
         self.wall_points = wall_points
         wall = VirtualWall("deck_wall", plane, wall_points, frame="base_link",
-                           d_min=self.wall_d_min, gain=gains.wall)
+                           d_min=self.wall_d_min + CONTROLLER_MARGIN_M, gain=gains.wall)
         self.collision_pairs = seed_self_collision_pairs(model)
-        self_col = SelfCollision("self_collision", self.collision_pairs, gain=gains.self_collision)
+        # the controller keeps CONTROLLER_MARGIN_M more than the checked minimum: the simulated
+        # arm lags q_d by a few millimetres while carrying a bunch (project's choice)
+        self_col = SelfCollision("self_collision", self.collision_pairs,
+                                 d_min=DEFAULT_COLLISION_DMIN + CONTROLLER_MARGIN_M,
+                                 gain=gains.self_collision)
         self.right_pose = PoseTask("right_pose", model.tcp_frame("right"), gain=gains.task)
         self.uncoord = Uncoordinated("uncoordinated", gain=gains.task)
         self.coord = Coordinated("coordinated", alpha=self.cfg.dual_arm.alpha, gain=gains.task)
@@ -751,21 +752,10 @@ class HarvestEpisode:
         self.phase = "cut"
         self.world.cut(truth_id)
         row.cut = True
+        transport = next(((wp, ref) for wp, ref in zip(wps, refs) if wp.name == "transport"),
+                         None)
         for wp, ref in zip(wps[2:], refs[2:]):
-            if wp.name in TRANSIT_WAYPOINTS:
-                try:
-                    self.move(wp, ref, timeout_s=TRANSIT_STRAIGHT_TIMEOUT_S)
-                except _Abandon as exc:
-                    if exc.failure != "timeout":
-                        raise
-                    # the straight line is blocked (limits, walls): go round in joint space to
-                    # the IK posture of the waypoint, then settle on it in Cartesian space
-                    log.info("bunch %d: %s by a straight line failed (%s); joint-space transit",
-                             truth_id, wp.name, exc.reason)
-                    self.move_joints(ref, wp.name)
-                    self.move(wp, ref)
-            else:
-                self.move(wp, ref)
+            self.move(wp, ref)
             if wp.action == "release":
                 self.phase = "release"
                 self.set_fingers("right", cfg.gripper.open_m)
@@ -775,6 +765,11 @@ class HarvestEpisode:
                 self.released.append(truth_id)
                 # the arm moves on while the bunch settles; it is judged at the end (judge_box)
                 self._wait_settle([truth_id], RELEASE_SETTLE_S)
+        if transport is not None:
+            # back out the way it came, so the next bunch starts from a clear point in front
+            wp, ref = transport
+            self.move(Waypoint("retreat", wp.right, wp.left, False, wp.eps_position,
+                               wp.eps_orientation), ref)
 
     def _wait_settle(self, truth_ids: list[int], timeout_s: float) -> None:
         """Hold until every bunch in ``truth_ids`` has stayed below the settle speed for

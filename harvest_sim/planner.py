@@ -46,6 +46,11 @@ UP = np.array([0.0, 0.0, 1.0])
 _TRANSPORT_TURN = math.radians(100.0)
 #: Project's choice: the release point stays this far inside the box walls [m].
 _BOX_EDGE_MARGIN_M = 0.08
+#: Height of the transport waypoint above the pre-release one [m] (project's choice).
+TRANSPORT_RAISE_M = 0.15
+#: Where the transport waypoint sits between the box (0) and the post-grasp point (1) [-]
+#: (project's choice).
+TRANSPORT_FRACTION = 0.5
 #: Project's choice: grid of torso positions sampled by the reachability test.
 _LIFT_SAMPLES = 6
 _YAW_SAMPLES = 13
@@ -349,11 +354,15 @@ class HarvestPlanner:
     # -- waypoints -----------------------------------------------------------------------------
     def hang_length(self, bunch_length_m: float | None) -> float:
         """Distance from the TCP (on the cut point) to the bottom of the hanging bunch [m]."""
-        length = self.config.default_bunch_length_m if bunch_length_m is None else bunch_length_m
+        # a bunch seen partly hidden looks shorter than it is: never plan with less than the
+        # default length, or the bunch would hit the box on the way down
+        length = self.config.default_bunch_length_m if bunch_length_m is None else \
+            max(bunch_length_m, self.config.default_bunch_length_m)
         return float(length) + self.config.hang_margin_m
 
     def _release_poses(self, box: BoxTarget, hang: float,
-                       grasp_approach: np.ndarray) -> list[tuple[str, Pose]]:
+                       start: np.ndarray) -> list[tuple[str, Pose]]:
+        """Transport, pre-release and release poses from the post-grasp position ``start``."""
         cfg = self.config
         # aim at the centre of the opening: the box sits in front of the active shoulder
         # (scenario's choice), and a bunch 9-13 cm wide needs the whole opening to drop clear
@@ -361,25 +370,15 @@ class HarvestPlanner:
         a_box = self.horizontal_towards(centre)
         r_box = grasp_rotation(a_box)
         poses: list[tuple[str, Pose]] = []
-        h_grasp = grasp_approach.copy()
-        h_grasp[2] = 0.0
-        h_grasp /= np.linalg.norm(h_grasp)
-        turn = math.atan2(float(np.cross(h_grasp, a_box)[2]), float(h_grasp @ a_box))
         z_pre = box.rim_z + cfg.prerelease_height_m + hang
-        if abs(turn) > _TRANSPORT_TURN:
-            # turn round the arm's own side (right arm: clockwise seen from above)
-            sign = -1.0 if self.reach.side == "right" else 1.0
-            if turn * sign < 0.0:
-                turn = turn + sign * 2.0 * math.pi
-            half = 0.5 * turn
-            c, s = math.cos(half), math.sin(half)
-            a_mid = np.array([c * h_grasp[0] - s * h_grasp[1],
-                              s * h_grasp[0] + c * h_grasp[1], 0.0])
-            axis = self._torso_axis_world()
-            radius = cfg.reach.reach_fraction * self.reach.reach_m * 0.7  # project's choice
-            p_mid = axis + radius * a_mid
-            p_mid[2] = z_pre
-            poses.append(("transport", Pose.from_matrix(grasp_rotation(a_mid), p_mid)))
+        # transport: half-way from the vine to the box and TRANSPORT_RAISE_M above the
+        # pre-release height, so the hanging bunch clears the rim and the deck; from there the
+        # tool goes down to the box (project's choice: a single diagonal from the vine passes
+        # the torso and the head, and straight above the box the arm would have to fold
+        # under its own shoulder)
+        above = centre + TRANSPORT_FRACTION * (np.asarray(start, float) - centre)
+        above[2] = z_pre + TRANSPORT_RAISE_M
+        poses.append(("transport", Pose.from_matrix(r_box, above)))
         pre = centre.copy()
         pre[2] = z_pre
         poses.append(("pre_release", Pose.from_matrix(r_box, pre)))
@@ -398,15 +397,16 @@ class HarvestPlanner:
         r = grasp_rotation(a)
         hang = self.hang_length(bunch_length_m)
         wps = [
+            # the pre-grasp pose is a staging point: only the grasp needs millimetres
             Waypoint("pre_grasp", Pose.from_matrix(r, p - cfg.pregrasp_distance_m * a), None,
-                     False, th.position_m, th.orientation),
+                     False, 2.0 * th.position_m, th.orientation),
             Waypoint("grasp", Pose.from_matrix(r, p), None, False, th.grasp_position_m,
                      th.orientation, action="grasp"),
             Waypoint("post_grasp", Pose.from_matrix(r, p + cfg.retreat_m * UP
                                                     - 0.5 * cfg.retreat_m * a), None, False,
                      th.transit_position_m, th.transit_orientation),
         ]
-        for name, pose in self._release_poses(box, hang, a):
+        for name, pose in self._release_poses(box, hang, wps[-1].right.position):
             wps.append(Waypoint(name, pose, None, False, th.transit_position_m,
                                 th.transit_orientation,
                                 action="release" if name == "release" else None))

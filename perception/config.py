@@ -119,7 +119,8 @@ class StemModel:
         colors: colour regions of the stem (brownish green to brown).
         max_width_m: thicker structures are not the stem (the cane, leaves) [m].
         min_length_m: visible stem length needed to call it found [m].
-        search_height_m: how far above the bunch top to look [m].
+        search_height_m: how far above the visible bunch top to look [m]; covers a stem
+            above a leaf that hides the bunch's shoulders (detector ``_STEM_GAP_M``).
         search_half_width_m: half-width of the search window around the bunch top centre [m].
         radius_m: stem radius [m]; the visible surface is on average (pi/4) * radius_m in front of
             the stem axis (mean depth of the front half of a cylinder), which is added back.
@@ -139,7 +140,7 @@ class StemModel:
     colors: tuple[ColorRange, ...]
     max_width_m: float = 0.018
     min_length_m: float = 0.012
-    search_height_m: float = 0.12
+    search_height_m: float = 0.16
     search_half_width_m: float = 0.05
     radius_m: float = 0.0035
     top_overlap_m: float = 0.01
@@ -211,6 +212,9 @@ class DetectorConfig:
         min_range_m, max_range_m: depth gate [m]; pixels outside are background (other rows,
             the ground far away) or too close to be measured.
         min_bunch_area_m2, max_bunch_area_m2: visible area of one bunch [m^2].
+        stem_area_fraction: a bunch whose stem is found needs only this fraction of
+            ``min_bunch_area_m2`` (a bunch mostly behind a leaf, only its shoulders and stem
+            showing: the stem touching a berry cluster is the evidence the area would give).
         occlusion_margin_m: a pixel at least this much in front of the nearby berries occludes
             them (a leaf); occluded gaps inside a bunch are bridged [m].
         occlusion_bridge_m: widest occluded gap that is bridged [m].
@@ -233,6 +237,7 @@ class DetectorConfig:
     max_range_m: float = 2.5
     min_bunch_area_m2: float = 0.0020
     max_bunch_area_m2: float = 0.12
+    stem_area_fraction: float = 0.3
     occlusion_margin_m: float = 0.03
     occlusion_bridge_m: float = 0.06
     split_saddle_ratio: float = 0.72
@@ -260,6 +265,11 @@ class DetectorConfig:
             )
         if self.min_bunch_area_m2 >= self.max_bunch_area_m2:
             raise ConfigError("DetectorConfig needs min_bunch_area_m2 < max_bunch_area_m2")
+        if not (0.0 < self.stem_area_fraction <= 1.0):
+            raise ConfigError(
+                "DetectorConfig.stem_area_fraction must be in (0, 1]; got "
+                f"{self.stem_area_fraction}"
+            )
         if not (0.0 < self.split_saddle_ratio < 1.0):
             raise ConfigError(
                 "DetectorConfig.split_saddle_ratio must be in (0, 1); got "

@@ -19,7 +19,9 @@ Pipeline of :meth:`GrapeDetector.detect`, one pass for every configured variety:
    that lie inside a closing of the berry mask are added, so a bunch cut in two by a leaf stays one
    bunch (Ciarfuglia et al. 2023 and Coll-Ribes et al. 2023 note occlusion by leaves as the main
    failure of bunch detection in table-grape vineyards). Computed at half resolution.
-4. **Connected components**, filtered by their metric area (pixels times (z/f)^2).
+4. **Connected components**, filtered by their metric area (pixels times (z/f)^2); a blob
+   smaller than ``min_bunch_area_m2`` (down to ``stem_area_fraction`` of it) is kept only if a
+   stem is found on it (a bunch mostly behind a leaf, its shoulders and stem showing).
 5. **Splitting touching bunches**: in depth (a gap in the berry depth distribution), then in the
    image plane by the distance transform: two peaks are two bunches when the distance drops along
    the line between them (a waist), and the pixels are shared out by a watershed from the peaks.
@@ -28,7 +30,8 @@ Pipeline of :meth:`GrapeDetector.detect`, one pass for every configured variety:
    touches the bunch's top (within about a berry radius) are stems (two of them on one blob split
    it into two bunches). A stem that ends above the bunch with the gap to the berries filled by a
    nearer surface (a leaf across the bunch's shoulders, up to ``_STEM_GAP_M``) is the bunch's stem
-   too; its cut point is measured down from its visible top with the nominal length. The cut
+   too, unless other berries lie in that gap (then it is theirs); its cut point is measured
+   down from its visible top with the nominal length. The cut
    point is ``cut_fraction`` of the stem's visible length down from its top, or of a nominal
    length when its top is hidden. Without a visible stem it is placed that far above the top
    centre of the bunch (fallback), with a lower confidence when the bunch's outline is partly
@@ -67,7 +70,8 @@ _TOP_BAND_FRACTION = 0.12  # top part of a bunch whose columns define its top ce
 _STEM_TOUCH_PX = 3  # a stem component must come this close to the bunch mask [px] ...
 _STEM_TOUCH_BERRY_RADII = 1.0  # ... or this many berry radii, whichever is larger
 _STEM_GAP_TOP_FRACTION = 0.5  # ... and end above this fraction of the blob's height
-_STEM_GAP_M = 0.10  # longest hidden stretch between a stem's end and the berries below [m]
+_STEM_GAP_M = 0.14  # longest hidden stretch between a stem's end and the berries below [m]
+# (a leaf across the shoulders: the simulated leaves are 10-17 cm across)
 _DUPLICATE_OVERLAP = 0.3  # mask overlap (of the smaller mask) that makes two detections one
 _HIDDEN_TOP_FRACTION = 0.5  # this much of the bunch top under a nearer surface: top is hidden
 _OCCLUDED_BORDER_FRACTION = 0.2  # this much of the outline under a nearer surface: partly hidden
@@ -245,6 +249,9 @@ class GrapeDetector:
                 f"config must be a DetectorConfig; got {type(self.config).__name__}"
             )
         self._lut = _ColourLut(self.config.varieties, self.config.stem)
+        # OpenCV builds its RGB->Lab tables on the first conversion (~50 ms, once per
+        # process): do it here, at start-up, rather than inside the first frame's detect.
+        cv2.cvtColor(np.zeros((1, 1, 3), np.uint8), cv2.COLOR_RGB2Lab)
 
     # ------------------------------------------------------------------------------------------
     def detect(self, frame: RgbdFrame) -> list[BunchDetection]:
@@ -437,7 +444,8 @@ class GrapeDetector:
                 continue
             z = float(np.median(zb))
             area_m2 = area * (z / fx) * (z / fy)
-            if area_m2 < cfg.min_bunch_area_m2:
+            # Smaller blobs pass only when a stem is found on them (checked in _make_detection).
+            if area_m2 < cfg.stem_area_fraction * cfg.min_bunch_area_m2:
                 continue
             full = np.zeros(mask.shape, dtype=bool)
             full[v0:v0 + bh, u0:u0 + bw] = sub
@@ -677,6 +685,11 @@ class GrapeDetector:
                     with np.errstate(invalid="ignore"):
                         if float(np.mean(g < z_c + occl)) < 0.5:
                             continue
+                    # Other berries in the gap (the upper part of a bunch split by a leaf, seen
+                    # as its own blob): the stem hangs from those, not from this blob.
+                    g_berry = berry[win][r_low + 1:r_low + 1 + gap, lo_c:hi_c]
+                    if np.count_nonzero(g_berry) >= g_berry.shape[1]:
+                        continue
                 bottom_hidden = True
             rows, cols = rows + v_lo, cols + u_lo
             top = rows <= rows.min() + 2
@@ -716,7 +729,9 @@ class GrapeDetector:
         width_m = (u1 - u0) * z / k.fx
         height_m = (v1 - v0) * z / k.fy
         area_m2 = np.count_nonzero(sub) * (z / k.fx) * (z / k.fy)
-        if not (cfg.min_bunch_area_m2 <= area_m2 <= cfg.max_bunch_area_m2):
+        # A bunch mostly behind a leaf shows little berry area; its stem vouches for it.
+        min_area = cfg.min_bunch_area_m2 * (cfg.stem_area_fraction if stems else 1.0)
+        if not (min_area <= area_m2 <= cfg.max_bunch_area_m2):
             return None
         s = f / z  # pixels per metre at the bunch
         # Bunch centre: mean of the visible berry surface, pushed back by (pi/4) * half width.

@@ -250,8 +250,10 @@ class HarvestConfig(StrictModel):
         "bunch hangs under the tool [m] (project's choice).",
     )
     default_bunch_length_m: float = Field(
-        0.20, gt=0.02, le=0.6,
-        description="Bunch length used when perception gives none [m] (project's choice).",
+        0.22, gt=0.02, le=0.6,
+        description="Bunch length used when perception gives none, and the least length planned "
+        "with (a partly hidden bunch looks shorter) [m] (project's choice: the longest bunch of "
+        "the default world).",
     )
     settle_speed_mps: float = Field(
         0.02, gt=0.0, le=1.0,

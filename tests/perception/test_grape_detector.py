@@ -217,3 +217,46 @@ def test_red_and_black_bunches_side_by_side_keep_their_varieties(renderer: Rende
     dets = GrapeDetector(DetectorConfig.for_varieties(["white", "red", "black"])).detect(frame)
     assert [d.variety for d in dets] == ["red", "black"]
     assert np.all(_match(dets, world_truth(frame, scene)) < 0.01)
+
+
+@pytest.mark.parametrize("variety", ["white", "red", "black"])
+def test_bunch_behind_a_leaf_found_by_its_shoulders_and_stem(
+    renderer: Renderer, variety: str
+) -> None:
+    # A leaf hides all but a 2.5 cm band of the bunch's shoulders: the berry area is below
+    # min_bunch_area_m2, but the stem on top of it vouches for the bunch (stem_area_fraction).
+    rng = np.random.default_rng(7)
+    scene = make_scene(rng, [(0.0, -0.1, 0.8)], variety=variety, width=0.09)
+    leaf_top = (-0.1 + 0.025) * 0.7 / 0.8
+    scene.leaves = [Leaf(np.array([0.0, leaf_top + 0.12, 0.7]), (0.4, 0.12))]
+    frame = renderer.render(scene, rng, depth_noise=0.001)
+    cfg = DetectorConfig.for_varieties(["white", "red", "black"])
+    dets = GrapeDetector(cfg).detect(frame)
+    assert len(dets) == 1 and dets[0].stem_found and dets[0].variety == variety
+    assert _match(dets, world_truth(frame, scene))[0] < 0.005
+    # The same blob without the stem allowance is too small to be a bunch.
+    assert GrapeDetector(dataclasses.replace(cfg, stem_area_fraction=1.0)).detect(frame) == []
+    # ... and with its stem hidden too, it stays noise (no stemless guess from a sliver).
+    scene.leaves.append(Leaf(np.array([0.0, -0.13 * 0.7 / 0.8, 0.7]), (0.02, 0.025)))
+    frame = renderer.render(scene, rng, depth_noise=0.001)
+    assert GrapeDetector(dataclasses.replace(cfg, min_confidence=0.0)).detect(frame) == []
+    with pytest.raises(PerceptionError, match=r"stem_area_fraction must be in \(0, 1\]"):
+        DetectorConfig(stem_area_fraction=0.0)
+
+
+@pytest.mark.parametrize("leaf_half_height", [0.045, 0.055])
+def test_stem_is_claimed_once_by_a_bunch_split_by_a_leaf(
+    renderer: Renderer, leaf_half_height: float
+) -> None:
+    # A leaf too tall to bridge cuts a long bunch into an upper part (with the stem) and a lower
+    # part. The lower part must not take the same stem through the gap (that gave two detections
+    # with one cut point in one view, one of them a false positive after fusion).
+    rng = np.random.default_rng(8)
+    scene = make_scene(rng, [(0.0, -0.1, 0.8)], width=0.10, length=0.24)
+    hy = leaf_half_height
+    scene.leaves = [Leaf(np.array([0.0, (-0.065 + hy) * 0.7 / 0.8, 0.7]), (0.4, hy * 0.7 / 0.8))]
+    frame = renderer.render(scene, rng, depth_noise=0.001)
+    dets = GrapeDetector(DetectorConfig.for_varieties(["white", "red", "black"])).detect(frame)
+    assert sum(d.stem_found for d in dets) == 1
+    stem_det = next(d for d in dets if d.stem_found)
+    assert _match([stem_det], world_truth(frame, scene))[0] < 0.005
