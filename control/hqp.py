@@ -228,7 +228,7 @@ class HqpController:
         active_tol: float = DEFAULT_ACTIVE_TOL,
         fail_tol: float = DEFAULT_FAIL_TOL,
         solver_options: dict | None = None,
-        fallback_solver: str | None = None,
+        fallback_solver: str | None = "qpoases",
     ) -> None:
         if solver not in SOLVERS:
             raise ControlError(f"unknown QP solver {solver!r}; allowed: {', '.join(SOLVERS)}")
@@ -271,7 +271,8 @@ class HqpController:
             with _quiet_stdout():
                 self._build_step()
             self._fallback_out = np.zeros(self._n_out)
-            self._fallback_buf, self._fallback_eval = self._bind(self._step_fun,
+            self._fallback_fun = self._step_fun  # the buffer needs its Function kept alive
+            self._fallback_buf, self._fallback_eval = self._bind(self._fallback_fun,
                                                                  self._fallback_out)
             with _quiet_stdout():  # first call sets qpOASES up (banner again)
                 self._fallback_eval()
@@ -473,7 +474,10 @@ class HqpController:
             sol = solver(h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
             x = sol["x"]
             z = x[:n]
-            finite = ca.fabs(ca.sum1(x)) < _FINITE_LIMIT
+            # NaN in the level's data (a task fed a NaN target) must fail it, whatever the
+            # backend returns; NaN compares false, so the sums below catch NaN and inf
+            data = ca.fabs(ca.sum1(g_z)) + ca.fabs(ca.sum1(ca.vertcat(be, bi, ca.MX(0))))
+            finite = ca.logic_and(ca.fabs(ca.sum1(x)) < _FINITE_LIMIT, data < _FINITE_LIMIT)
             viol = ca.MX(0)
             if a_con.shape[0]:
                 ax = a_con @ x
@@ -543,11 +547,15 @@ class HqpController:
             self.set_params(params, **kwargs)
         self._q_buf[:] = q_arr
         t0 = time.perf_counter()
+        # a backend that throws inside the graph leaves the buffer untouched: start from NaN so
+        # a failed evaluation reads as a failed step, never as the previous step's answer
+        self._out_buf[:] = np.nan
         self._eval()
         elapsed = time.perf_counter() - t0
         result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
         if result.ok or self._fallback_eval is None:
             return result
+        self._fallback_out[:] = np.nan
         self._fallback_eval()
         elapsed = time.perf_counter() - t0
         retry = self._unpack(self._fallback_out, elapsed)
@@ -557,7 +565,10 @@ class HqpController:
             return HqpResult(retry.zeta, retry.level_slack_norms, retry.active_rows,
                              f"ok ({self.fallback_solver} fallback)", True, elapsed,
                              self.level_names)
-        return retry
+        status = f"{result.status} (the {self.fallback_solver} fallback failed too)"
+        log.warning("HQP %s", status)
+        return HqpResult(result.zeta, result.level_slack_norms, result.active_rows, status, False,
+                         elapsed, self.level_names)
 
     def _unpack(self, out: np.ndarray, elapsed: float, warn: bool = True) -> HqpResult:
         n, nl = self.nzeta, len(self._plans)
@@ -659,7 +670,8 @@ class HqpController:
             sol = self._level_solvers[k](h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
             x = np.asarray(sol["x"]).ravel()
             z = x[:n]
-            finite = bool(np.all(np.isfinite(x)))
+            data_ok = all(np.all(np.isfinite(v)) for v in (vals[s["g"]], be, bi))
+            finite = bool(np.all(np.isfinite(x))) and data_ok
             viol = 0.0
             if finite:
                 ax = a_con @ x
