@@ -525,8 +525,12 @@ class HarvestEpisode:
                 # seeded from the previous waypoint's solution (a short joint motion), then from
                 # the ready pose (another branch of the arm's redundancy)
                 for attempt, seed_q in enumerate((q, self.ready_q, *self._random_seeds(q, releasing))):
+                    # the supporting left tool only needs its place under the bunch: its
+                    # orientation is free and taken from the solution (dual-arm mode)
+                    free = [self._tcp_l] if cand.left is not None else []
                     res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
                                    q_preferred=self.ready_q, limit_margin=IK_LIMIT_MARGIN,
+                                   position_only=free,
                                    rng=np.random.default_rng([self.seed, attempt]))
                     # the release side must be clear of the walls and the body with a margin
                     # (the held bunch goes down there); at the vine the tool works close to the
@@ -543,6 +547,12 @@ class HarvestEpisode:
             cand, res, off = found
             if releasing:
                 yaw_offset = off
+            if cand.left is not None:
+                left_pose = self.model.frame_pose(self._tcp_l, res.q)
+                cand = Waypoint(cand.name, cand.right,
+                                Pose.from_matrix(left_pose[:3, :3], cand.left.position),
+                                cand.coordinated, cand.eps_position, cand.eps_orientation,
+                                cand.action)
             out_wps.append(cand)
             refs.append(res.q)
             q = res.q

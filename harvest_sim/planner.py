@@ -5,8 +5,9 @@ Single arm (seed §3.2.2, Fig. 28), right tool:
 1. ``pre_grasp``: the TCP ``pregrasp_distance_m`` back from the cut point along the approach;
 2. ``grasp``: the TCP on the cut point (fingers close, the grasp is checked, the blade cuts);
 3. ``post_grasp``: lifted ``retreat_m`` (the "post-grasping position" of Fig. 32);
-4. ``transport`` (only when the tool has to turn by more than ``_TRANSPORT_TURN`` to face the
-   box): halfway round the torso, so the bunch swings round the arm's own side;
+4. ``transport``: half-way from the vine to the box, ``TRANSPORT_RAISE_M`` above pre-release, so
+   the hanging bunch clears the rim and the deck (and the tool backs out the same way after the
+   release);
 5. ``pre_release``: the hanging bunch ``prerelease_height_m`` above the box rim;
 6. ``release``: the bunch ``release_height_m`` above the box rim (fingers open; it drops in).
 
@@ -41,11 +42,6 @@ from harvest_sim.config.harvest import HarvestConfig
 from harvest_sim.exceptions import HarvestSimError
 
 UP = np.array([0.0, 0.0, 1.0])
-#: Project's choice: tool turns (about the vertical) larger than this go through a transport
-#: waypoint, so the axis-angle trajectory never meets the ambiguous 180° turn.
-_TRANSPORT_TURN = math.radians(100.0)
-#: Project's choice: the release point stays this far inside the box walls [m].
-_BOX_EDGE_MARGIN_M = 0.08
 #: Height of the transport waypoint above the pre-release one [m] (project's choice).
 TRANSPORT_RAISE_M = 0.15
 #: Where the transport waypoint sits between the box (0) and the post-grasp point (1) [-]
@@ -397,9 +393,10 @@ class HarvestPlanner:
         r = grasp_rotation(a)
         hang = self.hang_length(bunch_length_m)
         wps = [
-            # the pre-grasp pose is a staging point: only the grasp needs millimetres
+            # the pre-grasp pose is a staging point (the tool may stop a little short of it
+            # when it works close to the head): only the grasp needs millimetres
             Waypoint("pre_grasp", Pose.from_matrix(r, p - cfg.pregrasp_distance_m * a), None,
-                     False, 2.0 * th.position_m, th.orientation),
+                     False, th.transit_position_m, th.orientation),
             Waypoint("grasp", Pose.from_matrix(r, p), None, False, th.grasp_position_m,
                      th.orientation, action="grasp"),
             Waypoint("post_grasp", Pose.from_matrix(r, p + cfg.retreat_m * UP

@@ -77,8 +77,9 @@ class ThresholdConfig(StrictModel):
     )
     transit_position_m: float = Field(
         0.04, gt=0.0, le=0.3,
-        description="Looser ε_P for the waypoints after the grasp (post-grasp, transport, "
-        "pre-release, release), where the held bunch loads the arm [m] (project's choice).",
+        description="Looser ε_P for the pre-grasp staging point and the waypoints after the grasp "
+        "(post-grasp, transport, pre-release, release), where the held bunch loads the arm [m] "
+        "(project's choice).",
     )
     transit_orientation: float = Field(
         0.06, gt=0.0, le=0.5, description="Looser ε_O for the same waypoints [-] (project's choice)."

@@ -8,6 +8,7 @@ import pytest
 from control.kinematics import RobotModel
 from harvest_sim.config.harvest import HarvestConfig
 from harvest_sim.planner import (
+    TRANSPORT_RAISE_M,
     ArmReach,
     BoxTarget,
     HarvestPlanner,
@@ -55,7 +56,7 @@ def test_single_arm_waypoints_follow_the_seed(reach: ArmReach) -> None:
     assert approach[1] > 0.5, "the tool approaches the row (+y) from the robot's side"
     assert wps[1].action == "grasp" and wps[-1].action == "release"
     assert all(w.left is None and not w.coordinated for w in wps), "left arm holds still"
-    hang = 0.2 + planner.config.hang_margin_m
+    hang = planner.config.default_bunch_length_m + planner.config.hang_margin_m
     rel, pre_rel = wps[-1].right, wps[-2].right
     assert rel.position[2] - hang == pytest.approx(BOX.rim_z + planner.config.release_height_m)
     expected_pre = BOX.rim_z + planner.config.prerelease_height_m
@@ -65,17 +66,24 @@ def test_single_arm_waypoints_follow_the_seed(reach: ArmReach) -> None:
     assert abs(rel.rotation[2, 2]) < 1e-12, "the bunch hangs vertically over the box"
 
 
-def test_large_turn_goes_round_the_arms_own_side(reach: ArmReach) -> None:
+def test_transport_lies_between_the_vine_and_the_box_above_the_rim(reach: ArmReach) -> None:
     wps = _planner(reach).single_arm_plan([0.0, 0.0, 1.62], BOX)
-    transport = next(w for w in wps if w.name == "transport")
-    # the right arm swings round the robot's right side (world +x here is the robot's right)
-    assert transport.right.position[0] > 0.2
+    names = [w.name for w in wps]
+    assert names[2:] == ["post_grasp", "transport", "pre_release", "release"]
+    post, transport, pre = (wps[names.index(n)].right for n in ("post_grasp", "transport",
+                                                                "pre_release"))
+    half_way = 0.5 * (post.position[:2] + pre.position[:2])
+    np.testing.assert_allclose(transport.position[:2], half_way, atol=1e-12)
+    assert transport.position[2] == pytest.approx(pre.position[2] + TRANSPORT_RAISE_M)
+    np.testing.assert_allclose(transport.quat, pre.quat)  # only the descent remains after it
 
 
 def test_dual_arm_keeps_left_below_right_then_parks(reach: ArmReach) -> None:
     planner = _planner(reach, mode="dual_arm")
     wps = planner.plan([0.05, 0.0, 1.62], BOX, bunch_length_m=0.18)
-    gap = 0.18 + planner.config.hang_margin_m + planner.config.dual_arm.support_extra_m
+    # a bunch seen shorter than the default length is planned with the default length
+    length = max(0.18, planner.config.default_bunch_length_m)
+    gap = length + planner.config.hang_margin_m + planner.config.dual_arm.support_extra_m
     coordinated = [w for w in wps if w.coordinated]
     assert [w.name for w in coordinated][:2] == ["pre_grasp", "grasp"]
     rels = []
