@@ -90,6 +90,8 @@ REST_POSTURE_GAIN = 1.0
 IK_CLEARANCE_M = 0.03
 #: Random IK starts tried for a release-side waypoint before giving up (project's choice).
 IK_RANDOM_STARTS = 4
+#: Random restarts inside one IK solve (project's choice: the caller tries several seeds).
+IK_RESTARTS = 2
 #: Distance the IK reference postures keep from every joint limit [rad or m] (project's choice).
 IK_LIMIT_MARGIN = 0.08
 #: Approach directions tried about the vertical when the planned release pose has no IK
@@ -182,6 +184,9 @@ class HarvestEpisode:
         self.phase_time: dict[str, float] = {}
         self.rows: dict[int, BunchRow] = {}
         self.released: list[int] = []  # bunches let go over the box, judged by judge_box()
+        # IK of the box-side waypoints: (waypoint, position) -> (yaw offset, posture)
+        self._release_cache: dict[tuple, tuple[float, np.ndarray]] = {}
+        self._release_yaw = 0.0
         self.false_positives = 0
         self.events: list[dict[str, Any]] = []
         self._tcp_r = self.model.tcp_frame("right")
@@ -512,9 +517,18 @@ class HarvestEpisode:
         q = np.asarray(self.runner.q_d, float).copy()
         out_wps: list[Waypoint] = []
         refs: list[np.ndarray] = []
-        yaw_offset = 0.0
+        yaw_offset = self._release_yaw  # the offset that worked last time is tried first
         for wp in wps:
             releasing = wp.name in ("transport", "pre_release", "release")
+            key = (wp.name, *np.round(wp.right.position, 3)) if wp.right is not None else None
+            if releasing and key in self._release_cache:
+                # the box does not move: its waypoints were solved for an earlier bunch
+                off, ref = self._release_cache[key]
+                yaw_offset = off
+                out_wps.append(_turn_waypoint(wp, off) if off else wp)
+                refs.append(ref)
+                q = ref
+                continue
             offsets = [0.0]
             if releasing:  # the last offset used first, so pre-release and release agree
                 offsets = [yaw_offset] + [math.radians(d) for d in RELEASE_YAW_OFFSETS_DEG
@@ -530,7 +544,7 @@ class HarvestEpisode:
                     free = [self._tcp_l] if cand.left is not None else []
                     res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
                                    q_preferred=self.ready_q, limit_margin=IK_LIMIT_MARGIN,
-                                   position_only=free,
+                                   position_only=free, restarts=IK_RESTARTS,
                                    rng=np.random.default_rng([self.seed, attempt]))
                     # the release side must be clear of the walls and the body with a margin
                     # (the held bunch goes down there); at the vine the tool works close to the
@@ -547,6 +561,9 @@ class HarvestEpisode:
             cand, res, off = found
             if releasing:
                 yaw_offset = off
+                self._release_yaw = off
+                if wp.name != "transport":  # transport depends on where the bunch was
+                    self._release_cache[key] = (off, res.q)
             if cand.left is not None:
                 left_pose = self.model.frame_pose(self._tcp_l, res.q)
                 cand = Waypoint(cand.name, cand.right,

@@ -168,20 +168,16 @@ def _apply(link_to_world: np.ndarray, offset: Sequence[float]) -> np.ndarray:
 
 
 class _PointTable:
-    """Every point the monitor measures, as weights over a few "base" points (frame + offset).
-
-    A :class:`Point` is one base point, a :class:`Midpoint` the mean of its parts, a
-    :class:`SegmentPoint`'s ends two more base points: one tick is then one batched link-pose
-    query, one einsum for the base points and one matrix product for the points.
-    """
+    """The "base" points (link frame + offset) the monitor measures, and every point definition
+    as weights over them: a :class:`Point` is one base point, a :class:`Midpoint` the mean of
+    its parts; a :class:`SegmentPoint`'s ends are two more base points."""
 
     def __init__(self) -> None:
-        self.frames: list[str] = []          # distinct links, query order
+        self.frames: list[str] = []          # distinct frames, query order
         self._frame_index: dict[str, int] = {}
         self.base_frame: list[int] = []      # per base point: index into frames
         self.base_offset: list[tuple[float, float, float]] = []
         self._base_index: dict[tuple[str, tuple[float, ...]], int] = {}
-        self.rows: list[dict[int, float]] = []   # per point: base point -> weight
 
     def frame(self, name: str) -> int:
         if name not in self._frame_index:
@@ -200,13 +196,14 @@ class _PointTable:
             self.base_offset.append(off)
         return self._base_index[key]
 
-    def _weights(self, point: PointSpec | str) -> dict[int, float]:
+    def weights(self, point: PointSpec | str) -> dict[int, float]:
+        """A point definition as {base point: weight}."""
         if isinstance(point, str):
             point = Point(point)
         if isinstance(point, Midpoint):
             out: dict[int, float] = {}
             for part in (point.a, point.b):
-                for k, w in self._weights(part).items():
+                for k, w in self.weights(part).items():
                     out[k] = out.get(k, 0.0) + 0.5 * w
             return out
         if isinstance(point, Point):
@@ -215,18 +212,10 @@ class _PointTable:
             f"safety point {point!r}: allowed: Point, Midpoint (or a SegmentPoint as a pair's b)"
         )
 
-    def point(self, point: PointSpec | str) -> int:
-        self.rows.append(self._weights(point))
-        return len(self.rows) - 1
 
-    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(frame index per base point, offsets (nb, 3), weights (npoints, nb))."""
-        weights = np.zeros((len(self.rows), len(self.base_frame)))
-        for r, row in enumerate(self.rows):
-            for k, w in row.items():
-                weights[r, k] = w
-        return (np.asarray(self.base_frame, dtype=int),
-                np.asarray(self.base_offset, dtype=float).reshape(-1, 3), weights)
+#: Name of the identity frame of walls given in the world (not a link name: URDF names are
+#: printable, so it never collides with a robot's root link, often called "world").
+_WORLD = "\x00world"
 
 
 class SafetyMonitor:
@@ -259,50 +248,85 @@ class SafetyMonitor:
         self._compile(spec)
 
     def _compile(self, spec: SafetySpec) -> None:
+        # Every measured quantity is a 3-vector that is LINEAR in the world positions of a few
+        # base points (frame + offset): a wall point minus the wall origin, the wall normal (the
+        # point at ``normal`` in the wall's frame minus the frame origin), a point-point
+        # difference, a segment's (a_pt − s0) and (s1 − s0). One weight matrix maps the base
+        # points to all of them, so a tick is one batched pose query, one small product for the
+        # base points and one matrix product; rows are grouped so the parts are slices.
         table = _PointTable()
-        # walls: per wall point, the wall's frame (-1: world), origin and normal in that frame
-        wall_point, wall_frame, wall_origin, wall_normal = [], [], [], []
+        world = _WORLD   # a wall in the world frame: its base points sit in an identity frame
+        rows: list[dict[int, float]] = []
+
+        def combo(*terms: tuple[float, dict[int, float]]) -> int:
+            out: dict[int, float] = {}
+            for sign, weights in terms:
+                for k, w in weights.items():
+                    out[k] = out.get(k, 0.0) + sign * w
+            rows.append(out)
+            return len(rows) - 1
+
+        def base(frame: str, offset: Sequence[float]) -> dict[int, float]:
+            return {table.base(frame, offset): 1.0}
+
+        wall_terms = []
         for wall in spec.walls:
-            frame = -1 if wall.frame == "world" else table.frame(wall.frame)
+            frame = world if wall.frame == "world" else wall.frame
+            origin = base(frame, wall.origin)
+            direction = (base(frame, wall.normal), base(frame, (0.0, 0.0, 0.0)))
             for point in wall.points.values():
-                wall_point.append(table.point(point))
-                wall_frame.append(frame)
-                wall_origin.append(np.asarray(wall.origin, float))
-                wall_normal.append(np.asarray(wall.normal, float))
-        # pairs: point-point or point-segment (segment ends are base points of its link)
-        pp_rows, pp_a, pp_b = [], [], []
-        ps_rows, ps_a, ps_s0, ps_s1, ps_r = [], [], [], [], []
+                wall_terms.append((table.weights(point), origin, direction))
+        pp_rows, pp_terms, ps_rows, ps_terms, ps_r = [], [], [], [], []
         for r, pair in enumerate(spec.pairs):
-            a = table.point(pair.a)
+            a = table.weights(pair.a)
             if isinstance(pair.b, SegmentPoint):
                 ps_rows.append(r)
-                ps_a.append(a)
-                ps_s0.append(table.base(pair.b.link, pair.b.a))
-                ps_s1.append(table.base(pair.b.link, pair.b.b))
+                ps_terms.append((a, base(pair.b.link, pair.b.a), base(pair.b.link, pair.b.b)))
                 ps_r.append(float(pair.b.radius))
             else:
                 pp_rows.append(r)
-                pp_a.append(a)
-                pp_b.append(table.point(pair.b))
-        self._frames = table.frames
-        self._base_frame, self._base_offset, self._weights = table.matrices()
+                pp_terms.append((a, table.weights(pair.b)))
+        nw, npp, nps = len(wall_terms), len(pp_terms), len(ps_terms)
+        for point, origin, _ in wall_terms:          # rows [0, nw): point − origin
+            combo((1.0, point), (-1.0, origin))
+        for _, _, (tip, root) in wall_terms:         # rows [nw, 2 nw): the normal
+            combo((1.0, tip), (-1.0, root))
+        for a, b in pp_terms:                        # point-point differences
+            combo((1.0, a), (-1.0, b))
+        for a, s0, _ in ps_terms:                    # segment: point − s0
+            combo((1.0, a), (-1.0, s0))
+        for _, s0, s1 in ps_terms:                   # segment: s1 − s0
+            combo((1.0, s1), (-1.0, s0))
+        self._world_frame = table.frames.index(world) if world in table.frames else -1
+        self._frames = [f for f in table.frames if f != world]
+        base_frame = np.asarray(table.base_frame, dtype=int)
+        if self._world_frame >= 0:
+            # the identity frame goes last, after the queried links
+            base_frame = np.where(base_frame > self._world_frame, base_frame - 1, base_frame)
+            base_frame[np.asarray(table.base_frame) == self._world_frame] = len(self._frames)
+        self._base_frame = base_frame
+        self._base_offset = np.asarray(table.base_offset, dtype=float).reshape(-1, 3)
+        weights = np.zeros((len(rows), len(table.base_frame)))
+        for r, row in enumerate(rows):
+            for k, w in row.items():
+                weights[r, k] = w
+        self._weights = weights
+        self._slices = (nw, 2 * nw, 2 * nw + npp, 2 * nw + npp + nps, 2 * nw + npp + 2 * nps)
         self._frame_indices = None
         link_index = getattr(self.plant, "link_index", None)
         if callable(link_index) and hasattr(self.plant, "link_frames_by_index"):
             self._frame_indices = [int(link_index(f)) for f in self._frames]
-        self._wall_point = np.asarray(wall_point, dtype=int)
-        self._wall_frame = np.asarray(wall_frame, dtype=int)
-        self._wall_origin = np.asarray(wall_origin, dtype=float).reshape(-1, 3)
-        self._wall_normal = np.asarray(wall_normal, dtype=float).reshape(-1, 3)
-        self._wall_in_link = self._wall_frame >= 0
-        self._pp = (np.asarray(pp_rows, int), np.asarray(pp_a, int), np.asarray(pp_b, int))
-        self._ps = (np.asarray(ps_rows, int), np.asarray(ps_a, int), np.asarray(ps_s0, int),
-                    np.asarray(ps_s1, int), np.asarray(ps_r, float))
+        self._pp_rows = np.asarray(pp_rows, dtype=int)
+        self._ps_rows = np.asarray(ps_rows, dtype=int)
+        self._ps_radius = np.asarray(ps_r, dtype=float)
+        self._pp_all = npp == len(spec.pairs)   # no reordering needed
         self._n_pairs = len(spec.pairs)
 
     def link_frames(self) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (nframes, 3) [m] and rotations (nframes, 3, 3) of every frame the spec
-        uses, in the world, from one batched query."""
+        """Positions (nframes, 3) [m] and rotations (nframes, 3, 3) of every link frame the
+        spec uses, in the world, from one batched query."""
+        if not self._frames:
+            return np.zeros((0, 3)), np.zeros((0, 3, 3))
         if self._frame_indices is not None:
             return self.plant.link_frames_by_index(self._frame_indices)
         poses = np.stack([np.asarray(self.plant.link_pose(f), dtype=float) for f in self._frames])
@@ -330,34 +354,33 @@ class SafetyMonitor:
         ratio = np.abs(qdot[self._jidx]) * self._inv_vmax
         walls = np.zeros(0)
         pairs = np.zeros(0)
-        if self._frames:
+        if self._weights.shape[0]:
             pos, rot = self.link_frames()
+            if self._world_frame >= 0:
+                pos = np.concatenate((pos, np.zeros((1, 3))))
+                rot = np.concatenate((rot, np.eye(3)[None]))
             fr = self._base_frame
-            base = np.einsum("nij,nj->ni", rot[fr], self._base_offset) + pos[fr]
-            points = self._weights @ base
-            if self._wall_point.size:
-                origin = self._wall_origin.copy()
-                normal = self._wall_normal.copy()
-                inl = self._wall_in_link
-                if inl.any():
-                    f = self._wall_frame[inl]
-                    origin[inl] = np.einsum("nij,nj->ni", rot[f], origin[inl]) + pos[f]
-                    normal[inl] = np.einsum("nij,nj->ni", rot[f], normal[inl])
-                walls = np.einsum("ni,ni->n", normal, points[self._wall_point] - origin)
+            base = (rot[fr] @ self._base_offset[:, :, None])[:, :, 0] + pos[fr]
+            vec = self._weights @ base
+            nw, nw2, npp, nps, nps2 = self._slices
+            if nw:
+                walls = np.einsum("ni,ni->n", vec[nw:nw2], vec[:nw])
             pairs = np.empty(self._n_pairs)
-            rows, ia, ib = self._pp
-            if rows.size:
-                pairs[rows] = np.linalg.norm(points[ia] - points[ib], axis=1)
-            rows, ia, s0, s1, radius = self._ps
-            if rows.size:
-                pa, a, b = points[ia], base[s0], base[s1]
-                ab = b - a
+            if npp > nw2:
+                dpp = vec[nw2:npp]
+                dist = np.sqrt(np.einsum("ni,ni->n", dpp, dpp))
+                if self._pp_all:
+                    pairs = dist
+                else:
+                    pairs[self._pp_rows] = dist
+            if nps > npp:
+                u, ab = vec[npp:nps], vec[nps:nps2]   # point − s0, s1 − s0
                 denom = np.einsum("ni,ni->n", ab, ab)
-                num = np.einsum("ni,ni->n", pa - a, ab)
+                num = np.einsum("ni,ni->n", u, ab)
                 short = denom < 1e-12
                 s = np.where(short, 0.0, np.clip(num / np.where(short, 1.0, denom), 0.0, 1.0))
-                closest = a + s[:, None] * ab
-                pairs[rows] = np.linalg.norm(pa - closest, axis=1) - radius
+                d = u - s[:, None] * ab
+                pairs[self._ps_rows] = np.sqrt(np.einsum("ni,ni->n", d, d)) - self._ps_radius
         return {
             "joint_margin": margin,
             "velocity_ratio": ratio,

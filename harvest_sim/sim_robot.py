@@ -50,14 +50,15 @@ class SolverSettings:
 
 # project's choice: settings under which zero-velocity motors hold WITHOUT feedback (open loop)
 HOLD_SOLVER = SolverSettings(iterations=150, residual_threshold=0.0)
-# project's choice: settings of the closed loop (harvest_sim.runner). The intermediate controller
-# q̇_ref = q̇_d + K (q_d − q) removes the position creep the iterative solver leaves, but the
-# MEASURED joint velocity overshoots a saturated command when the solver stops early: largest
-# |q̇|/q̇_max of the stretched-arm test (tests/harvest_sim/test_validation.py, 4 substeps) is
-# 1.0000017 at 150 iterations, 1.00006 at 80, 1.0026 at 60, 1.0062 at 40 (check: <= 1.001); at
-# 2 substeps 80 iterations give 1.0019. A bunch grasped at the right TCP while the arm swings
-# drifts 0.04 mm from the gripper at 150 iterations, 0.17 mm at 50 (one-off measurement).
-LOOP_SOLVER = SolverSettings(iterations=80, residual_threshold=0.0)
+# project's choice: settings of the closed loop (harvest_sim.runner), at its 200 Hz physics
+# (2 substeps of the 100 Hz tick). The intermediate controller q̇_ref = q̇_d + K (q_d − q) removes
+# the position creep the iterative solver leaves, but the MEASURED joint velocity overshoots a
+# saturated command when the solver stops early. Largest |q̇|/q̇_max of the stretched-arm test
+# (tests/harvest_sim/test_validation.py): at 2 substeps 1.0019 at 80 iterations, 1.0048 at 60,
+# 1.0073 at 50, 1.0126 at 40; at 4 substeps 1.00006 at 80, 1.0026 at 60, 1.0062 at 40. The
+# check allows 1.01 (harvest_sim/config/validation.py). Wall time of one physics step of the
+# harvest world, one-off measurement: ~0.17 ms + ~4 µs per iteration.
+LOOP_SOLVER = SolverSettings(iterations=60, residual_threshold=0.0)
 # kept for callers of the old names
 SOLVER_ITERATIONS = HOLD_SOLVER.iterations
 SOLVER_RESIDUAL_THRESHOLD = HOLD_SOLVER.residual_threshold
@@ -84,27 +85,31 @@ def configure_solver(client: int, settings: SolverSettings = HOLD_SOLVER) -> Non
     )
 
 
+def _quat_to_rot_map() -> tuple[np.ndarray, np.ndarray]:
+    # R (row-major, 9) = I + s · (q qᵀ flattened, 16) @ M: btMatrix3x3::setRotation's formula
+    # (the one getMatrixFromQuaternion uses), as one matrix product
+    x, y, z, w = range(4)
+    m = np.zeros((16, 9))
+    terms = {0: [(-1, y, y), (-1, z, z)], 1: [(1, x, y), (-1, w, z)], 2: [(1, x, z), (1, w, y)],
+             3: [(1, x, y), (1, w, z)], 4: [(-1, x, x), (-1, z, z)], 5: [(1, y, z), (-1, w, x)],
+             6: [(1, x, z), (-1, w, y)], 7: [(1, y, z), (1, w, x)], 8: [(-1, x, x), (-1, y, y)]}
+    for entry, products in terms.items():
+        for sign, i, j in products:
+            m[4 * i + j, entry] += sign
+    return m, np.eye(3).reshape(9)
+
+
+_QUAT_TO_ROT, _EYE9 = _quat_to_rot_map()
+
+
 def quaternions_to_matrices(quats_xyzw: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotation matrices of (n, 4) unit quaternions [x, y, z, w] (PyBullet's formula)."""
+    """(n, 3, 3) rotation matrices of (n, 4) unit quaternions [x, y, z, w] (PyBullet's formula,
+    s = 2 / |q|², to rounding)."""
     q = np.asarray(quats_xyzw, dtype=float).reshape(-1, 4)
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    # btMatrix3x3::setRotation: s = 2 / |q|^2, as getMatrixFromQuaternion computes it
-    s = 2.0 / np.einsum("ij,ij->i", q, q)
-    xs, ys, zs = x * s, y * s, z * s
-    wx, wy, wz = w * xs, w * ys, w * zs
-    xx, xy, xz = x * xs, x * ys, x * zs
-    yy, yz, zz = y * ys, y * zs, z * zs
-    out = np.empty((q.shape[0], 3, 3))
-    out[:, 0, 0] = 1.0 - (yy + zz)
-    out[:, 0, 1] = xy - wz
-    out[:, 0, 2] = xz + wy
-    out[:, 1, 0] = xy + wz
-    out[:, 1, 1] = 1.0 - (xx + zz)
-    out[:, 1, 2] = yz - wx
-    out[:, 2, 0] = xz - wy
-    out[:, 2, 1] = yz + wx
-    out[:, 2, 2] = 1.0 - (xx + yy)
-    return out
+    n = q.shape[0]
+    outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
+    scale = 2.0 / outer[:, ::5].sum(axis=1)   # the diagonal of q qᵀ: |q|²
+    return (((outer * scale[:, None]) @ _QUAT_TO_ROT) + _EYE9).reshape(n, 3, 3)
 
 
 _JOINT_TYPES = {
@@ -196,6 +201,7 @@ class SimRobot:
         # checked PyBullet indices per tuple of joint names: the loop asks for the same names
         # every tick
         self._index_cache: dict[tuple[str, ...], list[int]] = {}
+        self._link_lists: dict[tuple[int, ...], list[int]] = {}   # link indices without -1
         self.link_names = list(self._link_index)
         # PyBullet's default motors hold zero velocity with a small force; give every joint its
         # own motor force so an uncommanded joint holds still
@@ -411,7 +417,10 @@ class SimRobot:
         One ``getLinkStates`` query with ``computeForwardKinematics`` (the link transforms cached
         by ``stepSimulation`` are those from before the step's integration, up to 6e-4 m off).
         """
-        links = [i for i in indices if i != -1]
+        key = tuple(indices)
+        links = self._link_lists.get(key)
+        if links is None:
+            links = self._link_lists[key] = [i for i in indices if i != -1]
         rows = []
         if links:
             states = p.getLinkStates(

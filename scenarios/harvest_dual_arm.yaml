@@ -44,7 +44,7 @@ camera:
   far_m: 6.0
   renderer: tiny
   scan: {views: 3, span_m: 1.2, target_height_m: 1.50}
-control: {rate_hz: 100.0, physics_substeps: 4, intermediate_gain: 5.0}
+control: {rate_hz: 100.0, physics_substeps: 2, intermediate_gain: 5.0}
 harvest:
   mode: dual_arm
   pregrasp_distance_m: 0.12

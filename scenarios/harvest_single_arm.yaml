@@ -46,7 +46,7 @@ camera:
   scan: {views: 3, span_m: 1.2, target_height_m: 1.50}
 # control and harvest sections: the harvest engineer (project's choices; units and sources in
 # harvest_sim/config/control.py and harvest_sim/config/harvest.py).
-control: {rate_hz: 100.0, physics_substeps: 4, intermediate_gain: 5.0}
+control: {rate_hz: 100.0, physics_substeps: 2, intermediate_gain: 5.0}
 harvest:
   mode: single_arm
   pregrasp_distance_m: 0.12

@@ -14,7 +14,12 @@ Usage (from the repository root)::
     PYTHONPATH=. python tools/profile_tick.py --case harvest --cprofile 30
 
 ``--substeps`` and ``--iterations`` override the scenario's ``control.physics_substeps`` and the
-runner's solver iterations (``harvest_sim.sim_robot.LOOP_SOLVER``) for experiments.
+runner's solver iterations (``harvest_sim.sim_robot.LOOP_SOLVER``) for experiments;
+``--box-follows-base`` builds the harvest box on its constraint instead of as a static body
+(``harvest_sim.world.scene.BOX_FOLLOWS_BASE``).
+
+Besides the wall-clock real-time factor (the report's), the harvest case prints the CPU-time
+one (simulated time / process CPU time), which other processes sharing the cores disturb less.
 """
 
 from __future__ import annotations
@@ -104,6 +109,10 @@ def profile_harvest(args: argparse.Namespace) -> None:
     from harvest_sim.episode import HarvestEpisode
     from harvest_sim.scenario import load_scenario
 
+    if args.box_follows_base:
+        from harvest_sim.world import scene
+
+        scene.BOX_FOLLOWS_BASE = True
     scenario = _override(load_scenario(args.scenario), args.substeps)
     client = p.connect(p.DIRECT)
     try:
@@ -121,7 +130,9 @@ def profile_harvest(args: argparse.Namespace) -> None:
                 spent["episode.tick"] += time.perf_counter() - s
 
         episode.tick = timed_tick  # instance attribute: the episode's own calls go through it
+        cpu0 = time.process_time()
         results = episode.run()
+        cpu = time.process_time() - cpu0
     finally:
         p.disconnect(physicsClientId=client)
     runner = episode.runner
@@ -135,7 +146,9 @@ def profile_harvest(args: argparse.Namespace) -> None:
     }
     _breakdown(f"{scenario.name} seed {args.seed}", runner, wall, summ["sim_time_s"], outside)
     print(f"world + controller build: {build:.2f} s (not in the episode's wall time)")
-    print(f"report real_time_factor: {summ['real_time_factor']:.2f}")
+    print(f"report real_time_factor: {summ['real_time_factor']:.2f}; CPU-time real-time factor "
+          f"{summ['sim_time_s'] / cpu:.2f} (sim {summ['sim_time_s']:.2f} s in {cpu:.2f} s CPU)")
+    print(f"max measured |q̇|/q̇_max {results['safety']['max_velocity_ratio']:.5f}")
     print(_tracking(runner))
     safety = results["safety"]
     print(f"outcome: in_box {summ['in_box']}/{summ['reachable_and_detected']} reachable, "
@@ -154,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--substeps", type=int, default=None)
     parser.add_argument("--iterations", type=int, default=None)
     parser.add_argument("--residual", type=float, default=None)
+    parser.add_argument("--box-follows-base", action="store_true",
+                        help="harvest box held by its constraint instead of static")
     parser.add_argument("--cprofile", type=int, default=0, metavar="N",
                         help="also print the N most expensive functions (cumulative)")
     args = parser.parse_args(argv)

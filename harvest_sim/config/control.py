@@ -16,8 +16,12 @@ from harvest_sim.config.base import StrictModel
 
 #: Command rate of the robot's velocity interface [Hz] (seed §2.1, §3: "100 Hz").
 SEED_CONTROL_RATE_HZ = 100.0
-#: Physics substeps per control tick (project's choice: 400 Hz physics, stiff enough for the arms).
-DEFAULT_PHYSICS_SUBSTEPS = 4
+#: Physics substeps per control tick (project's choice: 200 Hz physics, half the physics time of
+#: 400 Hz. Measured on harvest_single_arm seed 1: a held bunch's cut point stays as close to the
+#: tool as at 400 Hz (median 0.8 mm, max 7.4 mm); the motors' measured overshoot of a saturated
+#: rate is up to 0.5 % in the stretched-arm test, but the wrist roll carrying a bunch reached
+#: 1.027 × its limit for 3 ticks (below 1.01 at 400 Hz); harvest_sim.sim_robot.LOOP_SOLVER).
+DEFAULT_PHYSICS_SUBSTEPS = 2
 
 
 class GainsConfig(StrictModel):
@@ -68,7 +72,7 @@ class ControlConfig(StrictModel):
     )
     physics_substeps: int = Field(
         DEFAULT_PHYSICS_SUBSTEPS, ge=1, le=50,
-        description="Physics steps per control tick [-] (project's choice: 4, i.e. 400 Hz "
+        description="Physics steps per control tick [-] (project's choice: 2, i.e. 200 Hz "
         "physics).",
     )
     physics_rate_hz: float | None = Field(

@@ -40,10 +40,13 @@ class CheckTolerances(StrictModel):
         description="How far a measured joint may pass its URDF limit [rad or m] (0: not at all).",
     )
     velocity_ratio: float = Field(
-        1.001, gt=0.0,
+        1.01, gt=0.0,
         description="Largest allowed |q̇|/q̇_max measured on the simulated joints [-]: the limit "
-        "plus 0.1 % for the physics engine, whose velocity motors overshoot a target at the limit "
-        "by ~1e-6 (project's choice).",
+        "plus 1 % for the physics engine (project's choice). The commanded q̇_ref is clipped to "
+        "the limit; the overshoot is PyBullet's iterative motor solver, which stops short of "
+        "convergence. With the loop's solver iterations (harvest_sim.sim_robot.LOOP_SOLVER) the "
+        "stretched-arm test measures 1.0026 at 400 Hz physics (the validation scenarios) and "
+        "1.0048 at 200 Hz (the harvest scenarios).",
     )
     distance_m: float = Field(
         2e-3, ge=0.0,

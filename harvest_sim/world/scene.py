@@ -41,6 +41,19 @@ logger = logging.getLogger(__name__)
 
 #: Gap left between the deck top and the box floor when it is placed [m] (project's choice).
 BOX_DECK_GAP = 0.002
+#: The harvest box on the robot: False = a static body placed on the deck at build time (cheap;
+#: right while the base stands still, as in every harvesting scenario: the HQP locks the base);
+#: True = a dynamic body held to base_link by a fixed constraint, which a base that drives with
+#: the box needs (project's choice; harvest_sim/world/box.py).
+BOX_FOLLOWS_BASE = False
+#: The frame of base_link the box offset (offset_m, deck height) is taken in. "inertial": the
+#: link's centre-of-mass frame, where the old fixed constraint put the box (PyBullet constraint
+#: frames are inertial frames): on farming_robot 0.135 m above the deck top, the geometry every
+#: harvest so far was tuned with (waypoints, deck wall, IK references). "link": the URDF link
+#: frame, i.e. the box on the deck top (the design: box_mount_link, assets/robots/farming_robot/
+#: README.md); the harvest needs retuning for it (measured, seed 0: every bunch then times out
+#: at pre_release, the deck wall blocks the arm). Project's choice until then: "inertial".
+BOX_OFFSET_FRAME = "inertial"
 
 
 @dataclass
@@ -205,11 +218,19 @@ class World:
         base_pose = self.robot.link_pose("base_link")
         deck_z_local = hi[2] - base_pose[2, 3] + BOX_DECK_GAP  # base is level: world z offset
         offset = np.array([cfg.offset_m[0], cfg.offset_m[1], deck_z_local])
+        if BOX_OFFSET_FRAME == "inertial":
+            info = p.getDynamicsInfo(self.robot.body_id, base, physicsClientId=self.client)
+            rot_in = np.asarray(p.getMatrixFromQuaternion(info[4])).reshape(3, 3)
+            offset = rot_in @ offset + np.asarray(info[3])
+        elif BOX_OFFSET_FRAME != "link":
+            raise HarvestSimError(
+                f"BOX_OFFSET_FRAME {BOX_OFFSET_FRAME!r}; allowed: 'inertial', 'link'")
         world_pos = base_pose[:3, :3] @ offset + base_pose[:3, 3]
         quat = p.getLinkState(self.robot.body_id, base, computeForwardKinematics=True,
                               physicsClientId=self.client)[5]
         self.box = create_box(self.client, cfg, world_pos, quat, robot=self.robot.body_id,
-                              base_link=base, offset_in_base=offset)
+                              base_link=base, offset_in_base=offset,
+                              follow_base=BOX_FOLLOWS_BASE)
 
     # ---- bunches ----------------------------------------------------------------------------
     def _bunch(self, bunch_id: int) -> Bunch:

@@ -120,13 +120,54 @@ def test_unknown_bunch_id_names_the_allowed_ones(client: int) -> None:
         world.cut(99)
 
 
-def test_robot_world_puts_box_on_the_deck_and_it_follows_the_base(client: int) -> None:
-    world = World.build(client, WorldConfig(), SMALL_CAMERA, seed=0, robot="farming_robot")
+def _box_floor(world: World, client: int) -> float:
+    return p.getAABB(world.box.body, -1, physicsClientId=client)[0][2]
+
+
+def _robot_world(client: int, monkeypatch, follow: bool, frame: str) -> World:
+    from harvest_sim.world import scene
+
+    monkeypatch.setattr(scene, "BOX_FOLLOWS_BASE", follow)
+    monkeypatch.setattr(scene, "BOX_OFFSET_FRAME", frame)
+    return World.build(client, WorldConfig(), SMALL_CAMERA, seed=0, robot="farming_robot")
+
+
+def _deck_top(world: World, client: int) -> float:
+    base = world.robot.link_index("base_link")
+    return p.getAABB(world.robot.body_id, base, physicsClientId=client)[1][2]
+
+
+@pytest.mark.parametrize("follow", [False, True])
+def test_box_on_the_deck_top_stays_where_it_was_placed(client: int, monkeypatch,
+                                                       follow: bool) -> None:
+    world = _robot_world(client, monkeypatch, follow, "link")
+    assert world.box.follows_base == follow
+    assert abs(_box_floor(world, client) - _deck_top(world, client)) < 0.01
+    start = np.array(p.getBasePositionAndOrientation(world.box.body, physicsClientId=client)[0])
+    for _ in range(240):
+        p.stepSimulation(physicsClientId=client)
+    # the constraint refers to base_link's centre-of-mass frame: the box must not jump to it
+    end = np.array(p.getBasePositionAndOrientation(world.box.body, physicsClientId=client)[0])
+    np.testing.assert_allclose(end, start, atol=2e-3)
+    mass = p.getDynamicsInfo(world.box.body, -1, physicsClientId=client)[0]
+    assert (mass > 0.0) == follow
+
+
+def test_default_box_is_static_where_the_old_constraint_held_it(client: int,
+                                                                monkeypatch) -> None:
+    from harvest_sim.world import scene
+
+    world = _robot_world(client, monkeypatch, scene.BOX_FOLLOWS_BASE, scene.BOX_OFFSET_FRAME)
+    assert not world.box.follows_base and world.box.constraint is None
+    base = world.robot.link_index("base_link")
+    com_z = p.getDynamicsInfo(world.robot.body_id, base, physicsClientId=client)[3][2]
+    gap = _box_floor(world, client) - _deck_top(world, client)
+    assert gap == pytest.approx(com_z + scene.BOX_DECK_GAP, abs=2e-3)
+
+
+def test_box_follows_the_base_through_its_constraint(client: int, monkeypatch) -> None:
+    world = _robot_world(client, monkeypatch, True, "link")
     robot = world.robot
-    base = robot.link_index("base_link")
-    deck_top = p.getAABB(robot.body_id, base, physicsClientId=client)[1][2]
-    box_low = p.getAABB(world.box.body, -1, physicsClientId=client)[0][2]
-    assert abs(box_low - deck_top) < 0.01
     start = np.array(p.getBasePositionAndOrientation(world.box.body, physicsClientId=client)[0])
     robot.command_velocities(["base_x"], [0.2])
     for _ in range(240):
@@ -136,6 +177,23 @@ def test_robot_world_puts_box_on_the_deck_and_it_follows_the_base(client: int) -
     assert base_moved > 0.1
     assert abs((moved - start)[0] - base_moved) < 0.01
     assert world.box.contains(client, world.box.opening_centre_world(client) - [0, 0, 0.05])
+
+
+def test_bunch_dropped_into_the_static_box_comes_to_rest_inside(client: int,
+                                                                 monkeypatch) -> None:
+    world = _robot_world(client, monkeypatch, False, "inertial")
+    bunch = world.bunches[0]
+    above = world.box.opening_centre_world(client) + [0.0, 0.0, 0.05]
+    # put the bunch's berry top 5 cm above the opening centre, then let it fall
+    top_in_com = -world.bunches[0].geometry.centroid
+    p.resetBasePositionAndOrientation(bunch.body, (above - top_in_com).tolist(), [0, 0, 0, 1],
+                                      physicsClientId=client)
+    world.cut(0)
+    for _ in range(480):  # 2 s at 240 Hz
+        p.stepSimulation(physicsClientId=client)
+    speed = np.linalg.norm(p.getBaseVelocity(bunch.body, physicsClientId=client)[0])
+    assert world.box.contains(client, world.truth(0).centroid)
+    assert speed < 0.01
 
 
 def test_build_is_fast_enough_for_a_section(client: int) -> None:
