@@ -54,7 +54,7 @@ harvest:
   prerelease_height_m: 0.12
   release_height_m: 0.04
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
-  limits: {v_max_position: 0.4, a_max_position: 1.0, v_max_angle: 1.0, a_max_angle: 2.0}
+  limits: {v_max_position: 0.4, a_max_position: 1.0, v_max_angle: 0.6, a_max_angle: 1.2}
   gripper: {open_m: 0.04, closed_m: 0.0, actuation_s: 0.5, grasp_tolerance_m: 0.02}
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.08}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}

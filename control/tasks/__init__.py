@@ -22,7 +22,12 @@ from control.tasks.frames import (
     coordinated_targets,
     uncoordinated_targets,
 )
-from control.tasks.limits import DofSwitch, JointPositionLimits, JointVelocityLimits
+from control.tasks.limits import (
+    DofSwitch,
+    JointAccelerationLimits,
+    JointPositionLimits,
+    JointVelocityLimits,
+)
 from control.tasks.posture import Posture
 from control.tasks.self_collision import SelfCollision, seed_self_collision_pairs
 from control.tasks.swivel import Swivel, swivel_angle, swivel_point_gradients
@@ -36,6 +41,7 @@ __all__ = [
     "Equality",
     "Inequality",
     "JointPositionLimits",
+    "JointAccelerationLimits",
     "JointVelocityLimits",
     "LinearTask",
     "Midpoint",

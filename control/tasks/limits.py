@@ -105,6 +105,40 @@ class JointVelocityLimits(Task):
         return TaskOutput([Bounds(zi, -vmax, vmax)])
 
 
+class JointAccelerationLimits(Task):
+    """|ζ_i − ζ_prev,i| <= a_max,i · dt: the command changes by at most ``a_max`` per tick.
+
+    A velocity-level HQP can reverse a joint's command from one tick to the next (an active
+    set change, a waypoint switch); real motors, and PyBullet's, cannot follow that. Parameters:
+    ``previous`` (the last ζ entries of ``names``, set by the caller every tick) and ``a_max``
+    [m/s², rad/s²] (project's choice of default). Put it in a level below the position and
+    velocity limits, so those win when the two conflict.
+    """
+
+    def __init__(self, name: str = "joint_acceleration_limits", names=None,
+                 a_max: float = 20.0) -> None:
+        super().__init__(name)
+        if not a_max > 0:
+            raise TaskDefinitionError(f"task {name!r}: a_max must be > 0, got {a_max}")
+        self.names, self.a_max = names, float(a_max)
+
+    def _build(self, ctx: BuildContext) -> TaskOutput:
+        model = ctx.require_model(self)
+        names = [n for n in model.zeta_names if not n.startswith("base_")] \
+            if self.names is None else list(self.names)
+        bad = [n for n in names if n not in model.zeta_names]
+        if bad:
+            raise TaskDefinitionError(
+                f"task {self.name!r}: {', '.join(bad)} not in zeta; allowed: "
+                f"{', '.join(model.zeta_names)}"
+            )
+        self.joint_names = names
+        zi = [model.zeta_index(n) for n in names]
+        prev = self.param(ctx, "previous", len(zi), 0.0)
+        step = self.param(ctx, "a_max", len(zi), self.a_max) * ctx.dt
+        return TaskOutput([Bounds(zi, prev - step, prev + step)])
+
+
 class DofSwitch(Task):
     """Lock blocks of ζ online (seed §1.3): parameter ``lock_<group>`` = 1 bounds the block to 0.
 

@@ -22,8 +22,8 @@ from harvest_sim.config.base import StrictModel
 DEFAULT_V_MAX_POSITION = 0.4
 DEFAULT_A_MAX_POSITION = 1.0
 #: Project's choice: Ruckig limits of the rotation-angle DoF [rad/s], [rad/s²].
-DEFAULT_V_MAX_ANGLE = 1.0
-DEFAULT_A_MAX_ANGLE = 2.0
+DEFAULT_V_MAX_ANGLE = 0.6
+DEFAULT_A_MAX_ANGLE = 1.2
 
 
 #: Project's choice: ready pose of farming_robot (torso lift, and the right arm with the tool at

@@ -249,7 +249,8 @@ class World:
 
     def attach(self, bunch_id: int, robot_body: int, link: int,
                offset: np.ndarray | None = None) -> int:
-        """Hold the bunch's cut point fixed to ``link`` of ``robot_body`` (a grasp).
+        """Hold the bunch's cut point at a point of ``link`` of ``robot_body`` (a grasp: a ball
+        joint at the fingers, the bunch free to swing about it).
 
         Args:
             offset: where the cut point sits in the link's centre-of-mass frame (PyBullet's
@@ -274,8 +275,10 @@ class World:
                                                       [0, 0, 0, 1])[0])
         if offset is not None:
             cut_in_link = np.asarray(offset, dtype=float)
+        # a pinch on a thin stem: the bunch hangs from the fingers like a pendulum (a ball
+        # joint), so it swings and loads the wrist with its weight, not with a rigid torque
         constraint = int(p.createConstraint(
-            robot_body, link, bunch.body, PEDUNCLE_LINK, p.JOINT_FIXED, [0.0, 0.0, 0.0],
+            robot_body, link, bunch.body, PEDUNCLE_LINK, p.JOINT_POINT2POINT, [0.0, 0.0, 0.0],
             parentFramePosition=cut_in_link.tolist(), childFramePosition=cut_local.tolist(),
             parentFrameOrientation=list(rel_orn), childFrameOrientation=[0.0, 0.0, 0.0, 1.0],
             physicsClientId=self.client))

@@ -227,3 +227,29 @@ def test_task_definition_errors(model):
         from control.tasks import SegmentPoint
         SegmentPoint.from_primitive(model, "knee")
     _ = Hierarchy([Level([JointVelocityLimits()])])
+
+
+def test_acceleration_limits_bound_the_change_of_the_command(model):
+    """A task asking for a velocity reversal gets it spread over ticks, a_max·dt at a time."""
+    from control.tasks import JointAccelerationLimits, JointVelocityLimits, Posture
+
+    dt, a_max = 0.01, 10.0
+    joints = ["arm_right_4_joint"]
+    hier = Hierarchy([
+        Level([JointVelocityLimits()], name="velocity"),
+        Level([JointAccelerationLimits(names=joints, a_max=a_max)], name="acceleration"),
+        Level([Posture("post", joints=joints, gain=0.0)], name="posture"),
+    ])
+    ctrl = HqpController(model, hier, dt=dt)
+    q = model.home_q()
+    i = model.zeta_index(joints[0])
+    prev = np.array([1.5])
+    commands = []
+    for _ in range(5):
+        res = ctrl.step(q, {"joint_acceleration_limits.previous": prev,
+                            "post.velocity": np.array([-1.5])})
+        assert res.ok, res.status
+        commands.append(res.zeta[i])
+        assert abs(res.zeta[i] - prev[0]) <= a_max * dt + 1e-9
+        prev = np.array([res.zeta[i]])
+    np.testing.assert_allclose(np.diff([1.5, *commands]), -a_max * dt, atol=1e-6)
