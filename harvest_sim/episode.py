@@ -86,10 +86,6 @@ USE_SWIVEL = True
 #: Gain of the lowest-priority posture task towards the IK reference of each segment [1/s]
 #: (project's choice: slow, it only steers the redundancy).
 REST_POSTURE_GAIN = 1.0
-#: Largest change of a joint's commanded velocity per second [rad/s², m/s²] (project's choice:
-#: the HQP's command stays within what the motors can follow; a waypoint switch or an active-set
-#: change would otherwise reverse a joint in one tick).
-JOINT_ACCELERATION_LIMIT = 15.0
 #: Margin of an IK reference posture above every wall and self-collision minimum [m]
 #: (project's choice).
 IK_CLEARANCE_M = 0.03
@@ -268,7 +264,6 @@ class HarvestEpisode:
         levels = [
             Level([JointPositionLimits(gain=gains.joint_limit), JointVelocityLimits(),
                    DofSwitch(locked=("base",))], name="limits"),
-            Level([JointAccelerationLimits(a_max=JOINT_ACCELERATION_LIMIT)], name="smoothness"),
             Level([wall, self_col], name="safety"),
             Level([self.right_pose, self.uncoord, self.coord, self.posture],
                   name="operational"),
@@ -294,9 +289,6 @@ class HarvestEpisode:
                           "right_pose.enabled": 1.0 if self.single else 0.0,
                           "dof_switch.lock_arm_left": 1.0 if self.single else 0.0}
         self.hqp.set_params(self.hqp_flags)
-        self._accel_idx = np.array([model.zeta_index(n) for n in model.zeta_names
-                                    if not n.startswith("base_")])
-        self._last_zeta = np.zeros(model.nzeta)
 
     def _swivel(self, side: str, q: np.ndarray) -> float:
         m = self.model
@@ -333,12 +325,7 @@ class HarvestEpisode:
         else:
             params = uncoordinated_targets("uncoordinated", self.target_l, self.target_r,
                                            self.twist_l, self.twist_r)
-        params["joint_acceleration_limits.previous"] = self._last_zeta[self._accel_idx]
         res = self.hqp.step(q_d, params)
-        if res.ok:
-            self._last_zeta = np.asarray(res.zeta, float).copy()
-        else:  # a safe stop commands zero: the next tick ramps up from there
-            self._last_zeta = np.zeros_like(self._last_zeta)
         return ControlStep(zeta=np.asarray(res.zeta), ok=bool(res.ok), status=str(res.status),
                            solve_time_s=float(res.solve_time_s),
                            level_slack_norms=list(res.level_slack_norms))
