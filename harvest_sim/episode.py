@@ -40,7 +40,6 @@ from control.spatial import matrix_to_quat, quat_error, rot_z
 from control.tasks import (
     Coordinated,
     DofSwitch,
-    JointAccelerationLimits,
     JointPositionLimits,
     JointVelocityLimits,
     Point,
