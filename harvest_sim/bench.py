@@ -138,35 +138,10 @@ def _section(names: Sequence[tuple[str, str | None]], fn: Callable[[], list[dict
 # HQP
 # ------------------------------------------------------------------------------------------------
 def safety_hierarchy(model: Any, pairs: Sequence | None = None, extra_levels: int = 1) -> list:
-    """The seed's FR safety hierarchy (§3.1.2.1) with ``extra_levels`` posture levels at the end.
+    """The seed's FR safety hierarchy (:func:`control.hierarchies.seed_safety_hierarchy`)."""
+    from control.hierarchies import seed_safety_hierarchy
 
-    limits (joint position + velocity) > base-fixed horizontal wall for elbows, wrists and tools >
-    self-collision pairs (default: :func:`control.tasks.seed_self_collision_pairs`) > sinusoidal
-    joint motion (+ further posture levels for the growth table).
-    """
-    from control.hqp import Level
-    from control.tasks import (
-        JointPositionLimits,
-        JointVelocityLimits,
-        Point,
-        Posture,
-        SelfCollision,
-        VirtualWall,
-        seed_self_collision_pairs,
-    )
-
-    pts = [Point(f(side)) for side in ("left", "right")
-           for f in (model.elbow_frame, model.wrist_frame, model.tcp_frame)]
-    wall = VirtualWall("wall", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], pts, frame="base_link",
-                       d_min=WALL_DMIN_M)
-    pairs = seed_self_collision_pairs(model) if pairs is None else list(pairs)
-    levels = [Level([JointPositionLimits(), JointVelocityLimits()], name="limits"),
-              Level([wall], name="wall"),
-              Level([SelfCollision("self_collision", pairs)], name="self_collision"),
-              Level([Posture.seed_sinusoid(model)], name="sinusoid")]
-    for k in range(1, extra_levels):
-        levels.append(Level([Posture(f"posture{k}", gain=1.0)], name=f"posture{k}"))
-    return levels
+    return seed_safety_hierarchy(model, pairs, extra_levels, wall_d_min=WALL_DMIN_M)
 
 
 def daqp_hierarchical_problem(ctrl: Any, q: np.ndarray) -> tuple[tuple, np.ndarray]:

@@ -19,33 +19,15 @@ import time
 import daqp
 import numpy as np
 
-from control.hqp import HqpController, Level
+from control.hierarchies import seed_safety_hierarchy
+from control.hqp import HqpController
 from control.kinematics import RobotModel
-from control.tasks import (
-    JointPositionLimits,
-    JointVelocityLimits,
-    Point,
-    Posture,
-    SelfCollision,
-    VirtualWall,
-    seed_self_collision_pairs,
-)
 
 WALL_DMIN = 0.3  # m below the home points (the seed's 0.5 m is infeasible for this geometry)
 
 
 def hierarchy(model, pairs=None, n_posture_levels=1):
-    pts = [Point(f(s)) for s in ("left", "right")
-           for f in (model.elbow_frame, model.wrist_frame, model.tcp_frame)]
-    wall = VirtualWall("wall", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], pts, frame="base_link",
-                       d_min=WALL_DMIN)
-    pairs = seed_self_collision_pairs(model) if pairs is None else pairs
-    levels = [Level([JointPositionLimits(), JointVelocityLimits()]), wall,
-              SelfCollision("self_collision", pairs)]
-    levels.append(Posture.seed_sinusoid(model))
-    for k in range(1, n_posture_levels):
-        levels.append(Posture(f"posture{k}", gain=1.0))
-    return levels
+    return seed_safety_hierarchy(model, pairs, n_posture_levels, wall_d_min=WALL_DMIN)
 
 
 def daqp_hier(ctrl, q):
@@ -107,7 +89,7 @@ def main() -> int:
     args = parser.parse_args()
     model = RobotModel.load(args.robot)
     levels = hierarchy(model)
-    n_sc = len(levels[2].pairs)
+    n_sc = len(levels[2].tasks[0].pairs)
     ts, tp, td, dz = run(model, levels, args.steps)
     ms, ps = stats(ts)
     mp, pp = stats(tp)
@@ -121,7 +103,7 @@ def main() -> int:
           f"ratio {md / ms:5.2f}x")
     print(f"max |zeta_step - zeta_per_level| = {dz.max():.2e}")
     print("growth with self-collision rows (median us of hqp_step):")
-    all_pairs = levels[2].pairs
+    all_pairs = levels[2].tasks[0].pairs
     for n in (8, 16, 32, len(all_pairs)):
         t, *_ = run(model, hierarchy(model, all_pairs[:n]), 200, with_baselines=False)
         print(f"  {n:3d} rows: {stats(t)[0]:8.1f}")

@@ -259,25 +259,11 @@ def level_norms(levels, z):
 
 def test_robot_safety_hierarchy_matches_daqp_and_quadprog():
     """The seed's FR safety hierarchy (limits > wall > self-collision > sinusoid) on the robot."""
+    from control.hierarchies import seed_safety_hierarchy
     from control.kinematics import RobotModel
-    from control.tasks import (
-        JointPositionLimits,
-        JointVelocityLimits,
-        Point,
-        Posture,
-        SelfCollision,
-        VirtualWall,
-        seed_self_collision_pairs,
-    )
 
     model = RobotModel.load("farming_robot")
-    pts = [Point(f(s)) for s in ("left", "right")
-           for f in (model.elbow_frame, model.wrist_frame, model.tcp_frame)]
-    wall = VirtualWall("wall", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], pts, frame="base_link",
-                       d_min=0.3)
-    ctrl = HqpController(model, [Level([JointPositionLimits(), JointVelocityLimits()]), wall,
-                                 SelfCollision("self_collision", seed_self_collision_pairs(model)),
-                                 Posture.seed_sinusoid(model)])
+    ctrl = HqpController(model, seed_safety_hierarchy(model, wall_d_min=0.3))
     q = model.home_q()
     for k in range(60):
         ctrl.set_params(sinusoid__time=0.01 * k)
