@@ -36,6 +36,16 @@ def _layout(fig, rows: int, cols: int, *, left: float = 0.95, right: float = 0.2
                         wspace=wgap / max(cell_w, 1e-3), hspace=hgap / max(cell_h, 1e-3))
 
 
+def _finish_grid(fig, axes, n: int, rows: int, cols: int, title: str, path: Path) -> Path:
+    """Hide the unused panels of a rows × cols grid, label the time axis, title and save."""
+    for j in range(n, rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]", fontsize=9)
+    fig.suptitle(title, fontsize=11)
+    return _save(fig, path, (rows, cols))
+
+
 def _save(fig, path: Path, grid: tuple[int, int] | None = None) -> Path:
     import io
 
@@ -121,12 +131,7 @@ def component_panels(
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8, loc="best")
         ax.tick_params(labelsize=8)
-    for j in range(n, rows * cols):
-        axes[j // cols][j % cols].axis("off")
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]", fontsize=9)
-    fig.suptitle(title, fontsize=11)
-    return _save(fig, path, (rows, cols))
+    return _finish_grid(fig, axes, n, rows, cols, title, path)
 
 
 def distance_panels(
@@ -209,12 +214,7 @@ def desired_vs_actual(
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="best", ncol=2)
         ax.tick_params(labelsize=8)
-    for j in range(n, rows * cols):
-        axes[j // cols][j % cols].axis("off")
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]", fontsize=9)
-    fig.suptitle(title, fontsize=11)
-    return _save(fig, path, (rows, cols))
+    return _finish_grid(fig, axes, n, rows, cols, title, path)
 
 
 def box_panels(
