@@ -483,11 +483,9 @@ class HarvestEpisode:
             targets[self._tcp_r if side == "right" else self._tcp_l] = t
         return targets
 
-    def _random_seeds(self, q: np.ndarray, releasing: bool) -> list[np.ndarray]:
-        """Extra IK starts for the release side: the solved joints drawn inside their limits
-        (seeded by the episode seed, so the plan is reproducible)."""
-        if not releasing:
-            return []
+    def _random_seeds(self, q: np.ndarray) -> list[np.ndarray]:
+        """Extra IK starts: the solved joints drawn inside their limits (seeded by the episode
+        seed, so the plan is reproducible)."""
         rng = np.random.default_rng([self.seed, 7])
         idx = np.array([self.model.q_index(n) for n in self.ik_joints])
         seeds = []
@@ -534,11 +532,12 @@ class HarvestEpisode:
                 offsets = [yaw_offset] + [math.radians(d) for d in RELEASE_YAW_OFFSETS_DEG
                                           if abs(math.radians(d) - yaw_offset) > 1e-9]
             found = None
+            fallback = None  # a converged approach posture that is not clear of the head/body
             for off in offsets:
                 cand = _turn_waypoint(wp, off) if off else wp
                 # seeded from the previous waypoint's solution (a short joint motion), then from
-                # the ready pose (another branch of the arm's redundancy)
-                for attempt, seed_q in enumerate((q, self.ready_q, *self._random_seeds(q, releasing))):
+                # the ready pose (another branch of the arm's redundancy), then random starts
+                for attempt, seed_q in enumerate((q, self.ready_q, *self._random_seeds(q))):
                     # the supporting left tool only needs its place under the bunch: its
                     # orientation is free and taken from the solution (dual-arm mode)
                     free = [self._tcp_l] if cand.left is not None else []
@@ -546,15 +545,20 @@ class HarvestEpisode:
                                    q_preferred=self.ready_q, limit_margin=IK_LIMIT_MARGIN,
                                    position_only=free, restarts=IK_RESTARTS,
                                    rng=np.random.default_rng([self.seed, attempt]))
-                    # the release side must be clear of the walls and the body with a margin
-                    # (the held bunch goes down there); at the vine the tool works close to the
-                    # head and the HQP's safety level keeps it clear along the way
-                    clear = not releasing or self._clear_of_constraints(res.q, IK_CLEARANCE_M)
-                    if res.converged and clear:
+                    # a posture the HQP's safety level would fight is a bad reference: the box
+                    # side needs a margin (the held bunch goes down there); at the vine the tool
+                    # works close to the head, so a posture just clear of it is enough, and
+                    # failing that the best converged one is used (the HQP keeps it safe)
+                    clearance = IK_CLEARANCE_M if releasing else CONTROLLER_MARGIN_M
+                    if res.converged and self._clear_of_constraints(res.q, clearance):
                         found = (cand, res, off)
                         break
+                    if res.converged and not releasing and fallback is None:
+                        fallback = (cand, res, off)
                 if found is not None:
                     break
+            if found is None:
+                found = fallback
             if found is None:
                 raise _Abandon("unreachable", f"{wp.name}: no inverse-kinematics solution inside "
                                               f"the joint limits (residual {res.position_error_m:.3f} m)")
