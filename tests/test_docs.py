@@ -27,3 +27,14 @@ def test_readme_starts_with_the_two_commands() -> None:
     head = text[: text.index("## ")]
     assert "harvest-sim run" in head
     assert "pytest" in head
+
+
+def test_readme_python_example_runs_and_reaches_its_target(capsys) -> None:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = text.index("## Python\n\n```python\n") + len("## Python\n\n```python\n")
+    code = text[start : text.index("```", start)]
+    exec(compile(code, "README.md (Python example)", "exec"), {})  # noqa: S102
+    last_line = capsys.readouterr().out.strip().splitlines()[-1]
+    status, error = last_line.split()[0], last_line.split()[-1]
+    assert status == "ok"
+    assert float(error) < 1e-3  # the tool reached the target [m]
