@@ -160,7 +160,7 @@ class HarvestEpisode:
         self.model = RobotModel.load(scenario.robot)
         self.robot = self.world.robot
         self.plant = self.robot
-        self.detector = GrapeDetector(self._detector_config())
+        self.detector = GrapeDetector(scenario.perception.to_detector_config())
         self.dual = self.cfg.mode == "dual_arm"
         self._build_controller()
         # the robot arrives at the row in its ready pose (project's choice): set before t = 0,
@@ -218,17 +218,6 @@ class HarvestEpisode:
 
     def _read_q(self) -> np.ndarray:
         return self.robot.read_q(self.model.q_names)
-
-    def _detector_config(self):
-        from perception.config import VARIETIES, DetectorConfig
-
-        to_cfg = getattr(self.scenario.perception, "to_detector_config", None)
-        if callable(to_cfg):
-            return to_cfg()
-        # every built-in variety: the simulated row mixes them (as `harvest-sim perceive` does)
-        names = list(VARIETIES)
-        return DetectorConfig(variety=VARIETIES[names[0]],
-                              extra_varieties=tuple(VARIETIES[n] for n in names[1:]))
 
     def _build_controller(self) -> None:
         model, ctl = self.model, self.scenario.control
@@ -708,7 +697,7 @@ class HarvestEpisode:
 
         self.phase = "look"
         views = [self.look(target) for target in self.world.scan_targets()]
-        return fuse_detections(views)
+        return fuse_detections(views, merge_radius_m=self.scenario.perception.fusion_radius_m)
 
     # ---- one bunch --------------------------------------------------------------------------
     def _box_target(self) -> BoxTarget:
