@@ -553,12 +553,7 @@ class UncoordinatedCase(_PoseCase):
             self.error_panels(arrays, self.error_key, SIDES, ("left EE", "right EE")),
             title="Uncoordinated motion: end-effector errors (simulated; seed Fig. 18)")]
         d, a = arrays["ee_desired"], arrays["ee_actual"]
-        panels = []
-        for b, side in enumerate(SIDES):
-            panels.append((f"{side} EE position", list("xyz"), d[:, 7 * b:7 * b + 3],
-                           a[:, 7 * b:7 * b + 3], "m"))
-            panels.append((f"{side} EE quaternion", ["qx", "qy", "qz", "qw"],
-                           d[:, 7 * b + 3:7 * b + 7], a[:, 7 * b + 3:7 * b + 7], "-"))
+        panels = _pose_panels(d, a, [f"{side} EE" for side in SIDES])
         paths.append(plots.desired_vs_actual(
             plot_dir / "ee_desired_vs_actual.png", t, panels,
             title="Uncoordinated motion: desired (dashed) vs simulated end-effector poses"))
@@ -639,12 +634,7 @@ class CoordinatedCase(_PoseCase):
             title=f"Coordinated motion (α = {self.cfg.alpha:g}): absolute and relative errors "
                   f"(simulated; seed {self.error_figure})")]
         d, a = arrays["coordinated_desired"], arrays["coordinated_actual"]
-        panels = []
-        for b, lab in enumerate(self.labels):
-            panels.append((f"{lab} position", list("xyz"), d[:, 7 * b:7 * b + 3],
-                           a[:, 7 * b:7 * b + 3], "m"))
-            panels.append((f"{lab} quaternion", ["qx", "qy", "qz", "qw"],
-                           d[:, 7 * b + 3:7 * b + 7], a[:, 7 * b + 3:7 * b + 7], "-"))
+        panels = _pose_panels(d, a, list(self.labels))
         paths.append(plots.desired_vs_actual(
             plot_dir / "coordinated_desired_vs_actual.png", t, panels,
             title="Coordinated motion: desired (dashed) vs simulated absolute/relative poses"))
@@ -1160,3 +1150,15 @@ def format_table(results: Sequence[CaseResult]) -> str:
     passed = sum(r.passed for r in results)
     lines.append(f"{passed}/{len(results)} cases passed")
     return "\n".join(lines)
+
+
+def _pose_panels(desired: np.ndarray, actual: np.ndarray, labels: list[str]) -> list[tuple]:
+    """Position and quaternion panels (desired vs actual) of frames packed 7 per row block
+    (x, y, z, qx, qy, qz, qw) for :func:`harvest_sim.plots.desired_vs_actual`."""
+    panels = []
+    for b, lab in enumerate(labels):
+        pos, quat = slice(7 * b, 7 * b + 3), slice(7 * b + 3, 7 * b + 7)
+        panels.append((f"{lab} position", list("xyz"), desired[:, pos], actual[:, pos], "m"))
+        panels.append((f"{lab} quaternion", ["qx", "qy", "qz", "qw"], desired[:, quat],
+                       actual[:, quat], "-"))
+    return panels
