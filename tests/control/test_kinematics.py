@@ -19,6 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from kinematics_helpers import random_q
 
 from control.exceptions import ControlError, FrameNotFound, UrdfError
 from control.kinematics import RobotModel
@@ -43,15 +44,6 @@ def get_model(key: str) -> RobotModel:
     return _MODELS[key]
 
 
-def random_q(model: RobotModel, rng: np.random.Generator) -> np.ndarray:
-    """Uniform inside finite limits; ±π for unbounded joints; base position within ±3 m."""
-    lo, hi = model.q_lower.copy(), model.q_upper.copy()
-    unbounded = ~np.isfinite(lo) | ~np.isfinite(hi)
-    lo[unbounded], hi[unbounded] = -np.pi, np.pi
-    for name in model.groups["base"][:2]:
-        i = model.q_index(name)
-        lo[i], hi[i] = -3.0, 3.0
-    return rng.uniform(lo, hi)
 
 
 def finite_difference_jacobians(model, q, frames, h=1e-6):

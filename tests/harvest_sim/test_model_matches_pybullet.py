@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pybullet
 import pytest
+from kinematics_helpers import random_q
 from pybullet_utils import bullet_client
 
 from control.kinematics import RobotModel
@@ -39,14 +40,6 @@ JAC_TOL = 1e-9
 N_CONFIGS = 100
 
 
-def random_q(model: RobotModel, rng: np.random.Generator) -> np.ndarray:
-    lo, hi = model.q_lower.copy(), model.q_upper.copy()
-    unbounded = ~np.isfinite(lo) | ~np.isfinite(hi)
-    lo[unbounded], hi[unbounded] = -np.pi, np.pi
-    for name in model.groups["base"][:2]:
-        i = model.q_index(name)
-        lo[i], hi[i] = -3.0, 3.0
-    return rng.uniform(lo, hi)
 
 
 @pytest.fixture
