@@ -604,15 +604,34 @@ class HqpController:
         parameters, e.g. the distances of a wall or self-collision task [m] (compiled once)."""
         fun = self._value_funs.get(task_name) if hasattr(self, "_value_funs") else None
         if fun is None:
-            task = next((t for lvl in self.hierarchy.levels for t in lvl.tasks
-                         if t.name == task_name), None)
-            if task is None or task.output is None or task.output.value is None:
-                names = [t.name for lvl in self.hierarchy.levels for t in lvl.tasks]
-                raise ControlError(f"no task value for {task_name!r}; tasks: {', '.join(names)}")
+            task = self._task(task_name)
             fun = ca.Function(f"value_{task_name}", [self.ctx.q, self.ctx.params.vector()],
                               [task.output.value])
             self._value_funs = {**getattr(self, "_value_funs", {}), task_name: fun}
         return np.asarray(fun(self._check_q(q), self._p)).ravel()
+
+    def task_value_and_jacobian(self, task_name: str, q) -> tuple[np.ndarray, np.ndarray]:
+        """σ(q) (m,) and its Jacobian dσ/dζ (m, nζ) of one task at ``q`` with the stored
+        parameters (compiled once), e.g. for inverse kinematics that respects the safety tasks."""
+        funs = getattr(self, "_value_jac_funs", {})
+        fun = funs.get(task_name)
+        if fun is None:
+            task = self._task(task_name)
+            if task.output.jacobian is None:
+                raise ControlError(f"task {task_name!r} has no Jacobian")
+            fun = ca.Function(f"value_jac_{task_name}", [self.ctx.q, self.ctx.params.vector()],
+                              [task.output.value, task.output.jacobian])
+            self._value_jac_funs = {**funs, task_name: fun}
+        value, jac = fun(self._check_q(q), self._p)
+        return np.asarray(value).ravel(), np.asarray(jac).reshape(-1, self.nzeta)
+
+    def _task(self, task_name: str):
+        task = next((t for lvl in self.hierarchy.levels for t in lvl.tasks
+                     if t.name == task_name), None)
+        if task is None or task.output is None or task.output.value is None:
+            names = [t.name for lvl in self.hierarchy.levels for t in lvl.tasks]
+            raise ControlError(f"no task value for {task_name!r}; tasks: {', '.join(names)}")
+        return task
 
     def evaluate_problem(self, q_d) -> dict[str, np.ndarray]:
         """Numeric values of every per-level matrix at ``q_d`` and the stored parameters."""

@@ -17,7 +17,8 @@ configurations when the first solve does not converge.
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,12 @@ ROTATION_TOLERANCE_RAD = 1e-3
 ROTATION_WEIGHT_M = 0.3
 #: Largest joint step of one iteration [rad or m] (project's choice).
 MAX_STEP_RAD = 0.3
+#: A constraint margin counts as held down to this much below zero [m] (project's choice).
+CONSTRAINT_TOLERANCE_M = 1e-3
+
+#: ``constraints(q) -> (margins (m,), d margins / d ζ (m, nζ))``: the solution needs every
+#: margin ≥ 0 (e.g. wall distance − d_min − clearance) [m].
+ConstraintFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -47,6 +54,7 @@ class IkResult:
         position_error_m: largest position error over the targets [m].
         rotation_error_rad: largest rotation error over the targets [rad].
         min_limit_margin: smallest distance of a solved joint to its limits [rad or m].
+        min_constraint_margin: smallest margin of the ``constraints`` (inf without them) [m].
         iterations: iterations used by the accepted attempt (all attempts summed).
         attempts: number of starts tried.
     """
@@ -58,6 +66,7 @@ class IkResult:
     min_limit_margin: float
     iterations: int
     attempts: int
+    min_constraint_margin: float = math.inf
 
 
 def _pose_errors(poses: Sequence[np.ndarray], targets: Sequence[np.ndarray],
@@ -80,13 +89,15 @@ def solve_ik(
     *,
     q_preferred: np.ndarray | None = None,
     position_only: Sequence[str] = (),
-    limit_margin: float = 0.05,
+    limit_margin: float | Sequence[float] = 0.05,
     posture_weight: float = 1e-2,
     max_iterations: int = 200,
     restarts: int = 6,
     rng: np.random.Generator | None = None,
     position_tolerance_m: float = POSITION_TOLERANCE_M,
     rotation_tolerance_rad: float = ROTATION_TOLERANCE_RAD,
+    constraints: ConstraintFn | None = None,
+    joint_scales: Sequence[float] | None = None,
 ) -> IkResult:
     """Find q with ``frame_pose(frame, q) ≈ targets[frame]`` for every target, inside the limits.
 
@@ -97,12 +108,21 @@ def solve_ik(
         joints: names of the joints to solve for (must be ζ joints: torso and arm joints).
         q_preferred: posture pulled towards in the pose task's null space (default: ``q_seed``).
         position_only: frames whose orientation is free.
-        limit_margin: the solution keeps this distance from every joint limit [rad or m].
+        limit_margin: the solution keeps this distance from every joint limit [rad or m]; one
+            number, or one per joint of ``joints``.
         posture_weight: weight of the posture pull relative to the pose error [-].
         max_iterations: iterations per start.
         restarts: extra starts from random configurations (seeded ``rng``) if the first fails.
         rng: generator for the restarts (default: seeded with 0, so results are reproducible).
         position_tolerance_m, rotation_tolerance_rad: convergence tolerances.
+        constraints: optional one-sided constraints (:data:`ConstraintFn`), e.g. the wall and
+            self-collision distances of the controller's safety level; a violated margin adds a
+            row to the least-squares problem (soft, one-sided), and a solution counts as
+            converged only when every margin is ≥ −:data:`CONSTRAINT_TOLERANCE_M`.
+        joint_scales: (len(joints),) relative step sizes of the joints [-]: each LM step is the
+            least-norm step in the metric diag(1/scale²), so a joint with a small scale moves
+            only where the others cannot reach (e.g. the joints' speed limits, so that the
+            solution is a short motion in time). Default: all ones.
 
     Returns:
         The best :class:`IkResult` over the starts (converged first, then smallest error).
@@ -118,14 +138,23 @@ def solve_ik(
     pos_only = [f in position_only for f in frames]
     q_idx = np.array([model.q_index(n) for n in joints])
     z_idx = np.array([model.zeta_index(n) for n in joints])
-    lower = model.q_lower[q_idx] + limit_margin
-    upper = model.q_upper[q_idx] - limit_margin
+    margins = np.broadcast_to(np.asarray(limit_margin, float), (len(q_idx),))
+    lower = model.q_lower[q_idx] + margins
+    upper = model.q_upper[q_idx] - margins
+    if np.any(lower > upper):
+        bad = [joints[i] for i in np.flatnonzero(lower > upper)]
+        raise ControlError(f"solve_ik: limit_margin leaves no range for {', '.join(bad)}; "
+                           "allowed: less than half of each joint's range")
     lower = np.where(np.isfinite(lower), lower, -np.pi)
     upper = np.where(np.isfinite(upper), upper, np.pi)
     seed = np.asarray(q_seed, float).copy()
     preferred = seed[q_idx].copy() if q_preferred is None else np.asarray(q_preferred, float)[q_idx]
     preferred = np.clip(preferred, lower, upper)
     rng = rng if rng is not None else np.random.default_rng(0)
+    scales = np.ones(len(q_idx)) if joint_scales is None else np.asarray(joint_scales, float)
+    if scales.shape != (len(q_idx),) or np.any(scales <= 0.0) or not np.all(np.isfinite(scales)):
+        raise ControlError(f"solve_ik: joint_scales must be {len(q_idx)} positive numbers")
+    scales = scales / np.max(scales)
     starts = [np.clip(seed[q_idx], lower, upper)]
     starts += [rng.uniform(lower, upper) for _ in range(restarts)]
     best: IkResult | None = None
@@ -133,11 +162,13 @@ def solve_ik(
     for attempt, x0 in enumerate(starts, start=1):
         result, used = _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower,
                                    upper, preferred, posture_weight, max_iterations,
-                                   position_tolerance_m, rotation_tolerance_rad)
+                                   position_tolerance_m, rotation_tolerance_rad, constraints,
+                                   scales)
         total_iterations += used
         result = IkResult(result.q, result.converged, result.position_error_m,
-                          result.rotation_error_rad, result.min_limit_margin + limit_margin,
-                          total_iterations, attempt)
+                          result.rotation_error_rad,
+                          _limit_margin(model, q_idx, result.q[q_idx]),
+                          total_iterations, attempt, result.min_constraint_margin)
         if best is None or _better(result, best):
             best = result
         if result.converged:
@@ -145,15 +176,25 @@ def solve_ik(
     return best
 
 
+def _limit_margin(model: RobotModel, q_idx: np.ndarray, x: np.ndarray) -> float:
+    """Smallest distance of the solved joints to their (unshrunk) limits [rad or m]."""
+    return float(np.min(np.minimum(x - model.q_lower[q_idx], model.q_upper[q_idx] - x)))
+
+
 def _better(a: IkResult, b: IkResult) -> bool:
     if a.converged != b.converged:
         return a.converged
-    return a.position_error_m + 0.1 * a.rotation_error_rad < b.position_error_m + \
-        0.1 * b.rotation_error_rad
+    def badness(r: IkResult) -> float:
+        return r.position_error_m + 0.1 * r.rotation_error_rad + max(0.0, -r.min_constraint_margin)
+
+    return badness(a) < badness(b)
 
 
 def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, upper, preferred,
-                posture_weight, max_iterations, tol_p, tol_r) -> tuple[IkResult, int]:
+                posture_weight, max_iterations, tol_p, tol_r,
+                constraints: ConstraintFn | None = None,
+                scales: np.ndarray | None = None) -> tuple[IkResult, int]:
+    scales = np.ones(len(q_idx)) if scales is None else scales
     q = seed.copy()
     x = x0.copy()
     # rotation rows weighted so that 1 rad counts like ROTATION_WEIGHT_M metres (project's choice)
@@ -166,25 +207,42 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
         q[q_idx] = x_val
         poses, jacs = model.frame_kinematics(frames, q)
         err, e_p, e_r = _pose_errors(poses, goal, pos_only)
-        return weights * err[rows], (np.vstack(jacs)[:, z_idx][rows] * weights[:, None]), e_p, e_r
+        e_all = weights * err[rows]
+        j_all = np.vstack(jacs)[:, z_idx][rows] * weights[:, None]
+        c_min = math.inf
+        if constraints is not None:
+            margins, c_jac = constraints(q)
+            margins = np.asarray(margins, float).ravel()
+            c_min = float(np.min(margins)) if margins.size else math.inf
+            # a violated margin asks for its own increase (one-sided, active rows only)
+            active = margins < 0.0
+            if np.any(active):
+                e_all = np.r_[e_all, -margins[active]]
+                j_all = np.vstack([j_all, np.asarray(c_jac)[active][:, z_idx]])
+        return e_all, j_all, e_p, e_r, c_min
 
-    e, jac, e_pos, e_rot = evaluate(x)
+    def done(e_p: float, e_r: float, c_min: float) -> bool:
+        return e_p < tol_p and e_r < tol_r and c_min >= -CONSTRAINT_TOLERANCE_M
+
+    e, jac, e_pos, e_rot, c_min = evaluate(x)
     cost = float(e @ e)
     damping = 1e-3
     iterations = 0
     while iterations < max_iterations:
-        if e_pos < tol_p and e_rot < tol_r:
+        if done(e_pos, e_rot, c_min):
             break
         iterations += 1
         # joints resting on a bound and pushed outwards are held (projected LM step)
         free = np.ones(len(x), bool)
         for _ in range(2):
-            jf = jac[:, free]
+            # the step in the scaled joints y = x / scale (weighted least-norm step in x)
+            sf = scales[free]
+            jf = jac[:, free] * sf
             jjt = jf @ jf.T + damping * np.eye(jf.shape[0])
             step = np.zeros(len(x))
-            step[free] = jf.T @ np.linalg.solve(jjt, e)
-            null_pull = posture_weight * (preferred - x)
-            step[free] += null_pull[free] - jf.T @ np.linalg.solve(jjt, jf @ null_pull[free])
+            step[free] = sf * (jf.T @ np.linalg.solve(jjt, e))
+            null_pull = posture_weight * (preferred - x)[free] / sf
+            step[free] += sf * (null_pull - jf.T @ np.linalg.solve(jjt, jf @ null_pull))
             blocked = ((x <= lower + 1e-9) & (step < 0)) | ((x >= upper - 1e-9) & (step > 0))
             if not np.any(blocked & free):
                 break
@@ -193,10 +251,11 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
         if norm > MAX_STEP_RAD:  # Gauss–Newton is local: bound the step far from the goal
             step *= MAX_STEP_RAD / norm
         x_new = np.clip(x + step, lower, upper)
-        e_new, jac_new, e_pos_new, e_rot_new = evaluate(x_new)
+        e_new, jac_new, e_pos_new, e_rot_new, c_min_new = evaluate(x_new)
         cost_new = float(e_new @ e_new)
         if cost_new < cost:
-            x, e, jac, e_pos, e_rot, cost = x_new, e_new, jac_new, e_pos_new, e_rot_new, cost_new
+            x, e, jac, e_pos, e_rot, c_min = x_new, e_new, jac_new, e_pos_new, e_rot_new, c_min_new
+            cost = cost_new
             damping = max(damping * 0.3, 1e-6)
         else:
             damping = min(damping * 10.0, 1e3)
@@ -205,6 +264,6 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
             evaluate(x)  # restore q to the accepted x
     q[q_idx] = x
     margin = float(np.min(np.minimum(x - lower, upper - x)))  # to the shrunk bounds
-    converged = bool(e_pos < tol_p and e_rot < tol_r)
-    return IkResult(q.copy(), converged, float(e_pos), float(e_rot), margin, iterations, 1), \
-        iterations
+    converged = bool(done(e_pos, e_rot, c_min))
+    return IkResult(q.copy(), converged, float(e_pos), float(e_rot), margin, iterations, 1,
+                    c_min), iterations

@@ -40,6 +40,7 @@ from control.spatial import matrix_to_quat, quat_error, rot_z
 from control.tasks import (
     Coordinated,
     DofSwitch,
+    JointAccelerationLimits,
     JointPositionLimits,
     JointVelocityLimits,
     Point,
@@ -85,18 +86,30 @@ USE_SWIVEL = True
 #: Gain of the lowest-priority posture task towards the IK reference of each segment [1/s]
 #: (project's choice: slow, it only steers the redundancy).
 REST_POSTURE_GAIN = 1.0
-#: Margin of an IK reference posture above every wall and self-collision minimum [m]
-#: (project's choice).
+#: Margin of an IK reference posture above every wall and self-collision minimum on the box side,
+#: where the held bunch goes down [m] (project's choice).
 IK_CLEARANCE_M = 0.03
+#: The same margin for the vine-side waypoints, where the tool works close to the head [m]
+#: (project's choice: twice the controller's own margin).
+IK_APPROACH_CLEARANCE_M = 0.02
+#: Turns of the approach direction about the vertical that are solved for every bunch; the one
+#: closest in joint time to the current posture is used [deg] (project's choice).
+APPROACH_YAW_OFFSETS_DEG = (0, 25, -25)
 #: Random IK starts tried for a release-side waypoint before giving up (project's choice).
 IK_RANDOM_STARTS = 4
 #: Random restarts inside one IK solve (project's choice: the caller tries several seeds).
 IK_RESTARTS = 2
-#: Distance the IK reference postures keep from every joint limit [rad or m] (project's choice).
-IK_LIMIT_MARGIN = 0.08
+#: Distance the IK reference postures keep from every joint limit [rad] (project's choice: the
+#: HQP's path between waypoints wanders a little from the references); the lift keeps
+#: IK_LIFT_MARGIN_M [m].
+IK_LIMIT_MARGIN = 0.2
+IK_LIFT_MARGIN_M = 0.02
 #: Approach directions tried about the vertical when the planned release pose has no IK
 #: solution [deg] (project's choice: the held bunch hangs the same whatever the tool's yaw).
 RELEASE_YAW_OFFSETS_DEG = (0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180)
+#: Largest change of a torso or arm joint's velocity command per second [rad/s², m/s²]
+#: (project's choice: 0.1 rad/s per 100 Hz tick, several times what the Ruckig segments need).
+JOINT_ACCELERATION_LIMIT = 10.0
 #: Head pointing: joint error that counts as "arrived" [rad].
 HEAD_TOLERANCE_RAD = 0.01
 #: Ready pose: joint error that counts as "arrived" [rad or m] (project's choice).
@@ -127,9 +140,11 @@ class BunchRow:
 
 
 class _Abandon(Exception):  # noqa: N818 (control flow inside one bunch, not an error for users)
-    def __init__(self, failure: str, reason: str) -> None:
+    def __init__(self, failure: str, reason: str, vine_side: bool = False) -> None:
         super().__init__(reason)
         self.failure, self.reason = failure, reason
+        #: an unreachable vine-side waypoint (another approach direction may reach it)
+        self.vine_side = vine_side
 
 
 class HarvestEpisode:
@@ -186,7 +201,7 @@ class HarvestEpisode:
         self.released: list[int] = []  # bunches let go over the box, judged by judge_box()
         # IK of the box-side waypoints: (waypoint, position) -> (yaw offset, posture)
         self._release_cache: dict[tuple, tuple[float, np.ndarray]] = {}
-        self._release_yaw = 0.0
+        self._release_yaw: float | None = None  # chosen at the first bunch
         self.false_positives = 0
         self.events: list[dict[str, Any]] = []
         self._tcp_r = self.model.tcp_frame("right")
@@ -246,13 +261,20 @@ class HarvestEpisode:
         self.ready_joints = [n for n in model.zeta_names
                              if n in model.q_names and not n.startswith("base_")]
         self.posture = Posture("ready", joints=self.ready_joints, gain=gains.task)
+        self._accel_idx = np.array([model.zeta_index(n) for n in self.ready_joints])
+        self._zeta_prev = np.zeros(len(self._accel_idx))
         q0 = self._read_q()
         self.swivel = [Swivel(f"swivel_{s}", s, psi=self._swivel(s, q0), gain=gains.swivel)
                        for s in ("left", "right")]
+        self.accel = JointAccelerationLimits(names=self.ready_joints, a_max=JOINT_ACCELERATION_LIMIT)
         levels = [
             Level([JointPositionLimits(gain=gains.joint_limit), JointVelocityLimits(),
                    DofSwitch(locked=("base",))], name="limits"),
             Level([wall, self_col], name="safety"),
+            # below safety, above the tasks: the command of a joint changes by at most
+            # JOINT_ACCELERATION_LIMIT · dt per tick, so no task can make it chatter between
+            # its velocity bounds (the motors cannot follow that) and waypoint switches are smooth
+            Level([self.accel], name="smoothness"),
             Level([self.right_pose, self.uncoord, self.coord, self.posture],
                   name="operational"),
         ]
@@ -266,6 +288,10 @@ class HarvestEpisode:
         self.ik_joints = [n for n in self.ready_joints
                           if n.startswith("torso_") or any(n.startswith(f"arm_{s}_") for s in arm_sides)]
         levels.append(Level([self.rest], name="posture"))
+        # IK steps scaled by the joints' speed limits: a reference posture is a short motion
+        self._ik_scales = np.array([model.qdot_max[model.q_index(n)] for n in self.ik_joints])
+        self._ik_margins = np.array([IK_LIFT_MARGIN_M if n == "torso_lift_joint" else
+                                     IK_LIMIT_MARGIN for n in self.ik_joints])
         self.hqp = HqpController(model, Hierarchy(levels), dt=ctl.dt,
                                  mu=ctl.qp_regularization if ctl.qp_regularization > 0 else 1e-6,
                                  solver=ctl.qp_solver, fallback_solver=ctl.fallback_qp_solver)
@@ -313,7 +339,9 @@ class HarvestEpisode:
         else:
             params = uncoordinated_targets("uncoordinated", self.target_l, self.target_r,
                                            self.twist_l, self.twist_r)
+        params["joint_acceleration_limits.previous"] = self._zeta_prev
         res = self.hqp.step(q_d, params)
+        self._zeta_prev = np.asarray(res.zeta)[self._accel_idx]
         return ControlStep(zeta=np.asarray(res.zeta), ok=bool(res.ok), status=str(res.status),
                            solve_time_s=float(res.solve_time_s),
                            level_slack_norms=list(res.level_slack_norms))
@@ -484,26 +512,66 @@ class HarvestEpisode:
             seeds.append(s)
         return seeds
 
-    def _clear_of_constraints(self, q: np.ndarray, clearance: float) -> bool:
-        """True when ``q`` keeps every wall and self-collision distance ``clearance`` [m] above
-        its minimum: the HQP can then hold the posture without its safety level fighting it."""
-        walls = self.hqp.task_values("deck_wall", q)
-        if np.any(walls - self.wall_d_min < clearance):
-            return False
-        pairs = self.hqp.task_values("self_collision", q)
-        return bool(np.all(pairs - DEFAULT_COLLISION_DMIN >= clearance))
+    def _ik_constraints(self, clearance: float) -> Callable[[np.ndarray], tuple]:
+        """The safety level's wall and self-collision distances as IK constraints: every
+        distance ``clearance`` [m] above its checked minimum, so the HQP can hold the posture
+        without its safety level fighting it."""
+        wall_lb = self.wall_d_min + clearance
+        pair_lb = DEFAULT_COLLISION_DMIN + clearance
+
+        def margins(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            walls, j_walls = self.hqp.task_value_and_jacobian("deck_wall", q)
+            pairs, j_pairs = self.hqp.task_value_and_jacobian("self_collision", q)
+            return np.r_[walls - wall_lb, pairs - pair_lb], np.vstack([j_walls, j_pairs])
+
+        return margins
+
+    def plan_bunch(self, estimate: np.ndarray, box: BoxTarget,
+                   length: float | None) -> tuple[list[Waypoint], list[np.ndarray]]:
+        """Waypoints and IK references for one bunch.
+
+        The approach may turn about the vertical by :data:`APPROACH_YAW_OFFSETS_DEG` (the
+        fingers still close across the hanging peduncle): the pre-grasp posture of every turn
+        is solved, and the turns are tried in the order of their joint time from the current
+        posture, so the arm takes the short way and a bunch next to the head is reached from
+        the side."""
+        q_now = np.asarray(self.runner.q_d, float)
+        constraints = self._ik_constraints(IK_APPROACH_CLEARANCE_M)
+        ranked = []
+        for k, deg in enumerate(APPROACH_YAW_OFFSETS_DEG):
+            wps = self.planner.plan(estimate, box, length, math.radians(deg))
+            res = solve_ik(self.model, self._ik_targets(wps[0]), q_now, self.ik_joints,
+                           q_preferred=self.ready_q, limit_margin=self._ik_margins,
+                           restarts=IK_RESTARTS, rng=np.random.default_rng([self.seed, k]),
+                           constraints=constraints, joint_scales=self._ik_scales)
+            cost = self._joint_time(q_now, res.q) if res.converged else math.inf
+            ranked.append((cost, k, wps))
+        ranked.sort(key=lambda item: (item[0], item[1]))
+        failure = None
+        for _, _, wps in ranked:
+            try:
+                return self.references(wps)
+            except _Abandon as exc:
+                if exc.failure != "unreachable" or not exc.vine_side:
+                    raise
+                failure = failure or exc
+        raise failure
 
     def references(self, wps: list[Waypoint]) -> tuple[list[Waypoint], list[np.ndarray]]:
         """An IK configuration for every waypoint, each seeded from the previous one.
 
-        The approach waypoints (pre-grasp, grasp) must be solvable as planned, or the bunch is
-        unreachable. Release-side waypoints may turn the tool about the vertical (the held bunch
-        hangs the same): the first yaw offset of :data:`RELEASE_YAW_OFFSETS_DEG` with a solution
-        is used for them all. Raises ``_Abandon("unreachable", …)`` when no solution exists."""
+        Every solution keeps the controller's wall and self-collision distances a clearance
+        above their minima (:meth:`_ik_constraints`). The vine-side waypoints (pre-grasp, grasp,
+        post-grasp) must be solvable as planned. Release-side waypoints may turn the tool about
+        the vertical (the held bunch hangs the same): the first yaw offset of
+        :data:`RELEASE_YAW_OFFSETS_DEG` with a solution is used for them all. Raises
+        ``_Abandon("unreachable", …)`` when no solution exists."""
         joints = self.ik_joints
         q = np.asarray(self.runner.q_d, float).copy()
         out_wps: list[Waypoint] = []
         refs: list[np.ndarray] = []
+        if self._release_yaw is None:
+            self._release_yaw = self._choose_release_yaw(wps)
         yaw_offset = self._release_yaw  # the offset that worked last time is tried first
         for wp in wps:
             releasing = wp.name in ("transport", "pre_release", "release")
@@ -520,8 +588,9 @@ class HarvestEpisode:
             if releasing:  # the last offset used first, so pre-release and release agree
                 offsets = [yaw_offset] + [math.radians(d) for d in RELEASE_YAW_OFFSETS_DEG
                                           if abs(math.radians(d) - yaw_offset) > 1e-9]
-            found = None
-            fallback = None  # a converged approach posture that is not clear of the head/body
+            constraints = self._ik_constraints(IK_CLEARANCE_M if releasing
+                                               else IK_APPROACH_CLEARANCE_M)
+            found, best = None, None
             for off in offsets:
                 cand = _turn_waypoint(wp, off) if off else wp
                 # seeded from the previous waypoint's solution (a short joint motion), then from
@@ -530,27 +599,26 @@ class HarvestEpisode:
                     # the supporting left tool only needs its place under the bunch: its
                     # orientation is free and taken from the solution (dual-arm mode)
                     free = [self._tcp_l] if cand.left is not None else []
+                    # a bunch starts from the ready posture's branch; every later waypoint
+                    # stays close to the previous one, slow joints (the lift) moving least
                     res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
-                                   q_preferred=self.ready_q, limit_margin=IK_LIMIT_MARGIN,
-                                   position_only=free, restarts=IK_RESTARTS,
-                                   rng=np.random.default_rng([self.seed, attempt]))
-                    # a posture the HQP's safety level would fight is a bad reference: the box
-                    # side needs a margin (the held bunch goes down there); at the vine the tool
-                    # works close to the head, so a posture just clear of it is enough, and
-                    # failing that the best converged one is used (the HQP keeps it safe)
-                    clearance = IK_CLEARANCE_M if releasing else CONTROLLER_MARGIN_M
-                    if res.converged and self._clear_of_constraints(res.q, clearance):
+                                   q_preferred=self.ready_q if wp.name == "pre_grasp" else q,
+                                   limit_margin=self._ik_margins, position_only=free,
+                                   restarts=IK_RESTARTS,
+                                   rng=np.random.default_rng([self.seed, attempt]),
+                                   constraints=constraints, joint_scales=self._ik_scales)
+                    best = res if best is None or res.position_error_m < best.position_error_m \
+                        else best
+                    if res.converged:
                         found = (cand, res, off)
                         break
-                    if res.converged and not releasing and fallback is None:
-                        fallback = (cand, res, off)
                 if found is not None:
                     break
             if found is None:
-                found = fallback
-            if found is None:
-                raise _Abandon("unreachable", f"{wp.name}: no inverse-kinematics solution inside "
-                                              f"the joint limits (residual {res.position_error_m:.3f} m)")
+                raise _Abandon("unreachable", f"{wp.name}: no collision-free inverse-kinematics "
+                               f"solution inside the joint limits (residual "
+                               f"{best.position_error_m:.3f} m, clearance margin "
+                               f"{best.min_constraint_margin:.3f} m)", vine_side=not releasing)
             cand, res, off = found
             if releasing:
                 yaw_offset = off
@@ -567,6 +635,36 @@ class HarvestEpisode:
             refs.append(res.q)
             q = res.q
         return out_wps, refs
+
+    def _joint_time(self, q_a: np.ndarray, q_b: np.ndarray) -> float:
+        """Time of the slowest torso/arm joint to go from ``q_a`` to ``q_b`` at its speed
+        limit [s] (the cost of a reference posture)."""
+        idx = self._rest_idx
+        return float(np.max(np.abs(q_b[idx] - q_a[idx]) / self.model.qdot_max[idx]))
+
+    def _choose_release_yaw(self, wps: list[Waypoint]) -> float:
+        """The tool's turn about the vertical over the box [rad], chosen once per episode (the
+        box does not move): among the offsets of :data:`RELEASE_YAW_OFFSETS_DEG` whose
+        pre-release pose has a collision-free IK solution, the one closest in joint time to
+        the ready pose, so the transits vine ↔ box are short."""
+        wp = next((w for w in wps if w.name == "pre_release"), None)
+        if wp is None:
+            return 0.0
+        constraints = self._ik_constraints(IK_CLEARANCE_M)
+        best_cost, best_off = math.inf, 0.0
+        for deg in RELEASE_YAW_OFFSETS_DEG:
+            cand = _turn_waypoint(wp, math.radians(deg)) if deg else wp
+            res = solve_ik(self.model, self._ik_targets(cand), self.ready_q, self.ik_joints,
+                           q_preferred=self.ready_q, limit_margin=self._ik_margins,
+                           restarts=IK_RESTARTS, rng=np.random.default_rng([self.seed, deg % 360]),
+                           constraints=constraints, joint_scales=self._ik_scales)
+            if res.converged:
+                cost = self._joint_time(self.ready_q, res.q)
+                if cost < best_cost:
+                    best_cost, best_off = cost, math.radians(deg)
+        log.info("box side: tool turned %.0f deg (%.2f s of joint motion from the ready pose)",
+                 math.degrees(best_off), best_cost)
+        return best_off
 
     def move_ready(self, timeout_s: float = 10.0) -> None:
         """Joint-space motion of the torso and arms to the ready pose, then Cartesian holding.
@@ -737,7 +835,7 @@ class HarvestEpisode:
         """The waypoints of one bunch (raises _Abandon on a failure)."""
         cfg = self.cfg
         box = self._box_target()
-        wps, refs = self.references(self.planner.plan(estimate, box, length))
+        wps, refs = self.plan_bunch(estimate, box, length)
         self.move(wps[0], refs[0])  # pre-grasp
         # look again from the pre-grasp pose and refine the cut point
         self.phase = "look_again"
@@ -756,7 +854,7 @@ class HarvestEpisode:
             estimate = refined
             truth = self.world.truth(truth_id).cut_point
             row.localization_error_m = float(np.linalg.norm(estimate - truth))
-            wps, refs = self.references(self.planner.plan(estimate, box, length))
+            wps, refs = self.plan_bunch(estimate, box, length)
             self.move(wps[0], refs[0])
         attempts = 0
         while True:

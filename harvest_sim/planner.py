@@ -250,9 +250,14 @@ class HarvestPlanner:
     def _torso_axis_world(self) -> np.ndarray:
         return (self.base_to_world @ np.append(self.reach.torso_axis_base, 1.0))[:3]
 
-    def horizontal_towards(self, p_world: Sequence[float]) -> np.ndarray:
-        """Unit horizontal direction from the torso axis to a world point."""
-        d = np.asarray(p_world, float) - self._torso_axis_world()
+    def _shoulder_world(self) -> np.ndarray:
+        return (self.base_to_world @ np.append(self.reach.home_shoulder_base, 1.0))[:3]
+
+    def horizontal_towards(self, p_world: Sequence[float], origin: str = "torso") -> np.ndarray:
+        """Unit horizontal direction from the torso axis (``origin="torso"``) or the active
+        arm's shoulder in the ready pose (``"shoulder"``) to a world point."""
+        start = self._torso_axis_world() if origin == "torso" else self._shoulder_world()
+        d = np.asarray(p_world, float) - start
         d[2] = 0.0
         n = np.linalg.norm(d)
         if n < 1e-6:  # on the axis: use the base's forward direction
@@ -261,10 +266,16 @@ class HarvestPlanner:
             n = np.linalg.norm(d)
         return d / n
 
-    def approach_direction(self, peduncle_world: Sequence[float]) -> np.ndarray:
-        """Unit approach direction (world) for a cut point."""
+    def approach_direction(self, peduncle_world: Sequence[float],
+                           yaw_offset_rad: float = 0.0) -> np.ndarray:
+        """Unit approach direction (world) for a cut point, turned by ``yaw_offset_rad`` about
+        the vertical from the line torso axis → cut point."""
         p = np.asarray(peduncle_world, float)
-        h = self.horizontal_towards(p)
+        # from the shoulder, not the torso axis: the wrist then passes beside the head
+        h = self.horizontal_towards(p, "shoulder")
+        if yaw_offset_rad:
+            c, s = math.cos(yaw_offset_rad), math.sin(yaw_offset_rad)
+            h = np.array([c * h[0] - s * h[1], s * h[0] + c * h[1], 0.0])
         if self.config.approach_tilt_deg is not None:
             tilt = math.radians(self.config.approach_tilt_deg)
         else:
@@ -384,12 +395,15 @@ class HarvestPlanner:
         return poses
 
     def single_arm_plan(self, peduncle_world: Sequence[float], box: BoxTarget,
-                        bunch_length_m: float | None = None) -> list[Waypoint]:
-        """Waypoints for the right tool; the left one holds still (seed §3.2.2)."""
+                        bunch_length_m: float | None = None,
+                        approach_yaw_rad: float = 0.0) -> list[Waypoint]:
+        """Waypoints for the right tool; the left one holds still (seed §3.2.2).
+        ``approach_yaw_rad`` turns the approach about the vertical (see
+        :meth:`approach_direction`)."""
         cfg = self.config
         th = cfg.thresholds
         p = np.asarray(peduncle_world, float)
-        a = self.approach_direction(p)
+        a = self.approach_direction(p, approach_yaw_rad)
         r = grasp_rotation(a)
         hang = self.hang_length(bunch_length_m)
         wps = [
@@ -410,13 +424,14 @@ class HarvestPlanner:
         return wps
 
     def dual_arm_plan(self, peduncle_world: Sequence[float], box: BoxTarget,
-                      bunch_length_m: float | None = None) -> list[Waypoint]:
+                      bunch_length_m: float | None = None,
+                      approach_yaw_rad: float = 0.0) -> list[Waypoint]:
         """Cooperative waypoints (seed §3.2.1, Fig. 24/32): the right tool's single-arm waypoints
         with the left tool below it by the bunch length (relative pose held, coordinated task),
         then an uncoordinated release while the left tool goes to its preset pose."""
         cfg = self.config
         dual = cfg.dual_arm
-        single = self.single_arm_plan(peduncle_world, box, bunch_length_m)
+        single = self.single_arm_plan(peduncle_world, box, bunch_length_m, approach_yaw_rad)
         gap = self.hang_length(bunch_length_m) + dual.support_extra_m
         a0 = single[0].right.rotation[:, 2]
         # the relative position p_r − p_l, fixed in the world for the whole coordinated motion
@@ -437,8 +452,8 @@ class HarvestPlanner:
         return out
 
     def plan(self, peduncle_world: Sequence[float], box: BoxTarget,
-             bunch_length_m: float | None = None) -> list[Waypoint]:
+             bunch_length_m: float | None = None, approach_yaw_rad: float = 0.0) -> list[Waypoint]:
         """The waypoints of the scenario's mode."""
         if self.config.mode == "dual_arm":
-            return self.dual_arm_plan(peduncle_world, box, bunch_length_m)
-        return self.single_arm_plan(peduncle_world, box, bunch_length_m)
+            return self.dual_arm_plan(peduncle_world, box, bunch_length_m, approach_yaw_rad)
+        return self.single_arm_plan(peduncle_world, box, bunch_length_m, approach_yaw_rad)

@@ -11,11 +11,15 @@ description: >-
 robot: farming_robot
 seed: 0
 world:
-  row: {length_m: 4.0, canopy_height_m: [1.60, 1.72], canopy_width_m: 1.6, post_spacing_m: 2.5,
+  # project's choice: a canopy at 1.50-1.62 m puts the cut points 0.25-0.45 m above the right
+  # shoulder, inside the TIAGo arm's comfortable band
+  row: {length_m: 4.0, canopy_height_m: [1.50, 1.62], canopy_width_m: 1.6, post_spacing_m: 2.5,
         vine_spacing_m: 1.0}
   bunches:
     count: [6, 6]
     span_m: 1.3
+    # the section is centred 0.15 m to the robot's right, in front of the harvesting right arm
+    centre_offset_m: 0.15
     min_spacing_m: 0.17
     lateral_offset_m: [-0.24, -0.12]
     drop_m: [0.02, 0.12]
@@ -27,9 +31,10 @@ world:
     mass_kg: [0.3, 1.0]
     varieties: [white, red, black]
   leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
-  # project's choice: a 30 x 20 cm crate on the deck in front of the right shoulder, where the
-  # right arm lowers a held bunch without reaching round the torso (IK-checked, control.ik)
-  box: {size_m: [0.30, 0.20, 0.14], wall_m: 0.008, offset_m: [0.30, -0.24]}
+  # project's choice: a 30 x 20 cm crate on the robot's front tray, ahead of the right shoulder,
+  # where the right arm lowers a held bunch with the torso turned little from the vine
+  # (IK-checked with the safety constraints, control.ik)
+  box: {size_m: [0.30, 0.20, 0.14], wall_m: 0.008, offset_m: [0.58, -0.28]}
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
@@ -43,7 +48,7 @@ camera:
   near_m: 0.1
   far_m: 6.0
   renderer: tiny
-  scan: {views: 3, span_m: 1.2, target_height_m: 1.50}
+  scan: {views: 3, span_m: 1.2, target_height_m: 1.40}
 # control and harvest sections: the harvest engineer (project's choices; units and sources in
 # harvest_sim/config/control.py and harvest_sim/config/harvest.py).
 control: {rate_hz: 100.0, physics_substeps: 2, intermediate_gain: 5.0}

@@ -701,6 +701,10 @@ FARM_BASE = {
     "mass": 150.0,  # kg
     "torso_x": 0.15,  # m, torso column ahead of the base centre (room for the box at the back)
     "box_area_x": (-0.48, -0.06),  # m, free deck at the back for the harvest box
+    # front tray for the harvest crate: it sits in front of the right arm, where the arm lowers a
+    # held bunch with the torso turned little from the vine (IK-checked, see scenarios/)
+    "tray_length": 0.32,  # m, beyond the front of the body
+    "tray_thickness": 0.02,  # m
 }
 FARM_TORSO = {
     "column_size": (0.22, 0.26, 0.34),  # torso_fixed_link column (x, y, height) [m]
@@ -749,10 +753,15 @@ def farming_base(robot: Robot) -> None:
         for y in (wy, -wy):
             wheels.append(cyl_along("y", b["wheel_radius"], b["wheel_width"], (x, y, 0.0), "tyre"))
             wheels.append(cyl_along("y", 0.07, b["wheel_width"] + 0.006, (x, y, 0.0), "grey"))
+    tl, tt = b["tray_length"], b["tray_thickness"]
+    tray = Shape("box", (tl, b["width"], tt), (b["length"] / 2 + tl / 2, 0.0, z1 - tt / 2),
+                 material="dark")
+    brackets = [Shape("box", (tl, 0.03, 0.10), (b["length"] / 2 + tl / 2, y, z1 - tt - 0.05),
+                      material="grey") for y in (0.4 * b["width"], -0.4 * b["width"])]
     link = robot.links["base_link"]
     link.mass = b["mass"]
-    link.visuals = [body, deck, bumper, bumper_r, *wheels]
-    link.collisions = [Shape("box", body.dims, body.xyz)]
+    link.visuals = [body, deck, bumper, bumper_r, tray, *brackets, *wheels]
+    link.collisions = [Shape("box", body.dims, body.xyz), Shape("box", tray.dims, tray.xyz)]
     link.mass_shapes = [body]
     # free deck area for the harvest box (marker at the top of the deck, centre of the area)
     bx0, bx1 = b["box_area_x"]

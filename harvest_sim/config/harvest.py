@@ -34,11 +34,13 @@ DEFAULT_READY_POSE = {
     "arm_right_1_joint": -0.033, "arm_right_2_joint": -0.414, "arm_right_3_joint": 0.754,
     "arm_right_4_joint": 1.933, "arm_right_5_joint": -1.845, "arm_right_6_joint": 0.872,
     "arm_right_7_joint": -1.868,
-    # the left arm folded up in front of the chest (elbow and wrist 0.33 m above the deck, so the
-    # deck wall stays far while the torso lowers for the release; found by control.ik)
-    "arm_left_1_joint": -1.044, "arm_left_2_joint": 1.491, "arm_left_3_joint": 2.502,
-    "arm_left_4_joint": 1.875, "arm_left_5_joint": -1.455, "arm_left_6_joint": 1.143,
-    "arm_left_7_joint": 0.0,
+    # the left arm out to its side, elbow at shoulder height and forearm up (elbow, wrist and tool
+    # >= 0.5 m above the deck at lift 0.25 m, so the deck wall stays clear over the whole lift
+    # range, self-collision margins >= 5 cm, out of the head camera's view; found by sampling
+    # the RobotModel for the largest joint-limit margin, 0.58 rad)
+    "arm_left_1_joint": -0.58, "arm_left_2_joint": 0.042, "arm_left_3_joint": 0.706,
+    "arm_left_4_joint": 1.686, "arm_left_5_joint": 1.511, "arm_left_6_joint": -0.207,
+    "arm_left_7_joint": 1.402,
 }
 
 

@@ -83,7 +83,13 @@ class BunchConfig(StrictModel):
     span_m: float = Field(
         1.3, gt=0.0, le=20.0,
         description="Length of row holding bunches, centred on the robot's along-row "
-        "position [m].",
+        "position plus centre_offset_m [m].",
+    )
+    centre_offset_m: float = Field(
+        0.0, ge=-10.0, le=10.0,
+        description="Along-row offset (world x) of the span's centre from the robot's along-row "
+        "position [m]; with the robot facing the row (+y), positive is on its right, in front of "
+        "the right arm (project's choice per scenario).",
     )
     min_spacing_m: float = Field(
         0.17, gt=0.0, le=2.0, description="Smallest along-row distance between two bunches [m]."

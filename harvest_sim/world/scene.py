@@ -131,7 +131,7 @@ class World:
         n = int(rng.integers(bc.count[0], bc.count[1] + 1))
         free = max(bc.span_m - bc.min_spacing_m * max(n - 1, 0), 0.0)
         offsets = np.sort(rng.uniform(0.0, free, n)) + bc.min_spacing_m * np.arange(n)
-        xs = place.along_row_m - 0.5 * bc.span_m + offsets
+        xs = place.along_row_m + bc.centre_offset_m - 0.5 * bc.span_m + offsets
         specs = []
         for x in xs:
             variety = str(rng.choice(bc.varieties))
@@ -349,7 +349,7 @@ class World:
     def scan_targets(self) -> list[np.ndarray]:
         """Look-at points of the scan: along the row at the bunch zone (camera.scan) [m]."""
         scan = self.camera_cfg.scan
-        x0 = self.cfg.placement.along_row_m
+        x0 = self.cfg.placement.along_row_m + self.cfg.bunches.centre_offset_m
         xs = [x0] if scan.views == 1 else np.linspace(x0 - 0.5 * scan.span_m,
                                                       x0 + 0.5 * scan.span_m, scan.views)
         y = float(np.mean(self.cfg.bunches.lateral_offset_m)) + scan.target_offset_m

@@ -61,6 +61,21 @@
       <material name="dark"/>
     </visual>
     <visual>
+      <origin xyz="0.66 0 0.29" rpy="0 0 0"/>
+      <geometry><box size="0.32 0.56 0.02"/></geometry>
+      <material name="dark"/>
+    </visual>
+    <visual>
+      <origin xyz="0.66 0.224 0.23" rpy="0 0 0"/>
+      <geometry><box size="0.32 0.03 0.1"/></geometry>
+      <material name="grey"/>
+    </visual>
+    <visual>
+      <origin xyz="0.66 -0.224 0.23" rpy="0 0 0"/>
+      <geometry><box size="0.32 0.03 0.1"/></geometry>
+      <material name="grey"/>
+    </visual>
+    <visual>
       <origin xyz="0.33 0.32 0" rpy="-1.5707963267949 0 0"/>
       <geometry><cylinder radius="0.15" length="0.07"/></geometry>
       <material name="tyre"/>
@@ -103,6 +118,10 @@
     <collision>
       <origin xyz="0 0 0.135" rpy="0 0 0"/>
       <geometry><box size="1 0.56 0.33"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0.66 0 0.29" rpy="0 0 0"/>
+      <geometry><box size="0.32 0.56 0.02"/></geometry>
     </collision>
   </link>
   <link name="box_mount_link">
