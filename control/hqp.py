@@ -55,6 +55,7 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -610,18 +611,24 @@ class HqpController:
             self._value_funs = {**getattr(self, "_value_funs", {}), task_name: fun}
         return np.asarray(fun(self._check_q(q), self._p)).ravel()
 
-    def task_value_and_jacobian(self, task_name: str, q) -> tuple[np.ndarray, np.ndarray]:
-        """σ(q) (m,) and its Jacobian dσ/dζ (m, nζ) of one task at ``q`` with the stored
-        parameters (compiled once), e.g. for inverse kinematics that respects the safety tasks."""
+    def task_value_and_jacobian(self, task_names: str | Sequence[str],
+                                q) -> tuple[np.ndarray, np.ndarray]:
+        """σ(q) (m,) and its Jacobian dσ/dζ (m, nζ) of one task, or of several stacked in the
+        given order, at ``q`` with the stored parameters (one compiled call), e.g. for inverse
+        kinematics that respects the safety tasks."""
+        names = (task_names,) if isinstance(task_names, str) else tuple(task_names)
         funs = getattr(self, "_value_jac_funs", {})
-        fun = funs.get(task_name)
+        fun = funs.get(names)
         if fun is None:
-            task = self._task(task_name)
-            if task.output.jacobian is None:
-                raise ControlError(f"task {task_name!r} has no Jacobian")
-            fun = ca.Function(f"value_jac_{task_name}", [self.ctx.q, self.ctx.params.vector()],
-                              [task.output.value, task.output.jacobian])
-            self._value_jac_funs = {**funs, task_name: fun}
+            tasks = [self._task(n) for n in names]
+            missing = [t.name for t in tasks if t.output.jacobian is None]
+            if missing:
+                raise ControlError(f"tasks {missing} have no Jacobian")
+            value = ca.vertcat(*[ca.vec(t.output.value) for t in tasks])
+            jac = ca.vertcat(*[ca.reshape(t.output.jacobian, -1, self.nzeta) for t in tasks])
+            fun = ca.Function(f"value_jac_{'_'.join(names)}",
+                              [self.ctx.q, self.ctx.params.vector()], [value, jac])
+            self._value_jac_funs = {**funs, names: fun}
         value, jac = fun(self._check_q(q), self._p)
         return np.asarray(value).ravel(), np.asarray(jac).reshape(-1, self.nzeta)
 

@@ -79,7 +79,7 @@ SOLVER_FAILURE_TICKS = 20
 SETTLE_HOLD_S = 0.3
 #: Wait after a release before the arm moves on [s] (project's choice: the bunch clears the
 #: fingers; whether it rests in the box is judged at the end of the episode).
-RELEASE_SETTLE_S = 0.4
+RELEASE_SETTLE_S = 0.25
 #: The swivel level (lowest priority, seed §2.3): on. Its error is wrapped to (−π, π] in
 #: control/tasks/swivel.py (the home swivel angle is ≈ −2.75 rad, next to the ±π seam).
 USE_SWIVEL = True
@@ -106,7 +106,10 @@ IK_LIMIT_MARGIN = 0.2
 IK_LIFT_MARGIN_M = 0.02
 #: Approach directions tried about the vertical when the planned release pose has no IK
 #: solution [deg] (project's choice: the held bunch hangs the same whatever the tool's yaw).
-RELEASE_YAW_OFFSETS_DEG = (0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180)
+RELEASE_YAW_OFFSETS_DEG = (0, 45, -45, 90, -90, 135, -135, 180)
+#: The HQP plans with this fraction of each joint's speed limit (project's choice: the loaded
+#: velocity motors overshoot a command at the limit by a few per cent).
+VELOCITY_LIMIT_SCALE = 0.95
 #: Largest change of a torso or arm joint's velocity command per second [rad/s², m/s²]
 #: (project's choice: 0.1 rad/s per 100 Hz tick, several times what the Ruckig segments need).
 JOINT_ACCELERATION_LIMIT = 10.0
@@ -202,6 +205,7 @@ class HarvestEpisode:
         # IK of the box-side waypoints: (waypoint, position) -> (yaw offset, posture)
         self._release_cache: dict[tuple, tuple[float, np.ndarray]] = {}
         self._release_yaw: float | None = None  # chosen at the first bunch
+        self.approach_deg = 0.0  # the approach turn of the current bunch (plan_bunch)
         self.false_positives = 0
         self.events: list[dict[str, Any]] = []
         self._tcp_r = self.model.tcp_frame("right")
@@ -268,7 +272,8 @@ class HarvestEpisode:
                        for s in ("left", "right")]
         self.accel = JointAccelerationLimits(names=self.ready_joints, a_max=JOINT_ACCELERATION_LIMIT)
         levels = [
-            Level([JointPositionLimits(gain=gains.joint_limit), JointVelocityLimits(),
+            Level([JointPositionLimits(gain=gains.joint_limit),
+                   JointVelocityLimits(scale=VELOCITY_LIMIT_SCALE),
                    DofSwitch(locked=("base",))], name="limits"),
             Level([wall, self_col], name="safety"),
             # below safety, above the tasks: the command of a joint changes by at most
@@ -370,8 +375,10 @@ class HarvestEpisode:
         # both tool poses in one compiled call, kept for the waypoint checks of this tick
         pose_r, pose_l = self.model.frame_poses([self._tcp_r, self._tcp_l], ctx.q)
         self._poses = (pose_r, pose_l)
-        for side, target, pose in (("right", self.target_r, pose_r), ("left", self.target_l,
-                                                                       pose_l)):
+        tools = [("right", self.target_r, pose_r)]
+        if not self.single:  # the left tool is locked still in the single-arm mode
+            tools.append(("left", self.target_l, pose_l))
+        for side, target, pose in tools:
             qd, qa = matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3])
             rec.series(f"tcp_{side}_desired_position", ["x", "y", "z"], target[:3, 3])
             rec.series(f"tcp_{side}_desired_quaternion", ["x", "y", "z", "w"], qd)
@@ -516,25 +523,33 @@ class HarvestEpisode:
         """The safety level's wall and self-collision distances as IK constraints: every
         distance ``clearance`` [m] above its checked minimum, so the HQP can hold the posture
         without its safety level fighting it."""
-        wall_lb = self.wall_d_min + clearance
-        pair_lb = DEFAULT_COLLISION_DMIN + clearance
+        n_walls = len(self.wall_points)
+        n_pairs = len(self.collision_pairs)
+        lower = np.r_[np.full(n_walls, self.wall_d_min), np.full(n_pairs, DEFAULT_COLLISION_DMIN)]
+        lower += clearance
 
         def margins(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            walls, j_walls = self.hqp.task_value_and_jacobian("deck_wall", q)
-            pairs, j_pairs = self.hqp.task_value_and_jacobian("self_collision", q)
-            return np.r_[walls - wall_lb, pairs - pair_lb], np.vstack([j_walls, j_pairs])
+            values, jac = self.hqp.task_value_and_jacobian(("deck_wall", "self_collision"), q)
+            return values - lower, jac
 
         return margins
 
-    def plan_bunch(self, estimate: np.ndarray, box: BoxTarget,
-                   length: float | None) -> tuple[list[Waypoint], list[np.ndarray]]:
+    def plan_bunch(self, estimate: np.ndarray, box: BoxTarget, length: float | None,
+                   approach_deg: float | None = None) -> tuple[list[Waypoint], list[np.ndarray]]:
         """Waypoints and IK references for one bunch.
 
         The approach may turn about the vertical by :data:`APPROACH_YAW_OFFSETS_DEG` (the
         fingers still close across the hanging peduncle): the pre-grasp posture of every turn
         is solved, and the turns are tried in the order of their joint time from the current
         posture, so the arm takes the short way and a bunch next to the head is reached from
-        the side."""
+        the side. ``approach_deg``: a turn to try first, without ranking (the refined estimate
+        of a bunch keeps the turn chosen for its first estimate)."""
+        if approach_deg is not None:
+            with contextlib.suppress(_Abandon):
+                wps, refs = self.references(self.planner.plan(estimate, box, length,
+                                                              math.radians(approach_deg)))
+                self.approach_deg = approach_deg
+                return wps, refs
         q_now = np.asarray(self.runner.q_d, float)
         constraints = self._ik_constraints(IK_APPROACH_CLEARANCE_M)
         ranked = []
@@ -548,9 +563,11 @@ class HarvestEpisode:
             ranked.append((cost, k, wps))
         ranked.sort(key=lambda item: (item[0], item[1]))
         failure = None
-        for _, _, wps in ranked:
+        for _, k, wps in ranked:
             try:
-                return self.references(wps)
+                out = self.references(wps)
+                self.approach_deg = APPROACH_YAW_OFFSETS_DEG[k]
+                return out
             except _Abandon as exc:
                 if exc.failure != "unreachable" or not exc.vine_side:
                     raise
@@ -854,9 +871,11 @@ class HarvestEpisode:
             estimate = refined
             truth = self.world.truth(truth_id).cut_point
             row.localization_error_m = float(np.linalg.norm(estimate - truth))
-            wps, refs = self.plan_bunch(estimate, box, length)
+            wps, refs = self.plan_bunch(estimate, box, length, self.approach_deg)
             self.move(wps[0], refs[0])
         attempts = 0
+        # the fingers pass round the stem from here on (see World.set_robot_collisions)
+        self.world.set_robot_collisions(truth_id, self.robot.body_id, False)
         while True:
             attempts += 1
             row.grasp_attempts = attempts
@@ -870,8 +889,6 @@ class HarvestEpisode:
         self.phase = "cut"
         self.world.cut(truth_id)
         row.cut = True
-        transport = next(((wp, ref) for wp, ref in zip(wps, refs) if wp.name == "transport"),
-                         None)
         for wp, ref in zip(wps[2:], refs[2:]):
             self.move(wp, ref)
             if wp.action == "release":
@@ -883,11 +900,6 @@ class HarvestEpisode:
                 self.released.append(truth_id)
                 # the arm moves on while the bunch settles; it is judged at the end (judge_box)
                 self._wait_settle([truth_id], RELEASE_SETTLE_S)
-        if transport is not None:
-            # back out the way it came, so the next bunch starts from a clear point in front
-            wp, ref = transport
-            self.move(Waypoint("retreat", wp.right, wp.left, False, wp.eps_position,
-                               wp.eps_orientation), ref)
 
     def _wait_settle(self, truth_ids: list[int], timeout_s: float) -> None:
         """Hold until every bunch in ``truth_ids`` has stayed below the settle speed for
@@ -927,6 +939,8 @@ class HarvestEpisode:
         bunch = self.world.bunches[truth_id]
         if bunch.attach_constraint is not None:
             self.world.release(truth_id)
+        else:
+            self.world.set_robot_collisions(truth_id, self.robot.body_id, True)
         self.set_fingers("right", self.cfg.gripper.open_m)
         q = self._read_q()
         self.target_r = self.model.frame_pose(self._tcp_r, q)

@@ -44,6 +44,8 @@ from harvest_sim.exceptions import HarvestSimError
 UP = np.array([0.0, 0.0, 1.0])
 #: Height of the transport waypoint above the pre-release one [m] (project's choice).
 TRANSPORT_RAISE_M = 0.15
+#: The transport waypoint's ε_P is this multiple of the transit one (project's choice).
+TRANSPORT_EPS_FACTOR = 2.0
 #: Where the transport waypoint sits between the box (0) and the post-grasp point (1) [-]
 #: (project's choice).
 TRANSPORT_FRACTION = 0.5
@@ -418,8 +420,9 @@ class HarvestPlanner:
                      th.transit_position_m, th.transit_orientation),
         ]
         for name, pose in self._release_poses(box, hang, wps[-1].right.position):
-            wps.append(Waypoint(name, pose, None, False, th.transit_position_m,
-                                th.transit_orientation,
+            # the transport point is only a via point: passing near it is enough
+            eps = th.transit_position_m * (TRANSPORT_EPS_FACTOR if name == "transport" else 1.0)
+            wps.append(Waypoint(name, pose, None, False, eps, th.transit_orientation,
                                 action="release" if name == "release" else None))
         return wps
 

@@ -703,7 +703,8 @@ FARM_BASE = {
     "box_area_x": (-0.48, -0.06),  # m, free deck at the back for the harvest box
     # front tray for the harvest crate: it sits in front of the right arm, where the arm lowers a
     # held bunch with the torso turned little from the vine (IK-checked, see scenarios/)
-    "tray_length": 0.32,  # m, beyond the front of the body
+    "tray_length": 0.36,  # m, beyond the front of the body
+    "tray_width": 0.70,  # m, as wide as the wheels
     "tray_thickness": 0.02,  # m
 }
 FARM_TORSO = {
@@ -754,7 +755,7 @@ def farming_base(robot: Robot) -> None:
             wheels.append(cyl_along("y", b["wheel_radius"], b["wheel_width"], (x, y, 0.0), "tyre"))
             wheels.append(cyl_along("y", 0.07, b["wheel_width"] + 0.006, (x, y, 0.0), "grey"))
     tl, tt = b["tray_length"], b["tray_thickness"]
-    tray = Shape("box", (tl, b["width"], tt), (b["length"] / 2 + tl / 2, 0.0, z1 - tt / 2),
+    tray = Shape("box", (tl, b["tray_width"], tt), (b["length"] / 2 + tl / 2, 0.0, z1 - tt / 2),
                  material="dark")
     brackets = [Shape("box", (tl, 0.03, 0.10), (b["length"] / 2 + tl / 2, y, z1 - tt - 0.05),
                       material="grey") for y in (0.4 * b["width"], -0.4 * b["width"])]

@@ -300,6 +300,13 @@ class World:
         if robot_body is not None:
             self._set_collisions(bunch, robot_body, enable=True)
 
+    def set_robot_collisions(self, bunch_id: int, robot_body: int, enabled: bool) -> None:
+        """Turn collisions between one bunch and every link of ``robot_body`` on or off (the
+        harvester disables them while its fingers close round the peduncle: the pinch itself is
+        the :meth:`attach` constraint, and box-shaped fingers squeezing a rigid stem would only
+        kick the arm)."""
+        self._set_collisions(self._bunch(bunch_id), robot_body, enable=enabled)
+
     def _set_collisions(self, bunch: Bunch, other: int, enable: bool) -> None:
         links = [-1] + list(range(p.getNumJoints(other, physicsClientId=self.client)))
         for link in links:

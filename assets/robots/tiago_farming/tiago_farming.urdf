@@ -61,18 +61,18 @@
       <material name="dark"/>
     </visual>
     <visual>
-      <origin xyz="0.66 0 0.29" rpy="0 0 0"/>
-      <geometry><box size="0.32 0.56 0.02"/></geometry>
+      <origin xyz="0.68 0 0.29" rpy="0 0 0"/>
+      <geometry><box size="0.36 0.7 0.02"/></geometry>
       <material name="dark"/>
     </visual>
     <visual>
-      <origin xyz="0.66 0.224 0.23" rpy="0 0 0"/>
-      <geometry><box size="0.32 0.03 0.1"/></geometry>
+      <origin xyz="0.68 0.224 0.23" rpy="0 0 0"/>
+      <geometry><box size="0.36 0.03 0.1"/></geometry>
       <material name="grey"/>
     </visual>
     <visual>
-      <origin xyz="0.66 -0.224 0.23" rpy="0 0 0"/>
-      <geometry><box size="0.32 0.03 0.1"/></geometry>
+      <origin xyz="0.68 -0.224 0.23" rpy="0 0 0"/>
+      <geometry><box size="0.36 0.03 0.1"/></geometry>
       <material name="grey"/>
     </visual>
     <visual>
@@ -120,8 +120,8 @@
       <geometry><box size="1 0.56 0.33"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0.66 0 0.29" rpy="0 0 0"/>
-      <geometry><box size="0.32 0.56 0.02"/></geometry>
+      <origin xyz="0.68 0 0.29" rpy="0 0 0"/>
+      <geometry><box size="0.36 0.7 0.02"/></geometry>
     </collision>
   </link>
   <link name="box_mount_link">
