@@ -6,8 +6,8 @@ Single arm (seed §3.2.2, Fig. 28), right tool:
 2. ``grasp``: the TCP on the cut point (fingers close, the grasp is checked, the blade cuts);
 3. ``post_grasp``: lifted ``retreat_m`` (the "post-grasping position" of Fig. 32);
 4. ``transport``: half-way from the vine to the box, ``TRANSPORT_RAISE_M`` above pre-release, so
-   the hanging bunch clears the rim and the deck (and the tool backs out the same way after the
-   release);
+   the hanging bunch clears the rim and the deck (a via point: its ε_P is loose); after the
+   release the tool goes straight on to the next bunch's pre-grasp;
 5. ``pre_release``: the hanging bunch ``prerelease_height_m`` above the box rim;
 6. ``release``: the bunch ``release_height_m`` above the box rim (fingers open; it drops in).
 

@@ -11,11 +11,15 @@ description: >-
 robot: farming_robot
 seed: 0
 world:
-  row: {length_m: 4.0, canopy_height_m: [1.60, 1.72], canopy_width_m: 1.6, post_spacing_m: 2.5,
+  # project's choice: a canopy at 1.50-1.62 m puts the cut points 0.25-0.45 m above the right
+  # shoulder, inside the TIAGo arm's comfortable band
+  row: {length_m: 4.0, canopy_height_m: [1.50, 1.62], canopy_width_m: 1.6, post_spacing_m: 2.5,
         vine_spacing_m: 1.0}
   bunches:
     count: [6, 6]
     span_m: 1.3
+    # the section is centred 0.15 m to the robot's right, in front of the harvesting right arm
+    centre_offset_m: 0.15
     min_spacing_m: 0.17
     lateral_offset_m: [-0.24, -0.12]
     drop_m: [0.02, 0.12]
@@ -27,9 +31,10 @@ world:
     mass_kg: [0.3, 1.0]
     varieties: [white, red, black]
   leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
-  # project's choice: a 30 x 20 cm crate on the deck in front of the right shoulder, where the
-  # right arm lowers a held bunch without reaching round the torso (IK-checked, control.ik)
-  box: {size_m: [0.30, 0.20, 0.14], wall_m: 0.008, offset_m: [0.30, -0.24]}
+  # project's choice: a 30 x 40 x 16 cm crate (holds the six bunches of a section) on the
+  # robot's front tray, ahead of the right shoulder, where the right arm lowers a held bunch with
+  # the torso turned little from the vine (IK-checked with the safety constraints, control.ik)
+  box: {size_m: [0.30, 0.40, 0.16], wall_m: 0.008, offset_m: [0.62, -0.17]}
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
@@ -43,8 +48,11 @@ camera:
   near_m: 0.1
   far_m: 6.0
   renderer: tiny
-  scan: {views: 3, span_m: 1.2, target_height_m: 1.50}
-control: {rate_hz: 100.0, physics_substeps: 2, intermediate_gain: 5.0}
+  # five views: a bunch hidden behind a near leaf from one pan angle is often seen from the next
+  scan: {views: 5, span_m: 1.4, target_height_m: 1.40}
+# control and harvest sections: the harvest engineer (project's choices; units and sources in
+# harvest_sim/config/control.py and harvest_sim/config/harvest.py).
+control: {rate_hz: 100.0, physics_substeps: 1, intermediate_gain: 5.0}
 harvest:
   mode: dual_arm
   pregrasp_distance_m: 0.12
@@ -54,8 +62,8 @@ harvest:
   dual_arm: {alpha: 0.5, support_extra_m: 0.03, support_offset_m: 0.0,
              left_park_offset: [0.0, 0.35, 0.0]}
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
-  limits: {v_max_position: 0.4, a_max_position: 1.0, v_max_angle: 0.6, a_max_angle: 1.2}
-  gripper: {open_m: 0.04, closed_m: 0.0, actuation_s: 0.5, grasp_tolerance_m: 0.02}
+  limits: {v_max_position: 0.5, a_max_position: 1.2, v_max_angle: 0.7, a_max_angle: 1.4}
+  gripper: {open_m: 0.03, closed_m: 0.0, actuation_s: 0.35, grasp_tolerance_m: 0.02}
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.08}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}

@@ -303,3 +303,32 @@ def test_pose_task_converges_on_the_robot_with_decreasing_error():
     assert np.all(np.diff(errors[errors > 1e-9]) < 0)
     assert errors[-1] < 1e-3
     assert np.linalg.norm(ctrl.step(q).zeta) < 0.1 * np.linalg.norm(errors[0])
+
+
+def test_stacked_task_values_and_jacobians_match_finite_differences():
+    """task_value_and_jacobian stacks several tasks in one call; dσ/dζ against central FD."""
+    from control.hierarchies import seed_safety_hierarchy
+    from control.kinematics import RobotModel
+
+    model = RobotModel.load("farming_robot")
+    ctrl = HqpController(model, seed_safety_hierarchy(model, wall_d_min=0.3))
+    names = [t.name for lvl in ctrl.hierarchy.levels for t in lvl.tasks
+             if t.output is not None and t.output.jacobian is not None and
+             t.name in ("wall", "self_collision")]
+    assert len(names) == 2, names
+    rng = np.random.default_rng(5)
+    q = model.home_q()
+    idx = [model.q_index(n) for n in model.zeta_names if not n.startswith("base_")]
+    q[idx] += rng.uniform(-0.2, 0.2, len(idx))
+    value, jac = ctrl.task_value_and_jacobian(names, q)
+    np.testing.assert_allclose(value, np.r_[ctrl.task_values(names[0], q),
+                                            ctrl.task_values(names[1], q)], atol=1e-12)
+    h = 1e-6
+    for k in range(ctrl.nzeta):
+        e = np.zeros(ctrl.nzeta)
+        e[k] = 1.0
+        plus = ctrl.task_value_and_jacobian(names, model.integrate(q, e, h))[0]
+        minus = ctrl.task_value_and_jacobian(names, model.integrate(q, e, -h))[0]
+        np.testing.assert_allclose(jac[:, k], (plus - minus) / (2 * h), atol=1e-6)
+    with pytest.raises(ControlError, match="no task value"):
+        ctrl.task_value_and_jacobian(["wall", "nope"], q)
