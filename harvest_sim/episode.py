@@ -57,7 +57,7 @@ from control.tasks import (
 )
 from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
 from control.trajectory import CartesianTrajectory
-from harvest_sim.exceptions import HarvestSimError
+from harvest_sim.exceptions import HarvestSimError, SimulationError
 from harvest_sim.planner import ArmReach, BoxTarget, HarvestPlanner, Pose, Waypoint
 from harvest_sim.runner import ControlStep, PairSpec, Runner, SafetySpec, TickContext, WallSpec
 from harvest_sim.scenario import Scenario
@@ -113,6 +113,13 @@ VELOCITY_LIMIT_SCALE = 0.95
 #: Largest change of a torso or arm joint's velocity command per second [rad/s², m/s²]
 #: (project's choice: 0.1 rad/s per 100 Hz tick, several times what the Ruckig segments need).
 JOINT_ACCELERATION_LIMIT = 10.0
+#: A cached box-side IK posture is reused only when it is this close in joint time to the
+#: previous waypoint's posture [s]; otherwise it is solved again from there, so the arm stays on
+#: its branch (project's choice).
+CACHE_MAX_JOINT_TIME_S = 1.5
+#: A transit waypoint not reached this long after its segment ends is finished in joint space
+#: [s] (project's choice; see HarvestEpisode._move_or_recover).
+TRANSIT_STALL_S = 1.0
 #: Head pointing: joint error that counts as "arrived" [rad].
 HEAD_TOLERANCE_RAD = 0.01
 #: Ready pose: joint error that counts as "arrived" [rad or m] (project's choice).
@@ -555,10 +562,12 @@ class HarvestEpisode:
         ranked = []
         for k, deg in enumerate(APPROACH_YAW_OFFSETS_DEG):
             wps = self.planner.plan(estimate, box, length, math.radians(deg))
+            # a cheap ranking: one start from the current posture (references() then tries
+            # the other starts for the turn it uses)
             res = solve_ik(self.model, self._ik_targets(wps[0]), q_now, self.ik_joints,
                            q_preferred=self.ready_q, limit_margin=self._ik_margins,
-                           restarts=IK_RESTARTS, rng=np.random.default_rng([self.seed, k]),
-                           constraints=constraints, joint_scales=self._ik_scales)
+                           restarts=0, max_iterations=100, constraints=constraints,
+                           joint_scales=self._ik_scales)
             cost = self._joint_time(q_now, res.q) if res.converged else math.inf
             ranked.append((cost, k, wps))
         ranked.sort(key=lambda item: (item[0], item[1]))
@@ -593,9 +602,11 @@ class HarvestEpisode:
         for wp in wps:
             releasing = wp.name in ("transport", "pre_release", "release")
             key = (wp.name, *np.round(wp.right.position, 3)) if wp.right is not None else None
-            if releasing and key in self._release_cache:
-                # the box does not move: its waypoints were solved for an earlier bunch
-                off, ref = self._release_cache[key]
+            cached = self._release_cache.get(key) if releasing else None
+            if cached is not None and self._joint_time(q, cached[1]) <= CACHE_MAX_JOINT_TIME_S:
+                # the box does not move: its waypoints were solved for an earlier bunch, and that
+                # posture is on the arm's current branch (a short joint motion away)
+                off, ref = cached
                 yaw_offset = off
                 out_wps.append(_turn_waypoint(wp, off) if off else wp)
                 refs.append(ref)
@@ -800,7 +811,12 @@ class HarvestEpisode:
 
         self.hold(3.0, arrived)
         self.hold(self.cfg.look_time_s)
-        frame = self.world.camera.render()
+        try:
+            frame = self.world.camera.render()
+        except SimulationError as exc:
+            # e.g. the arm right in front of the lens: a view with nothing seen, not a crash
+            log.warning("t = %.2f s: head camera view unusable (%s); no detections", self.t, exc)
+            return []
         detections = self.detector.detect(frame.to_rgbd(self.t))
         if self.video is not None:
             self.video.set_head_view(frame.rgb, detections)
@@ -890,7 +906,7 @@ class HarvestEpisode:
         self.world.cut(truth_id)
         row.cut = True
         for wp, ref in zip(wps[2:], refs[2:]):
-            self.move(wp, ref)
+            self._move_or_recover(wp, ref)
             if wp.action == "release":
                 self.phase = "release"
                 self.set_fingers("right", cfg.gripper.open_m)
@@ -900,6 +916,22 @@ class HarvestEpisode:
                 self.released.append(truth_id)
                 # the arm moves on while the bunch settles; it is judged at the end (judge_box)
                 self._wait_settle([truth_id], RELEASE_SETTLE_S)
+
+    def _move_or_recover(self, wp: Waypoint, ref: np.ndarray) -> None:
+        """A transit waypoint with the bunch held: the Cartesian segment; when the tool stalls
+        short of it (the safety level or a joint limit blocks the straight line), the rest of
+        the way in joint space to the waypoint's collision-free IK posture, then on."""
+        if wp.name not in ("transport", "pre_release"):
+            self.move(wp, ref)
+            return
+        try:
+            self.move(wp, ref, timeout_s=TRANSIT_STALL_S)
+        except _Abandon as exc:
+            if exc.failure != "timeout":
+                raise
+            log.info("%s stalled (%s); joint-space recovery to its IK posture", wp.name,
+                     exc.reason)
+            self.move_joints(ref, f"{wp.name}_recovery")
 
     def _wait_settle(self, truth_ids: list[int], timeout_s: float) -> None:
         """Hold until every bunch in ``truth_ids`` has stayed below the settle speed for
