@@ -64,6 +64,8 @@ harvest:
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
   limits: {v_max_position: 0.5, a_max_position: 1.2, v_max_angle: 0.7, a_max_angle: 1.4}
   gripper: {open_m: 0.03, closed_m: 0.0, actuation_s: 0.35, grasp_tolerance_m: 0.02}
-  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.08}
+  # a refined cut point more than 3 cm from the scan estimate is another object, not a better
+  # estimate (the scan localizes to a few mm)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}

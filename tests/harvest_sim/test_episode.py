@@ -124,3 +124,26 @@ def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> No
 def test_harvest_scenarios_load() -> None:
     assert load_scenario("harvest_single_arm").harvest.mode == "single_arm"
     assert load_scenario("harvest_dual_arm").harvest.mode == "dual_arm"
+
+
+def test_unusable_head_view_gives_no_detections(tmp_path: Path, monkeypatch) -> None:
+    """A render with no valid depth (the arm right in front of the lens) is a view with nothing
+    seen, so the bunch falls back on its scan estimate instead of the episode failing."""
+    import pybullet as p
+
+    from harvest_sim.exceptions import SimulationError
+
+    scenario = load_scenario(_scenario(tmp_path))
+    client = p.connect(p.DIRECT)
+    try:
+        episode = HarvestEpisode(scenario, 0, client)
+
+        def broken(*args, **kwargs):
+            raise SimulationError("rendered depth has no valid pixel")
+
+        monkeypatch.setattr(episode.world.camera, "render", broken)
+        t0 = episode.t
+        assert episode.look(episode.world.scan_targets()[0]) == []
+        assert episode.t > t0  # the head still moved and waited through the loop
+    finally:
+        p.disconnect(client)
