@@ -196,14 +196,14 @@ class VideoConfig(StrictModel):
     inset_width: int = Field(
         320, ge=0, le=1920, description="Width of the head-camera inset [px] (0 = no inset)."
     )
-    distance_m: float = Field(2.0, gt=0.2, le=20.0, description="Overview camera distance [m].")
+    distance_m: float = Field(2.2, gt=0.2, le=20.0, description="Overview camera distance [m].")
     yaw_deg: float = Field(
-        -130.0, ge=-360.0, le=360.0,
+        -40.0, ge=-360.0, le=360.0,
         description="Overview camera yaw relative to the robot heading [deg] (0: from behind; "
-        "project's choice -130: from the vine side at the robot's right front, where the right "
-        "arm picks and the box is; from behind the torso hides both).",
+        "project's choice -40: from behind the robot's right shoulder, so the right arm is seen "
+        "against the vine and the crate beside it; from the vine side the canopy hides the robot).",
     )
-    pitch_deg: float = Field(-18.0, ge=-89.0, le=89.0, description="Overview camera pitch [deg].")
+    pitch_deg: float = Field(-25.0, ge=-89.0, le=89.0, description="Overview camera pitch [deg].")
     follow_gain: float = Field(
         2.0, gt=0.0, le=100.0,
         description="First-order rate at which the overview camera follows the active tool [1/s].",
