@@ -162,6 +162,10 @@ def berries_mesh(geometry: BunchGeometry, palette: Palette) -> MeshBuilder:
 BUNCH_ROLLING_FRICTION = 0.02
 #: Angular damping of a bunch body [-] (project's choice; PyBullet's default is 0.04).
 BUNCH_ANGULAR_DAMPING = 0.5
+#: Contact stiffness [N/m] and damping [N s/m] of a bunch (project's choice: a 1 kg bunch resting
+#: on the crate floor sinks about 2.5 mm; grape clusters are soft).
+BUNCH_CONTACT_STIFFNESS = 4000.0
+BUNCH_CONTACT_DAMPING = 80.0
 
 
 def create_bunch_body(
@@ -225,4 +229,9 @@ def create_bunch_body(
         p.changeDynamics(body, link, rollingFriction=BUNCH_ROLLING_FRICTION,
                          spinningFriction=BUNCH_ROLLING_FRICTION, physicsClientId=client)
     p.changeDynamics(body, -1, angularDamping=BUNCH_ANGULAR_DAMPING, physicsClientId=client)
+    # berries give way: a compliant contact, so a hand that brushes a bunch is slowed, not
+    # kicked back by the rigid-body solver
+    for link in (-1, BERRIES_LINK):
+        p.changeDynamics(body, link, contactStiffness=BUNCH_CONTACT_STIFFNESS,
+                         contactDamping=BUNCH_CONTACT_DAMPING, physicsClientId=client)
     return int(body)
