@@ -259,6 +259,9 @@ class HqpController:
         self._out_buf = np.zeros(self._n_out)
         self._buf, self._eval = self._bind(self._step_fun, self._out_buf)
         self._level_solvers: dict[int, ca.Function] = {}
+        # compiled task values (and Jacobians) by task name(s), built on first use
+        self._value_funs: dict[str, ca.Function] = {}
+        self._value_jac_funs: dict[tuple[str, ...], ca.Function] = {}
         self._prob_fast = None
         # the same cascade with another backend, tried only when the primary one fails a level
         # (the DAQP build inside casadi can fail on degenerate frozen rows that qpOASES solves)
@@ -603,12 +606,12 @@ class HqpController:
     def task_values(self, task_name: str, q) -> np.ndarray:
         """Numeric task value σ(q) of one task of the hierarchy at ``q`` (nq,) with the stored
         parameters, e.g. the distances of a wall or self-collision task [m] (compiled once)."""
-        fun = self._value_funs.get(task_name) if hasattr(self, "_value_funs") else None
+        fun = self._value_funs.get(task_name)
         if fun is None:
             task = self._task(task_name)
             fun = ca.Function(f"value_{task_name}", [self.ctx.q, self.ctx.params.vector()],
                               [task.output.value])
-            self._value_funs = {**getattr(self, "_value_funs", {}), task_name: fun}
+            self._value_funs[task_name] = fun
         return np.asarray(fun(self._check_q(q), self._p)).ravel()
 
     def task_value_and_jacobian(self, task_names: str | Sequence[str],
@@ -617,8 +620,7 @@ class HqpController:
         given order, at ``q`` with the stored parameters (one compiled call), e.g. for inverse
         kinematics that respects the safety tasks."""
         names = (task_names,) if isinstance(task_names, str) else tuple(task_names)
-        funs = getattr(self, "_value_jac_funs", {})
-        fun = funs.get(names)
+        fun = self._value_jac_funs.get(names)
         if fun is None:
             tasks = [self._task(n) for n in names]
             missing = [t.name for t in tasks if t.output.jacobian is None]
@@ -628,7 +630,7 @@ class HqpController:
             jac = ca.vertcat(*[ca.reshape(t.output.jacobian, -1, self.nzeta) for t in tasks])
             fun = ca.Function(f"value_jac_{'_'.join(names)}",
                               [self.ctx.q, self.ctx.params.vector()], [value, jac])
-            self._value_jac_funs = {**funs, names: fun}
+            self._value_jac_funs[names] = fun
         value, jac = fun(self._check_q(q), self._p)
         return np.asarray(value).ravel(), np.asarray(jac).reshape(-1, self.nzeta)
 

@@ -16,6 +16,7 @@ configurations when the first solve does not converge.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -165,10 +166,7 @@ def solve_ik(
                                    position_tolerance_m, rotation_tolerance_rad, constraints,
                                    scales)
         total_iterations += used
-        result = IkResult(result.q, result.converged, result.position_error_m,
-                          result.rotation_error_rad,
-                          _limit_margin(model, q_idx, result.q[q_idx]),
-                          total_iterations, attempt, result.min_constraint_margin)
+        result = dataclasses.replace(result, iterations=total_iterations, attempts=attempt)
         if best is None or _better(result, best):
             best = result
         if result.converged:
@@ -191,10 +189,8 @@ def _better(a: IkResult, b: IkResult) -> bool:
 
 
 def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, upper, preferred,
-                posture_weight, max_iterations, tol_p, tol_r,
-                constraints: ConstraintFn | None = None,
-                scales: np.ndarray | None = None) -> tuple[IkResult, int]:
-    scales = np.ones(len(q_idx)) if scales is None else scales
+                posture_weight, max_iterations, tol_p, tol_r, constraints: ConstraintFn | None,
+                scales: np.ndarray) -> tuple[IkResult, int]:
     q = seed.copy()
     x = x0.copy()
     # rotation rows weighted so that 1 rad counts like ROTATION_WEIGHT_M metres (project's choice)
@@ -261,9 +257,8 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
             damping = min(damping * 10.0, 1e3)
             if damping >= 1e3:
                 break  # stuck in a local minimum: let the caller restart elsewhere
-            evaluate(x)  # restore q to the accepted x
+            q[q_idx] = x  # back to the accepted x (its errors and Jacobian are kept)
     q[q_idx] = x
-    margin = float(np.min(np.minimum(x - lower, upper - x)))  # to the shrunk bounds
     converged = bool(done(e_pos, e_rot, c_min))
-    return IkResult(q.copy(), converged, float(e_pos), float(e_rot), margin, iterations, 1,
-                    c_min), iterations
+    return IkResult(q.copy(), converged, float(e_pos), float(e_rot),
+                    _limit_margin(model, q_idx, x), iterations, 1, c_min), iterations

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from control.hqp import Hierarchy, HqpController, Level
-from control.ik import solve_ik
+from control.ik import IkResult, solve_ik
 from control.kinematics import RobotModel
 from control.spatial import matrix_to_quat, quat_error, rot_z
 from control.tasks import (
@@ -104,8 +104,9 @@ IK_RESTARTS = 2
 #: IK_LIFT_MARGIN_M [m].
 IK_LIMIT_MARGIN = 0.2
 IK_LIFT_MARGIN_M = 0.02
-#: Approach directions tried about the vertical when the planned release pose has no IK
-#: solution [deg] (project's choice: the held bunch hangs the same whatever the tool's yaw).
+#: Turns of the tool about the vertical over the box [deg]: the one whose pre-release posture is
+#: closest to the ready pose is chosen once per episode, the others are fallbacks (project's
+#: choice: the held bunch hangs the same whatever the tool's yaw).
 RELEASE_YAW_OFFSETS_DEG = (0, 45, -45, 90, -90, 135, -135, 180)
 #: The HQP plans with this fraction of each joint's speed limit (project's choice: the loaded
 #: velocity motors overshoot a command at the limit by a few per cent).
@@ -494,9 +495,8 @@ class HarvestEpisode:
 
         def params(tau: float, duration: float) -> dict:
             span = max(duration, 0.5)
-            x = float(np.clip(tau / span, 0.0, 1.0))
-            pos = 10 * x**3 - 15 * x**4 + 6 * x**5
-            vel = (30 * x**2 - 60 * x**3 + 30 * x**4) / span if tau < span else 0.0
+            pos, rate = _quintic(tau / span)
+            vel = rate / span if tau < span else 0.0
             out = {"rest.target": start + pos * delta, "rest.velocity": vel * delta}
             for s in psi0:
                 out[f"swivel_{s}.psi"] = psi0[s] + pos * dpsi[s]
@@ -569,12 +569,12 @@ class HarvestEpisode:
                            restarts=0, max_iterations=100, constraints=constraints,
                            joint_scales=self._ik_scales)
             cost = self._joint_time(q_now, res.q) if res.converged else math.inf
-            ranked.append((cost, k, wps))
+            ranked.append((cost, k, wps, res))
         ranked.sort(key=lambda item: (item[0], item[1]))
         failure = None
-        for _, k, wps in ranked:
+        for _, k, wps, res in ranked:
             try:
-                out = self.references(wps)
+                out = self.references(wps, first=res)
                 self.approach_deg = APPROACH_YAW_OFFSETS_DEG[k]
                 return out
             except _Abandon as exc:
@@ -583,15 +583,18 @@ class HarvestEpisode:
                 failure = failure or exc
         raise failure
 
-    def references(self, wps: list[Waypoint]) -> tuple[list[Waypoint], list[np.ndarray]]:
+    def references(self, wps: list[Waypoint],
+                   first: IkResult | None = None) -> tuple[list[Waypoint], list[np.ndarray]]:
         """An IK configuration for every waypoint, each seeded from the previous one.
 
         Every solution keeps the controller's wall and self-collision distances a clearance
         above their minima (:meth:`_ik_constraints`). The vine-side waypoints (pre-grasp, grasp,
         post-grasp) must be solvable as planned. Release-side waypoints may turn the tool about
-        the vertical (the held bunch hangs the same): the first yaw offset of
-        :data:`RELEASE_YAW_OFFSETS_DEG` with a solution is used for them all. Raises
-        ``_Abandon("unreachable", …)`` when no solution exists."""
+        the vertical (the held bunch hangs the same): the turn chosen for the episode
+        (:meth:`_choose_release_yaw`) first, then the other offsets of
+        :data:`RELEASE_YAW_OFFSETS_DEG`. ``first``: an already converged solution of the first
+        waypoint (from :meth:`plan_bunch`'s ranking). Raises ``_Abandon("unreachable", …)`` when
+        no solution exists."""
         joints = self.ik_joints
         q = np.asarray(self.runner.q_d, float).copy()
         out_wps: list[Waypoint] = []
@@ -619,6 +622,10 @@ class HarvestEpisode:
             constraints = self._ik_constraints(IK_CLEARANCE_M if releasing
                                                else IK_APPROACH_CLEARANCE_M)
             found, best = None, None
+            if first is not None and first.converged and wp is wps[0] and wp.left is None:
+                # the ranking solved it from the same start with the same settings (a left
+                # tool's free orientation is not part of the ranking's solve)
+                found, offsets = (wp, first, 0.0), []
             for off in offsets:
                 cand = _turn_waypoint(wp, off) if off else wp
                 # seeded from the previous waypoint's solution (a short joint motion), then from
@@ -705,12 +712,11 @@ class HarvestEpisode:
         """Joint-space motion of the torso and arms to ``q_goal`` (a smooth quintic in time per
         joint, feed-forward + gain in the operational level), then Cartesian holding there.
 
-        The transit between the vine and the box uses it too: a straight Cartesian line there
-        would sweep the tool past the torso and head, while the IK goal is known to be clear."""
+        A stalled transit between the vine and the box finishes with it too
+        (:meth:`_move_or_recover`): the IK goal is known to be collision-free."""
         self.phase = phase
         m = self.model
-        names = self.ready_joints
-        idx = np.array([m.q_index(n) for n in names])
+        idx = self._rest_idx
         start = np.asarray(self.runner.q_d, float)[idx].copy()
         goal = np.asarray(q_goal, float)[idx]
         delta = goal - start
@@ -719,10 +725,8 @@ class HarvestEpisode:
         t0 = self.t
 
         def params(t: float) -> dict:
-            s = float(np.clip((t - t0) / duration, 0.0, 1.0))
-            pos = 10 * s**3 - 15 * s**4 + 6 * s**5
-            vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
-            return {"ready.target": start + pos * delta, "ready.velocity": vel * delta}
+            pos, rate = _quintic((t - t0) / duration)
+            return {"ready.target": start + pos * delta, "ready.velocity": rate / duration * delta}
 
         saved = {k: self.hqp_flags[k] for k in self.hqp_flags}
         off = dict.fromkeys(saved, 0.0)
@@ -1176,6 +1180,13 @@ class HarvestEpisode:
               (arr["q_d"] - arr["q"])[:, idx[3:]], "rad")],
             title="Intermediate controller error (right arm)", cols=2))
         return out
+
+
+def _quintic(x: float) -> tuple[float, float]:
+    """Smooth step s(x) = 10x³ − 15x⁴ + 6x⁵ on x clipped to [0, 1] (zero velocity and
+    acceleration at both ends) and its slope ds/dx."""
+    x = float(np.clip(x, 0.0, 1.0))
+    return 10 * x**3 - 15 * x**4 + 6 * x**5, 30 * x**2 - 60 * x**3 + 30 * x**4
 
 
 def _turn_waypoint(wp: Waypoint, yaw: float) -> Waypoint:

@@ -19,9 +19,9 @@ left tool goes to a preset pose while the right one releases.
 Tool orientation: the TCP z axis is the approach direction, x the finger closing direction (kept
 horizontal, so the fingers close across the hanging peduncle), y = z × x points up for a
 horizontal approach, which puts the blade (TCP +y on the farming robot) above the fingers: the cut
-falls between the vine and the grasp. The approach is horizontal from the torso axis towards the
-target, tilted up or down by the elevation of the shoulder → target line (clamped), unless the
-scenario fixes the tilt.
+falls between the vine and the grasp. The approach is horizontal from the active shoulder (in the
+ready pose) towards the target, optionally turned about the vertical, tilted up or down by the
+elevation of the shoulder → target line (clamped), unless the scenario fixes the tilt.
 
 Reachability is a sufficient-looking, cheap test with reasons, not an IK solution: the target must
 lie within ``reach_fraction`` of the arm's full reach from some shoulder position that the torso
@@ -271,7 +271,7 @@ class HarvestPlanner:
     def approach_direction(self, peduncle_world: Sequence[float],
                            yaw_offset_rad: float = 0.0) -> np.ndarray:
         """Unit approach direction (world) for a cut point, turned by ``yaw_offset_rad`` about
-        the vertical from the line torso axis → cut point."""
+        the vertical from the line shoulder (ready pose) → cut point."""
         p = np.asarray(peduncle_world, float)
         # from the shoulder, not the torso axis: the wrist then passes beside the head
         h = self.horizontal_towards(p, "shoulder")

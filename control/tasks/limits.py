@@ -12,7 +12,8 @@ import numpy as np
 from control.exceptions import TaskDefinitionError
 from control.tasks.base import Bounds, BuildContext, SetBased, Task, TaskOutput
 
-__all__ = ["DOF_GROUPS", "DofSwitch", "JointPositionLimits", "JointVelocityLimits", "zeta_joints"]
+__all__ = ["DOF_GROUPS", "DofSwitch", "JointAccelerationLimits", "JointPositionLimits",
+           "JointVelocityLimits", "zeta_joints"]
 
 # Defaults (project's choices; seed-scenarios.md suggests K_q = 5 1/s).
 DEFAULT_POSITION_GAIN = 5.0  # K_q [1/s]
@@ -124,16 +125,8 @@ class JointAccelerationLimits(Task):
 
     def _build(self, ctx: BuildContext) -> TaskOutput:
         model = ctx.require_model(self)
-        names = [n for n in model.zeta_names if not n.startswith("base_")] \
-            if self.names is None else list(self.names)
-        bad = [n for n in names if n not in model.zeta_names]
-        if bad:
-            raise TaskDefinitionError(
-                f"task {self.name!r}: {', '.join(bad)} not in zeta; allowed: "
-                f"{', '.join(model.zeta_names)}"
-            )
-        self.joint_names = names
-        zi = [model.zeta_index(n) for n in names]
+        self.joint_names = _resolve_joints(self, model, self.names)
+        zi = [model.zeta_index(n) for n in self.joint_names]
         prev = self.param(ctx, "previous", len(zi), 0.0)
         step = self.param(ctx, "a_max", len(zi), self.a_max) * ctx.dt
         return TaskOutput([Bounds(zi, prev - step, prev + step)])

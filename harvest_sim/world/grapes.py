@@ -225,13 +225,12 @@ def create_bunch_body(
     apply_palette(client, body, BERRIES_LINK, palette)
     # a bunch is a soft, lumpy cluster, not a rigid capsule: without rolling resistance the
     # capsule keeps rolling on the box floor (project's choice of values)
-    for link in (-1, BERRIES_LINK):
-        p.changeDynamics(body, link, rollingFriction=BUNCH_ROLLING_FRICTION,
-                         spinningFriction=BUNCH_ROLLING_FRICTION, physicsClientId=client)
-    p.changeDynamics(body, -1, angularDamping=BUNCH_ANGULAR_DAMPING, physicsClientId=client)
-    # berries give way: a compliant contact, so a hand that brushes a bunch is slowed, not
+    # and berries give way: a compliant contact, so a hand that brushes a bunch is slowed, not
     # kicked back by the rigid-body solver
     for link in (-1, BERRIES_LINK):
-        p.changeDynamics(body, link, contactStiffness=BUNCH_CONTACT_STIFFNESS,
+        p.changeDynamics(body, link, rollingFriction=BUNCH_ROLLING_FRICTION,
+                         spinningFriction=BUNCH_ROLLING_FRICTION,
+                         contactStiffness=BUNCH_CONTACT_STIFFNESS,
                          contactDamping=BUNCH_CONTACT_DAMPING, physicsClientId=client)
+    p.changeDynamics(body, -1, angularDamping=BUNCH_ANGULAR_DAMPING, physicsClientId=client)
     return int(body)
