@@ -55,7 +55,7 @@ from control.tasks import (
     swivel_angle,
     uncoordinated_targets,
 )
-from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
+from control.tasks.self_collision import DEFAULT_COLLISION_DMIN, forearm_pairs
 from control.trajectory import CartesianTrajectory
 from harvest_sim.exceptions import HarvestSimError, SimulationError
 from harvest_sim.planner import ArmReach, BoxTarget, HarvestPlanner, Pose, Waypoint
@@ -65,6 +65,10 @@ from harvest_sim.scenario import Scenario
 log = logging.getLogger(__name__)
 
 FAILURES = ("not_detected", "unreachable", "grasp_missed", "dropped", "solver_failure", "timeout")
+#: Radius of the forearm capsules of the dual-arm mode's extra self-collision pairs [m]
+#: (project's choice: with d_min = 0.10 m the forearm axis keeps 0.13 m from the other arm's
+#: wrist points, about the two links' radii 0.05 m each plus 3 cm).
+FOREARM_CAPSULE_RADIUS_M = 0.03
 #: Project's choices, kept here: the wall over the base deck keeps elbows, wrists and tools this
 #: far above the deck top, i.e. above the box (height 0.16 m) with 4 cm to spare [m].
 WALL_CLEARANCE_ABOVE_BOX_M = 0.04
@@ -121,6 +125,9 @@ CACHE_MAX_JOINT_TIME_S = 1.5
 #: A transit waypoint not reached this long after its segment ends is finished in joint space
 #: [s] (project's choice; see HarvestEpisode._move_or_recover).
 TRANSIT_STALL_S = 1.0
+#: The waypoints finished in joint space when they stall (the grasp needs the Cartesian
+#: millimetres, the lift after it is 4 cm).
+RECOVERABLE_WAYPOINTS = ("pre_grasp", "transport", "pre_release", "release")
 #: Head pointing: joint error that counts as "arrived" [rad].
 HEAD_TOLERANCE_RAD = 0.01
 #: Ready pose: joint error that counts as "arrived" [rad or m] (project's choice).
@@ -260,6 +267,9 @@ class HarvestEpisode:
         wall = VirtualWall("deck_wall", plane, wall_points, frame="base_link",
                            d_min=self.wall_d_min + CONTROLLER_MARGIN_M, gain=gains.wall)
         self.collision_pairs = seed_self_collision_pairs(model)
+        if self.dual:
+            # the supporting arm works under the harvesting one: forearms against wrists too
+            self.collision_pairs += forearm_pairs(model, FOREARM_CAPSULE_RADIUS_M)
         # the controller keeps CONTROLLER_MARGIN_M more than the checked minimum: the simulated
         # arm lags q_d by a few millimetres while carrying a bunch (project's choice)
         self_col = SelfCollision("self_collision", self.collision_pairs,
@@ -558,16 +568,21 @@ class HarvestEpisode:
                 self.approach_deg = approach_deg
                 return wps, refs
         q_now = np.asarray(self.runner.q_d, float)
+        # dual arm: the supporting tool's orientation comes from this solution and is then held
+        # relative to the right tool down to the box, which works from the ready branch (and
+        # not always from the last release posture)
+        q_start = self.ready_q if self.dual else q_now
         constraints = self._ik_constraints(IK_APPROACH_CLEARANCE_M)
         ranked = []
         for k, deg in enumerate(APPROACH_YAW_OFFSETS_DEG):
             wps = self.planner.plan(estimate, box, length, math.radians(deg))
             # a cheap ranking: one start from the current posture (references() then tries
             # the other starts for the turn it uses)
-            res = solve_ik(self.model, self._ik_targets(wps[0]), q_now, self.ik_joints,
+            res = solve_ik(self.model, self._ik_targets(wps[0]), q_start, self.ik_joints,
                            q_preferred=self.ready_q, limit_margin=self._ik_margins,
                            restarts=0, max_iterations=100, constraints=constraints,
-                           joint_scales=self._ik_scales)
+                           joint_scales=self._ik_scales,
+                           position_only=[self._tcp_l] if wps[0].left is not None else [])
             cost = self._joint_time(q_now, res.q) if res.converged else math.inf
             ranked.append((cost, k, wps, res))
         ranked.sort(key=lambda item: (item[0], item[1]))
@@ -578,7 +593,9 @@ class HarvestEpisode:
                 self.approach_deg = APPROACH_YAW_OFFSETS_DEG[k]
                 return out
             except _Abandon as exc:
-                if exc.failure != "unreachable" or not exc.vine_side:
+                # dual arm: another turn is another supporting-tool orientation, held down to
+                # the box, so a box-side failure may go away with it too
+                if exc.failure != "unreachable" or not (exc.vine_side or self.dual):
                     raise
                 failure = failure or exc
         raise failure
@@ -602,10 +619,14 @@ class HarvestEpisode:
         if self._release_yaw is None:
             self._release_yaw = self._choose_release_yaw(wps)
         yaw_offset = self._release_yaw  # the offset that worked last time is tried first
+        # dual arm: the tools' relative orientation R_r^T R_l, taken from the first coordinated
+        # solution (where the left one's orientation is free) and held from then on
+        rel_rot: np.ndarray | None = None
         for wp in wps:
             releasing = wp.name in ("transport", "pre_release", "release")
             key = (wp.name, *np.round(wp.right.position, 3)) if wp.right is not None else None
-            cached = self._release_cache.get(key) if releasing else None
+            # a coordinated waypoint's left tool depends on the bunch (rel_rot): not cached
+            cached = self._release_cache.get(key) if releasing and wp.left is None else None
             if cached is not None and self._joint_time(q, cached[1]) <= CACHE_MAX_JOINT_TIME_S:
                 # the box does not move: its waypoints were solved for an earlier bunch, and that
                 # posture is on the arm's current branch (a short joint motion away)
@@ -622,18 +643,21 @@ class HarvestEpisode:
             constraints = self._ik_constraints(IK_CLEARANCE_M if releasing
                                                else IK_APPROACH_CLEARANCE_M)
             found, best = None, None
-            if first is not None and first.converged and wp is wps[0] and wp.left is None:
-                # the ranking solved it from the same start with the same settings (a left
-                # tool's free orientation is not part of the ranking's solve)
+            if first is not None and first.converged and wp is wps[0]:
+                # the ranking solved it (from this start, or the ready pose in the dual mode)
                 found, offsets = (wp, first, 0.0), []
             for off in offsets:
                 cand = _turn_waypoint(wp, off) if off else wp
+                if rel_rot is not None and cand.coordinated and cand.left is not None:
+                    cand = _with_left_rotation(cand, cand.right.rotation @ rel_rot)
                 # seeded from the previous waypoint's solution (a short joint motion), then from
                 # the ready pose (another branch of the arm's redundancy), then random starts
                 for attempt, seed_q in enumerate((q, self.ready_q, *self._random_seeds(q))):
                     # the supporting left tool only needs its place under the bunch: its
-                    # orientation is free and taken from the solution (dual-arm mode)
-                    free = [self._tcp_l] if cand.left is not None else []
+                    # orientation is free and taken from the solution (dual-arm mode) until
+                    # the relative orientation is fixed, and when it leaves (release)
+                    free = [self._tcp_l] if cand.left is not None and (
+                        rel_rot is None or not cand.coordinated) else []
                     # a bunch starts from the ready posture's branch; every later waypoint
                     # stays close to the previous one, slow joints (the lift) moving least
                     res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
@@ -658,14 +682,14 @@ class HarvestEpisode:
             if releasing:
                 yaw_offset = off
                 self._release_yaw = off
-                if wp.name != "transport":  # transport depends on where the bunch was
+                # transport depends on where the bunch was, a supporting left tool on the bunch
+                if wp.name != "transport" and wp.left is None:
                     self._release_cache[key] = (off, res.q)
-            if cand.left is not None:
-                left_pose = self.model.frame_pose(self._tcp_l, res.q)
-                cand = Waypoint(cand.name, cand.right,
-                                Pose.from_matrix(left_pose[:3, :3], cand.left.position),
-                                cand.coordinated, cand.eps_position, cand.eps_orientation,
-                                cand.action)
+            if cand.left is not None and (rel_rot is None or not cand.coordinated):
+                left_rot = self.model.frame_pose(self._tcp_l, res.q)[:3, :3]
+                cand = _with_left_rotation(cand, left_rot)
+                if cand.coordinated:
+                    rel_rot = cand.right.rotation.T @ left_rot
             out_wps.append(cand)
             refs.append(res.q)
             q = res.q
@@ -692,7 +716,8 @@ class HarvestEpisode:
             res = solve_ik(self.model, self._ik_targets(cand), self.ready_q, self.ik_joints,
                            q_preferred=self.ready_q, limit_margin=self._ik_margins,
                            restarts=IK_RESTARTS, rng=np.random.default_rng([self.seed, deg % 360]),
-                           constraints=constraints, joint_scales=self._ik_scales)
+                           constraints=constraints, joint_scales=self._ik_scales,
+                           position_only=[self._tcp_l] if cand.left is not None else [])
             if res.converged:
                 cost = self._joint_time(self.ready_q, res.q)
                 if cost < best_cost:
@@ -873,7 +898,7 @@ class HarvestEpisode:
         cfg = self.cfg
         box = self._box_target()
         wps, refs = self.plan_bunch(estimate, box, length)
-        self.move(wps[0], refs[0])  # pre-grasp
+        self._move_or_recover(wps[0], refs[0])  # pre-grasp
         # look again from the pre-grasp pose and refine the cut point
         self.phase = "look_again"
         refined = None
@@ -892,7 +917,7 @@ class HarvestEpisode:
             truth = self.world.truth(truth_id).cut_point
             row.localization_error_m = float(np.linalg.norm(estimate - truth))
             wps, refs = self.plan_bunch(estimate, box, length, self.approach_deg)
-            self.move(wps[0], refs[0])
+            self._move_or_recover(wps[0], refs[0])
         attempts = 0
         # the fingers pass round the stem from here on (see World.set_robot_collisions)
         self.world.set_robot_collisions(truth_id, self.robot.body_id, False)
@@ -902,7 +927,7 @@ class HarvestEpisode:
             self.move(wps[1], refs[1])
             if self._grasp(truth_id):
                 break
-            self.move(wps[0], refs[0])
+            self._move_or_recover(wps[0], refs[0])
             if attempts > cfg.recovery.grasp_retries:
                 raise _Abandon("grasp_missed", f"the fingers missed the peduncle {attempts} times")
         row.grasped = True
@@ -922,10 +947,11 @@ class HarvestEpisode:
                 self._wait_settle([truth_id], RELEASE_SETTLE_S)
 
     def _move_or_recover(self, wp: Waypoint, ref: np.ndarray) -> None:
-        """A transit waypoint with the bunch held: the Cartesian segment; when the tool stalls
-        short of it (the safety level or a joint limit blocks the straight line), the rest of
-        the way in joint space to the waypoint's collision-free IK posture, then on."""
-        if wp.name not in ("transport", "pre_release"):
+        """A transit waypoint (all but the grasp and the short lift after it): the Cartesian
+        segment; when the tools stall short of it (the safety level or a joint limit blocks the
+        straight line), the rest of the way in joint space to the waypoint's collision-free IK
+        posture, then on."""
+        if wp.name not in RECOVERABLE_WAYPOINTS:
             self.move(wp, ref)
             return
         try:
@@ -1197,6 +1223,13 @@ def _turn_waypoint(wp: Waypoint, yaw: float) -> Waypoint:
         return None if pose is None else Pose.from_matrix(turn @ pose.rotation, pose.position)
 
     return Waypoint(wp.name, turned(wp.right), turned(wp.left), wp.coordinated, wp.eps_position,
+                    wp.eps_orientation, wp.action)
+
+
+def _with_left_rotation(wp: Waypoint, rot: np.ndarray) -> Waypoint:
+    """``wp`` with the left tool's orientation replaced by ``rot`` (its position kept)."""
+    left = Pose.from_matrix(rot, wp.left.position)
+    return Waypoint(wp.name, wp.right, left, wp.coordinated, wp.eps_position,
                     wp.eps_orientation, wp.action)
 
 

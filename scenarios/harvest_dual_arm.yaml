@@ -17,9 +17,11 @@ world:
         vine_spacing_m: 1.0}
   bunches:
     count: [6, 6]
-    span_m: 1.3
-    # the section is centred 0.15 m to the robot's right, in front of the harvesting right arm
-    centre_offset_m: 0.15
+    # project's choice: the cooperative mode works where both arms reach, so the section is
+    # 1.0 m long and centred between the shoulders (six bunches 0.17 m apart fit in 0.85 m);
+    # bunches 0.55-0.8 m to the right were beyond the supporting left arm (IK-checked)
+    span_m: 1.0
+    centre_offset_m: 0.0
     min_spacing_m: 0.17
     lateral_offset_m: [-0.24, -0.12]
     drop_m: [0.02, 0.12]
@@ -31,10 +33,10 @@ world:
     mass_kg: [0.3, 1.0]
     varieties: [white, red, black]
   leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
-  # project's choice: a 30 x 40 x 16 cm crate (holds the six bunches of a section) on the
-  # robot's front tray, ahead of the right shoulder, where the right arm lowers a held bunch with
-  # the torso turned little from the vine (IK-checked with the safety constraints, control.ik)
-  box: {size_m: [0.30, 0.40, 0.16], wall_m: 0.008, offset_m: [0.62, -0.17]}
+  # project's choice: the 30 x 40 x 16 cm crate in the middle of the front tray, where the
+  # right tool holds the bunch over it and the left one stays beneath it without the arms
+  # crossing (IK-checked with the safety constraints, control.ik)
+  box: {size_m: [0.30, 0.40, 0.16], wall_m: 0.008, offset_m: [0.66, 0.0]}
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
@@ -57,7 +59,7 @@ harvest:
   mode: dual_arm
   pregrasp_distance_m: 0.12
   retreat_m: 0.04
-  prerelease_height_m: 0.12
+  prerelease_height_m: 0.18
   release_height_m: 0.04
   dual_arm: {alpha: 0.5, support_extra_m: 0.03, support_offset_m: 0.0,
              left_park_offset: [0.0, 0.35, 0.0]}

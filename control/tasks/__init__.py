@@ -29,7 +29,12 @@ from control.tasks.limits import (
     JointVelocityLimits,
 )
 from control.tasks.posture import Posture
-from control.tasks.self_collision import SelfCollision, seed_self_collision_pairs
+from control.tasks.self_collision import (
+    SelfCollision,
+    forearm_capsule,
+    forearm_pairs,
+    seed_self_collision_pairs,
+)
 from control.tasks.swivel import Swivel, swivel_angle, swivel_point_gradients
 from control.tasks.walls import VirtualWall
 
@@ -59,6 +64,8 @@ __all__ = [
     "VirtualWall",
     "absolute_relative",
     "coordinated_targets",
+    "forearm_capsule",
+    "forearm_pairs",
     "seed_self_collision_pairs",
     "swivel_angle",
     "swivel_point_gradients",

@@ -9,6 +9,7 @@ its link. Base columns vanish (relative distance).
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 from control.exceptions import TaskDefinitionError
 from control.tasks.base import (
@@ -25,7 +26,7 @@ from control.tasks.base import (
     scalar_jacobian,
 )
 
-__all__ = ["SelfCollision", "seed_self_collision_pairs"]
+__all__ = ["SelfCollision", "forearm_capsule", "forearm_pairs", "seed_self_collision_pairs"]
 
 DEFAULT_COLLISION_GAIN = 5.0  # k_c [1/s]; project's choice (seed-scenarios.md suggestion)
 DEFAULT_COLLISION_DMIN = 0.10  # d_min [m]; project's choice (seed value lost)
@@ -107,3 +108,34 @@ def seed_self_collision_pairs(model) -> list[tuple]:
     pairs += [(a, b) for a in left for b in partner_points("right")]
     pairs += [(a, b) for a in right for b in partner_points("left")]
     return pairs
+
+
+def forearm_capsule(model, side: str, radius: float) -> SegmentPoint:
+    """The forearm of one arm as a capsule: the axis from the ``arm_<side>_4`` joint (elbow) to
+    the ``arm_<side>_5`` joint, in ``arm_<side>_4_link`` coordinates [m], of ``radius`` [m].
+
+    The seed's points sit on the joints, so a forearm passing beside the other arm's wrist or
+    tool is not seen between them (our dual-arm harvest lifts one arm under the other)."""
+    link, child = f"arm_{side}_4_link", f"arm_{side}_5_link"
+    for frame in (link, child):
+        if frame not in model.frame_names:
+            raise TaskDefinitionError(f"forearm capsule: robot {model.name!r} has no frame "
+                                      f"{frame!r}; allowed: an arm with arm_<side>_4/5 links")
+    q = model.home_q()
+    # joint 5 turns about its own origin, so its origin is fixed in the link-4 frame
+    end = (np.linalg.inv(model.frame_pose(link, q)) @ model.frame_pose(child, q))[:3, 3]
+    return SegmentPoint(link, (0.0, 0.0, 0.0), tuple(float(v) for v in end), float(radius),
+                        f"forearm_{side}")
+
+
+def forearm_pairs(model, radius: float) -> list[tuple]:
+    """Each arm's forearm capsule against the other arm's wrist points and tool: the point
+    set of :func:`seed_self_collision_pairs`' arm points, {arm_5, mid(arm_5, arm_7), arm_7,
+    tcp}, as ``(point, capsule)`` pairs (a capsule is a pair's second member)."""
+
+    def arm_points(side):
+        p5, p7 = Point(f"arm_{side}_5_link"), Point(f"arm_{side}_7_link")
+        return [p5, Midpoint(p5, p7), p7, Point(model.tcp_frame(side))]
+
+    return [(p, forearm_capsule(model, other, radius))
+            for side, other in (("left", "right"), ("right", "left")) for p in arm_points(side)]

@@ -25,6 +25,8 @@ from control.tasks import (
     VirtualWall,
     absolute_relative,
     coordinated_targets,
+    forearm_capsule,
+    forearm_pairs,
     seed_self_collision_pairs,
     swivel_angle,
     swivel_point_gradients,
@@ -62,6 +64,7 @@ def compiled(model, task):
     lambda m: VirtualWall("wall", [[0, 0, 0.3], [0, 1, 0.3], [1, 0, 0.3]],
                           [Point(m.tcp_frame("left"), (0.0, 0.02, 0.05))]),
     lambda m: SelfCollision("sc", seed_self_collision_pairs(m)),
+    lambda m: SelfCollision("forearms", forearm_pairs(m, 0.03)),
     lambda m: Swivel("swivel", "left"),
 ])
 def test_scalar_task_jacobians_match_finite_differences(model, make):
@@ -253,3 +256,27 @@ def test_acceleration_limits_bound_the_change_of_the_command(model):
         assert abs(res.zeta[i] - prev[0]) <= a_max * dt + 1e-9
         prev = np.array([res.zeta[i]])
     np.testing.assert_allclose(np.diff([1.5, *commands]), -a_max * dt, atol=1e-6)
+
+
+def test_forearm_capsule_runs_from_the_elbow_to_the_wrist_roll_joint(model):
+    """The capsule's distance is the distance to the segment elbow (arm_4) → arm_5 joint in the
+    world, minus its radius, at any posture."""
+    rng = np.random.default_rng(3)
+    pairs = forearm_pairs(model, 0.03)
+    fun, params = compiled(model, SelfCollision("forearms", pairs))
+    for _ in range(5):
+        q = random_q(model, rng)
+        values = np.asarray(fun(q, params)[0]).ravel()
+        for (point, capsule), value in zip(pairs, values):
+            a = model.frame_pose(capsule.link, q)[:3, 3]
+            b = model.frame_pose(capsule.link.replace("_4_", "_5_"), q)[:3, 3]
+            if isinstance(point, Midpoint):
+                p = 0.5 * (model.frame_pose(point.a.frame, q)[:3, 3]
+                           + model.frame_pose(point.b.frame, q)[:3, 3])
+            else:
+                p = model.frame_pose(point.frame, q)[:3, 3]
+            s = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+            assert value == pytest.approx(np.linalg.norm(p - (a + s * (b - a))) - 0.03, abs=1e-9)
+    assert {c.name for _, c in pairs} == {"forearm_left", "forearm_right"}
+    with pytest.raises(TaskDefinitionError, match="arm_<side>_4/5"):
+        forearm_capsule(model, "middle", 0.03)

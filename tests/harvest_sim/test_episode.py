@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import imageio.v2 as iio
+import numpy as np
 import pytest
 
 from harvest_sim.cli import main
@@ -16,23 +17,28 @@ from harvest_sim.scenario import load_scenario
 # One bunch, small images, one scan view: keeps each episode to a few seconds.
 _SMALL = """
 world:
-  row: {{canopy_height_m: [1.60, 1.70]}}
-  box: {{size_m: [0.30, 0.20, 0.14], offset_m: [0.30, -0.24]}}
-  bunches: {{count: [1, 1], span_m: 0.2, lateral_offset_m: [-0.2, -0.16]}}
+  row: {{canopy_height_m: [1.50, 1.62]}}
+  box: {{size_m: [0.30, 0.40, 0.16], offset_m: {box}}}
+  bunches: {{count: [1, 1], span_m: 0.2, centre_offset_m: {centre}, lateral_offset_m: [-0.2, -0.16]}}
   leaves: {{canopy_density_per_m2: 5.0, near_bunch: [0, 0]}}
   placement: {{distance_from_row_m: {distance}, along_row_m: 0.0}}
 camera: {{width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
-          scan: {{views: 1, span_m: 0.0, target_height_m: 1.55}}}}
+          scan: {{views: 1, span_m: 0.0, target_height_m: 1.40}}}}
 harvest:
   mode: {mode}
+  prerelease_height_m: {prerelease}
   video: {{width: 320, height: 180, inset_width: 96}}
 """
+# the geometry of scenarios/harvest_<mode>.yaml: (box offset, section centre offset, pre-release)
+_GEOMETRY = {"single_arm": ([0.62, -0.17], 0.15, 0.12), "dual_arm": ([0.66, 0.0], 0.0, 0.18)}
 
 
 def _scenario(tmp_path: Path, mode: str = "single_arm", distance: float = 0.95) -> Path:
     path = tmp_path / f"small_{mode}.yaml"
+    box, centre, prerelease = _GEOMETRY[mode]
     path.write_text(f"schema: harvest-sim/scenario/1\nname: small_{mode}\nrobot: farming_robot\n"
-                    + _SMALL.format(mode=mode, distance=distance))
+                    + _SMALL.format(mode=mode, distance=distance, box=box, centre=centre,
+                                    prerelease=prerelease))
     return path
 
 
@@ -104,21 +110,26 @@ def test_same_seed_same_report(tmp_path: Path) -> None:
         {k: v for k, v in b["summary"].items() if k not in timing}
 
 
-@pytest.mark.parametrize(
-    "mode",
-    [
-        "single_arm",
-        pytest.param("dual_arm", marks=pytest.mark.xfail(
-            reason="cooperative transport to the box not yet reliable (issue: end-to-end "
-                   "harvesting)", strict=False)),
-    ],
-)
+@pytest.mark.parametrize("mode", ["single_arm", "dual_arm"])
 def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> None:
     status, report = run_episode(_scenario(tmp_path, mode=mode), 0, tmp_path / mode)
     (row,) = report["bunches"]
     assert row["grasped"] and row["cut"] and row["in_box"], row
     assert report["safety"]["violations_count"] == 0
     assert status == 0
+    if mode == "dual_arm":
+        # seed §3.2.1: coordinated from the grasp to the pre-release with the relative pose
+        # held (the left tool under the right one), uncoordinated while the left one leaves
+        series = np.load(tmp_path / mode / "timeseries.npz")
+        phase, coordinated = series["phase"], series["coordinated"][:, 0]
+        rel = series["tcp_right_position"] - series["tcp_left_position"]
+        held = np.isin(phase, ["grasp", "post_grasp", "transport", "pre_release"])
+        assert held.sum() > 100 and np.all(coordinated[held] == 1.0)
+        assert np.max(np.linalg.norm(rel[held] - rel[held][0], axis=1)) < 0.005
+        assert rel[held][0][2] > 0.2  # the supporting tool is a bunch length below
+        release = phase == "release"
+        assert np.all(coordinated[release] == 0.0)
+        assert np.max(np.linalg.norm(rel[release] - rel[held][0], axis=1)) > 0.2
 
 
 def test_harvest_scenarios_load() -> None:
