@@ -125,6 +125,14 @@ CACHE_MAX_JOINT_TIME_S = 1.5
 #: A transit waypoint not reached this long after its segment ends is finished in joint space
 #: [s] (project's choice; see HarvestEpisode._move_or_recover).
 TRANSIT_STALL_S = 1.0
+#: A stall recovery moves its joints at up to this fraction of their speed limits, and gives
+#: up waiting for them this long after its quintic ends [s] (project's choices).
+RECOVERY_SPEED_FRACTION = 0.8
+RECOVERY_TIMEOUT_S = 2.0
+#: Dual arm: the supporting tool's angular limits are the scenario's times this factor where
+#: it does not hold its pose relative to the right tool (pre-grasp, release); project's choice
+#: (its first turn under a bunch is up to ~2.5 rad, 4 s at the scenario's 0.7 rad/s).
+SUPPORT_ANGLE_LIMIT_FACTOR = 2.5
 #: The waypoints finished in joint space when they stall (the grasp needs the Cartesian
 #: millimetres, the lift after it is 4 cm).
 RECOVERABLE_WAYPOINTS = ("pre_grasp", "transport", "pre_release", "release")
@@ -437,12 +445,14 @@ class HarvestEpisode:
                            f"QP failed for {SOLVER_FAILURE_TICKS} ticks in phase {self.phase}")
 
     # ---- motions ----------------------------------------------------------------------------
-    def _trajectory(self, start: np.ndarray, goal: Pose) -> CartesianTrajectory:
+    def _trajectory(self, start: np.ndarray, goal: Pose,
+                    angle_scale: float = 1.0) -> CartesianTrajectory:
         lim = self.cfg.limits
         goal_t = np.eye(4)
         goal_t[:3, :3], goal_t[:3, 3] = goal.rotation, goal.position
         return CartesianTrajectory(start, goal_t, lim.v_max_position, lim.a_max_position,
-                                   lim.v_max_angle, lim.a_max_angle)
+                                   angle_scale * lim.v_max_angle,
+                                   angle_scale * lim.a_max_angle)
 
     def move(self, wp: Waypoint, reference: np.ndarray | None = None,
              timeout_s: float | None = None) -> None:
@@ -460,7 +470,10 @@ class HarvestEpisode:
         if wp.right is not None:
             trajs["right"] = self._trajectory(self.target_r, wp.right)
         if wp.left is not None:
-            trajs["left"] = self._trajectory(self.target_l, wp.left)
+            # the supporting tool carries nothing: while it takes up its place under the bunch
+            # (pre-grasp) or leaves (release) its turn need not be as slow as the right one's
+            scale = SUPPORT_ANGLE_LIMIT_FACTOR if wp.name in ("pre_grasp", "release") else 1.0
+            trajs["left"] = self._trajectory(self.target_l, wp.left, scale)
         duration = max((tr.duration for tr in trajs.values()), default=0.0)
         t0 = self.t
         deadline = duration + (self.cfg.timeouts.segment_s if timeout_s is None else timeout_s)
@@ -733,9 +746,11 @@ class HarvestEpisode:
         from the same well-conditioned arm configuration (project's choice)."""
         self.move_joints(self.ready_q, "ready", timeout_s)
 
-    def move_joints(self, q_goal: np.ndarray, phase: str, timeout_s: float = 10.0) -> None:
+    def move_joints(self, q_goal: np.ndarray, phase: str, timeout_s: float = 10.0,
+                    speed_fraction: float = 0.5) -> None:
         """Joint-space motion of the torso and arms to ``q_goal`` (a smooth quintic in time per
         joint, feed-forward + gain in the operational level), then Cartesian holding there.
+        ``speed_fraction``: the quintic's peak speed as a fraction of each joint's limit.
 
         A stalled transit between the vine and the box finishes with it too
         (:meth:`_move_or_recover`): the IK goal is known to be collision-free."""
@@ -745,8 +760,9 @@ class HarvestEpisode:
         start = np.asarray(self.runner.q_d, float)[idx].copy()
         goal = np.asarray(q_goal, float)[idx]
         delta = goal - start
-        # project's choice: at most half of each joint's speed limit on the way
-        duration = float(max(0.5, np.max(1.875 * np.abs(delta) / (0.5 * m.qdot_max[idx]))))
+        # a quintic's peak speed is 1.875 × its mean speed
+        duration = float(max(0.5, np.max(1.875 * np.abs(delta)
+                                          / (speed_fraction * m.qdot_max[idx]))))
         t0 = self.t
 
         def params(t: float) -> dict:
@@ -867,7 +883,7 @@ class HarvestEpisode:
 
         pos, _ = p.getBasePositionAndOrientation(box.body, physicsClientId=self.client)
         half = (0.5 * box.size[0] - box.wall, 0.5 * box.size[1] - box.wall)
-        return BoxTarget(centre, float(pos[2] + box.wall), half)
+        return BoxTarget(centre, float(pos[2] + box.wall), half, spot=len(self.released))
 
     def _bunch_speed(self, body: int) -> float:
         import pybullet as p
@@ -908,7 +924,9 @@ class HarvestEpisode:
                     if np.linalg.norm(d.peduncle_world - estimate) < cfg.recovery.refine_radius_m]
             if near:
                 best = min(near, key=lambda d: np.linalg.norm(d.peduncle_world - estimate))
-                refined = np.asarray(best.peduncle_world, float)
+                # the mean of the two views' estimates: a look-again view with the peduncle
+                # partly hidden (by the arm or a leaf) moves the cut point by half its error
+                refined = 0.5 * (estimate + np.asarray(best.peduncle_world, float))
                 length = float(best.size_m[1])
                 break
         if refined is not None:
@@ -959,9 +977,25 @@ class HarvestEpisode:
         except _Abandon as exc:
             if exc.failure != "timeout":
                 raise
-            log.info("%s stalled (%s); joint-space recovery to its IK posture", wp.name,
-                     exc.reason)
-            self.move_joints(ref, f"{wp.name}_recovery")
+            goal = self._recovery_posture(wp, ref)
+            log.info("%s stalled (%s); joint-space recovery to an IK posture %.1f s away",
+                     wp.name, exc.reason, self._joint_time(self.runner.q_d, goal))
+            self.move_joints(goal, f"{wp.name}_recovery", timeout_s=RECOVERY_TIMEOUT_S,
+                             speed_fraction=RECOVERY_SPEED_FRACTION)
+
+    def _recovery_posture(self, wp: Waypoint, ref: np.ndarray) -> np.ndarray:
+        """The posture a stalled waypoint is finished in: a collision-free IK solution of ``wp``
+        from where the arm stopped when it is nearer in joint time than the planned ``ref``
+        (the HQP's path may have left the reference's branch), else ``ref``."""
+        q_now = np.asarray(self.runner.q_d, float)
+        free = [self._tcp_l] if wp.left is not None and not wp.coordinated else []
+        res = solve_ik(self.model, self._ik_targets(wp), q_now, self.ik_joints, q_preferred=q_now,
+                       limit_margin=self._ik_margins, position_only=free, restarts=0,
+                       constraints=self._ik_constraints(IK_CLEARANCE_M),
+                       joint_scales=self._ik_scales)
+        if res.converged and self._joint_time(q_now, res.q) < self._joint_time(q_now, ref):
+            return res.q
+        return ref
 
     def _wait_settle(self, truth_ids: list[int], timeout_s: float) -> None:
         """Hold until every bunch in ``truth_ids`` has stayed below the settle speed for

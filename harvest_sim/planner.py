@@ -9,7 +9,8 @@ Single arm (seed §3.2.2, Fig. 28), right tool:
    the hanging bunch clears the rim and the deck (a via point: its ε_P is loose); after the
    release the tool goes straight on to the next bunch's pre-grasp;
 5. ``pre_release``: the hanging bunch ``prerelease_height_m`` above the box rim;
-6. ``release``: the bunch ``release_height_m`` above the box rim (fingers open; it drops in).
+6. ``release``: the bunch ``release_height_m`` above the box rim, over the next of
+   :data:`RELEASE_SPOTS` (fingers open; it drops in).
 
 Dual arm (seed §3.2.1, Fig. 24; §3.2.2, Fig. 32): the same right-tool waypoints, reached with the
 coordinated task (absolute pose with weight α, relative pose held) and the left tool kept below the
@@ -49,6 +50,13 @@ TRANSPORT_EPS_FACTOR = 2.0
 #: Where the transport waypoint sits between the box (0) and the post-grasp point (1) [-]
 #: (project's choice).
 TRANSPORT_FRACTION = 0.5
+#: Release spots over the box opening, as fractions of the room a bunch has to each side of
+#: the centre (the inner half-size less BUNCH_HALF_WIDTH_M), in base-frame (x, y); the k-th
+#: released bunch drops on spot k mod 5 (project's choice: bunches dropped on one spot pile up
+#: above the rim; corners first, so a later bunch does not land on an earlier one's top).
+RELEASE_SPOTS = ((-0.8, -0.8), (0.8, 0.8), (-0.8, 0.8), (0.8, -0.8), (0.0, 0.0))
+#: Half the width of the widest bunch the scenarios grow [m] (bunches.width_m ≤ 0.13).
+BUNCH_HALF_WIDTH_M = 0.065
 #: Project's choice: grid of torso positions sampled by the reachability test.
 _LIFT_SAMPLES = 6
 _YAW_SAMPLES = 13
@@ -116,11 +124,13 @@ class Waypoint:
 
 @dataclass(frozen=True)
 class BoxTarget:
-    """Where the box is: opening centre (world) [m], rim and floor heights [m], inner half-size."""
+    """Where the box is: opening centre (world) [m], rim and floor heights [m], inner half-size
+    (base-frame x, y) [m]; ``spot``: which of :data:`RELEASE_SPOTS` the next bunch drops on."""
 
     opening_centre: np.ndarray
     floor_z: float
     inner_half: tuple[float, float] = (0.15, 0.1)
+    spot: int = 0
 
     @property
     def rim_z(self) -> float:
@@ -391,10 +401,18 @@ class HarvestPlanner:
         pre = centre.copy()
         pre[2] = z_pre
         poses.append(("pre_release", Pose.from_matrix(r_box, pre)))
-        rel = centre.copy()
+        rel = self.release_point(box)
         rel[2] = min(box.rim_z + cfg.release_height_m + hang, z_pre)
         poses.append(("release", Pose.from_matrix(r_box, rel)))
         return poses
+
+    def release_point(self, box: BoxTarget) -> np.ndarray:
+        """World point on the opening's plane above which bunch number ``box.spot`` is let
+        go (:data:`RELEASE_SPOTS`) [m]."""
+        fx, fy = RELEASE_SPOTS[box.spot % len(RELEASE_SPOTS)]
+        room = [max(h - BUNCH_HALF_WIDTH_M, 0.0) for h in box.inner_half]
+        offset_base = np.array([fx * room[0], fy * room[1], 0.0])
+        return np.asarray(box.opening_centre, float) + self.base_to_world[:3, :3] @ offset_base
 
     def single_arm_plan(self, peduncle_world: Sequence[float], box: BoxTarget,
                         bunch_length_m: float | None = None,

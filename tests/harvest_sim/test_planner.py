@@ -135,3 +135,25 @@ def test_order_is_reachable_nearest_first(reach: ArmReach) -> None:
     order = planner.order(peduncles, start_world=[-0.2, -0.3, 1.2])
     assert [b for b, _ in order] == ["b1", "b2", "b0", "far"]
     assert [r.reachable for _, r in order] == [True, True, True, False]
+
+
+def test_release_spots_spread_the_bunches_over_the_box(reach: ArmReach) -> None:
+    """Successive bunches drop on different spots, each with a widest bunch's half-width of
+    room to the inner walls, so they do not pile up above the rim on one spot."""
+    from dataclasses import replace
+
+    from harvest_sim.planner import BUNCH_HALF_WIDTH_M, RELEASE_SPOTS
+
+    planner = _planner(reach)
+    points = [planner.to_base(planner.release_point(replace(BOX, spot=k)))[:2]
+              for k in range(len(RELEASE_SPOTS))]
+    centre = planner.to_base(BOX.opening_centre)[:2]
+    for p in points:
+        assert np.all(np.abs(p - centre) <= np.asarray(BOX.inner_half) - BUNCH_HALF_WIDTH_M + 1e-9)
+    gaps = [np.linalg.norm(a - b) for i, a in enumerate(points) for b in points[i + 1:]]
+    assert min(gaps) > 0.05
+    wp_release = planner.single_arm_plan([0.0, 0.0, 1.62], replace(BOX, spot=1))[-1]
+    np.testing.assert_allclose(wp_release.right.position[:2],
+                               planner.release_point(replace(BOX, spot=1))[:2])
+    assert planner.release_point(replace(BOX, spot=len(RELEASE_SPOTS))) == pytest.approx(
+        planner.release_point(BOX))
