@@ -193,6 +193,15 @@ class _LevelPlan:
     out_slot: dict = field(default_factory=dict)  # SX output name -> index
 
 
+def _evaluate(evaluate) -> None:
+    """Run a compiled step; a backend that rejects its input (casadi raises on NaN bounds fed
+    to a lower level) leaves the NaN-filled output, which reads as a failed step."""
+    try:
+        evaluate()
+    except RuntimeError as exc:
+        log.debug("HQP evaluation raised: %s", exc)
+
+
 def _stack(parts, ncol):
     parts = [p for p in parts if p.shape[0] > 0]
     return ca.vertcat(*parts) if parts else ca.SX.zeros(0, ncol)
@@ -210,6 +219,10 @@ class HqpController:
         band: tolerance band on the frozen rows of higher levels.
         dt: control period [s] (tasks check their discrete-time gains against it).
         solver_options: extra options merged into the plugin options.
+        best_effort_from: index of the first level that is best effort: when it or a level
+            below it fails (and every level above is solved), the step returns the solution of
+            the last solved level (it meets every task above) instead of a safe stop, and the
+            fallback solver is not tried. ``None`` (default): every level must be solved.
 
     Parameters are named ``"<task>.<field>"`` (see :attr:`param_names`); ``step`` and
     :meth:`set_params` accept a dict of them or keywords ``<task>__<field>=value``. Values persist
@@ -230,6 +243,7 @@ class HqpController:
         fail_tol: float = DEFAULT_FAIL_TOL,
         solver_options: dict | None = None,
         fallback_solver: str | None = "qpoases",
+        best_effort_from: int | None = None,
     ) -> None:
         if solver not in SOLVERS:
             raise ControlError(f"unknown QP solver {solver!r}; allowed: {', '.join(SOLVERS)}")
@@ -242,6 +256,12 @@ class HqpController:
         if band < 0:
             raise ControlError(f"band must be >= 0, got {band}")
         self.hierarchy = hierarchy if isinstance(hierarchy, Hierarchy) else Hierarchy(hierarchy)
+        n_levels = len(self.hierarchy.levels)
+        if best_effort_from is not None and not 1 <= best_effort_from < n_levels:
+            raise ControlError(f"best_effort_from must be a level index in 1..{n_levels - 1} "
+                               f"(level 0 is never best effort), got {best_effort_from}")
+        self.best_effort_from = best_effort_from
+        self.best_effort_steps = 0
         self.model = model
         self.solver = solver
         self.mu, self.band = float(mu), float(band)
@@ -441,6 +461,7 @@ class HqpController:
         oks, viols = [], []
         level_rows = []  # per level: callable(z) -> slack vector
         z = None
+        level_z = []  # per level: its solution (every level above it met), for best effort
         self._solvers = []
         for k, plan in enumerate(self._plans):
             if plan.closed_form:
@@ -454,6 +475,8 @@ class HqpController:
                 level_rows.append((k, l_k, u_k))
                 oks.append(ca.MX(1))
                 viols.append(ca.MX(0))
+                level_z.append(ca.fmin(ca.fmax(ca.MX.zeros(n, 1), lo), hi) if z is None
+                               else ca.fmin(ca.fmax(z, lo), hi))
                 continue
             solver = self._qp_solver(k, plan)
             self._solvers.append(solver)
@@ -493,6 +516,7 @@ class HqpController:
             # a locked DoF (lo = hi) solved to 1e-7 would otherwise freeze rows that the bounds
             # make unsatisfiable within the band
             z = ca.fmin(ca.fmax(z, lo), hi)
+            level_z.append(z)
             if plan.n_eq:
                 aez = ae @ z
                 a_safe, live = _nonzero_rows(ae)
@@ -511,6 +535,16 @@ class HqpController:
         for ok in oks:
             all_ok = ca.logic_and(all_ok, ok)
         zeta = ca.if_else(all_ok, z, ca.MX.zeros(n, 1))
+        if self.best_effort_from is not None:
+            # the deepest level whose levels above all solved, if it is at or below the level
+            # above the first best-effort one (built from the top, so the deepest wins)
+            prefix_ok, prefix = ca.MX(1), []
+            for ok in oks:
+                prefix_ok = ca.logic_and(prefix_ok, ok)
+                prefix.append(prefix_ok)
+            zeta = ca.MX.zeros(n, 1)
+            for k in range(self.best_effort_from - 1, len(oks)):
+                zeta = ca.if_else(prefix[k], level_z[k], zeta)
         norms, active = [], []
         for item in level_rows:
             if len(item) == 3:
@@ -554,13 +588,13 @@ class HqpController:
         # a backend that throws inside the graph leaves the buffer untouched: start from NaN so
         # a failed evaluation reads as a failed step, never as the previous step's answer
         self._out_buf[:] = np.nan
-        self._eval()
+        _evaluate(self._eval)
         elapsed = time.perf_counter() - t0
         result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
         if result.ok or self._fallback_eval is None:
             return result
         self._fallback_out[:] = np.nan
-        self._fallback_eval()
+        _evaluate(self._fallback_eval)
         elapsed = time.perf_counter() - t0
         retry = self._unpack(self._fallback_out, elapsed)
         if retry.ok:
@@ -595,6 +629,12 @@ class HqpController:
                 "non-finite solution" if not np.isfinite(viols[bad])
                 else f"constraint violation {viols[bad]:.3g} > {self.fail_tol:g}"
             )
+            if (self.best_effort_from is not None and bad >= self.best_effort_from
+                    and np.all(np.isfinite(zeta))):
+                self.best_effort_steps += 1
+                status = (f"ok (best effort: level {bad} ({self._plans[bad].name!r}) failed: "
+                          f"{why}; the solution of level {bad - 1} used)")
+                return HqpResult(zeta, norms, active, status, True, elapsed, self.level_names)
             status = f"level {bad} ({self._plans[bad].name!r}) failed: {why}; safe stop (zeta = 0)"
             zeta = np.zeros(n)
             if warn:

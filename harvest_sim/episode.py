@@ -323,9 +323,15 @@ class HarvestEpisode:
         self._ik_scales = np.array([model.qdot_max[model.q_index(n)] for n in self.ik_joints])
         self._ik_margins = np.array([IK_LIFT_MARGIN_M if n == "torso_lift_joint" else
                                      IK_LIMIT_MARGIN for n in self.ik_joints])
+        # the swivel and posture levels only choose among the motions the tasks above leave:
+        # a tick on which DAQP misses one of them (it does on degenerate frozen rows, ~15 % of
+        # the dual-arm ticks) keeps the operational level's solution instead of a qpOASES
+        # re-solve of the whole cascade (project's choice)
+        operational = next(k for k, lv in enumerate(levels) if lv.name == "operational")
         self.hqp = HqpController(model, Hierarchy(levels), dt=ctl.dt,
                                  mu=ctl.qp_regularization if ctl.qp_regularization > 0 else 1e-6,
-                                 solver=ctl.qp_solver, fallback_solver=ctl.fallback_qp_solver)
+                                 solver=ctl.qp_solver, fallback_solver=ctl.fallback_qp_solver,
+                                 best_effort_from=operational + 1)
         # single arm: the right TCP pose task, the left arm locked still in joint space (seed
         # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
         self.single = self.cfg.mode != "dual_arm"

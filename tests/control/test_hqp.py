@@ -168,6 +168,29 @@ def test_safe_stop_on_nan_names_the_level():
     np.testing.assert_array_equal(res.zeta, 0.0)
 
 
+def test_best_effort_level_failure_returns_the_solution_of_the_levels_above():
+    """A failed best-effort level costs only itself: the step returns what the levels above it
+    give on their own (not a safe stop), a failure above it is still a safe stop."""
+    rng = np.random.default_rng(5)
+    lv = [("inequality", np.eye(N)[:2], np.full(2, 0.3)),
+          ("equality", rng.normal(size=(3, N)), rng.normal(size=3)),
+          ("equality", np.eye(N), np.ones(N))]
+    alone = make_controller(lv[:2]).step(np.zeros(0))
+    ctrl = make_controller(lv, best_effort_from=2)
+    assert ctrl.step(np.zeros(0)).ok
+    ctrl.set_params({"t2.b": np.full(N, np.nan)})
+    res = ctrl.step(np.zeros(0))
+    assert res.ok and "best effort" in res.status and "level 2" in res.status
+    np.testing.assert_allclose(res.zeta, alone.zeta, atol=1e-9)
+    assert ctrl.best_effort_steps == 1
+    ctrl.set_params({"t1.b": np.full(3, np.nan)})  # NaN bounds for level 2: casadi raises
+    res = ctrl.step(np.zeros(0))
+    assert not res.ok and "safe stop" in res.status
+    np.testing.assert_array_equal(res.zeta, 0.0)
+    with pytest.raises(ControlError, match="best_effort_from"):
+        make_controller(lv, best_effort_from=0)
+
+
 @pytest.mark.parametrize("solver,tol", [("qpoases", 1e-5), ("osqp", 1e-3), ("proxqp", 1e-4)])
 def test_other_backends_agree(solver, tol):
     rng = np.random.default_rng(11)
