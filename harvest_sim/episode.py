@@ -69,6 +69,9 @@ FAILURES = ("not_detected", "unreachable", "grasp_missed", "dropped", "solver_fa
 #: (project's choice: with d_min = 0.10 m the forearm axis keeps 0.13 m from the other arm's
 #: wrist points, about the two links' radii 0.05 m each plus 3 cm).
 FOREARM_CAPSULE_RADIUS_M = 0.03
+#: Dual arm: checked minimum distance between the two TCP points [m] (project's choice: the
+#: grippers reach ~0.08 m round their TCPs; the seed's 0.10 m let the two tools touch).
+TOOL_PAIR_DMIN_M = 0.16
 #: Project's choices, kept here: the wall over the base deck keeps elbows, wrists and tools this
 #: far above the deck top, i.e. above the box (height 0.16 m) with 4 cm to spare [m].
 WALL_CLEARANCE_ABOVE_BOX_M = 0.04
@@ -133,6 +136,9 @@ RECOVERY_TIMEOUT_S = 2.0
 #: it does not hold its pose relative to the right tool (pre-grasp, release); project's choice
 #: (its first turn under a bunch is up to ~2.5 rad, 4 s at the scenario's 0.7 rad/s).
 SUPPORT_ANGLE_LIMIT_FACTOR = 2.5
+#: After a failure at the vine the tools back off this far before the joint-space move to the
+#: ready pose [m] (project's choice: clear of the bunches hanging 0.17 m apart).
+BACK_OFF_M = 0.15
 #: The waypoints finished in joint space when they stall (the grasp needs the Cartesian
 #: millimetres, the lift after it is 4 cm).
 RECOVERABLE_WAYPOINTS = ("pre_grasp", "transport", "pre_release", "release")
@@ -278,10 +284,19 @@ class HarvestEpisode:
         if self.dual:
             # the supporting arm works under the harvesting one: forearms against wrists too
             self.collision_pairs += forearm_pairs(model, FOREARM_CAPSULE_RADIUS_M)
+        # the checked minimum of each pair [m]: the two TCP points sit between grippers that
+        # reach ~0.08 m round them, so they keep TOOL_PAIR_DMIN_M (dual arm: the tools pass
+        # each other on the way under a bunch)
+        tcps = {model.tcp_frame("left"), model.tcp_frame("right")}
+        self.pair_d_min = np.array([
+            TOOL_PAIR_DMIN_M if self.dual and {getattr(a, "frame", None),
+                                               getattr(b, "frame", None)} == tcps
+            else DEFAULT_COLLISION_DMIN for a, b in self.collision_pairs])
         # the controller keeps CONTROLLER_MARGIN_M more than the checked minimum: the simulated
         # arm lags q_d by a few millimetres while carrying a bunch (project's choice)
-        self_col = SelfCollision("self_collision", self.collision_pairs,
-                                 d_min=DEFAULT_COLLISION_DMIN + CONTROLLER_MARGIN_M,
+        self_col = SelfCollision("self_collision",
+                                 [(a, b, d + CONTROLLER_MARGIN_M) for (a, b), d
+                                  in zip(self.collision_pairs, self.pair_d_min)],
                                  gain=gains.self_collision)
         self.right_pose = PoseTask("right_pose", model.tcp_frame("right"), gain=gains.task)
         self.uncoord = Uncoordinated("uncoordinated", gain=gains.task)
@@ -358,8 +373,8 @@ class HarvestEpisode:
     def _safety_spec(self) -> SafetySpec:
         walls = (WallSpec("deck_wall", "base_link", tuple(self.wall_plane[0]), (0.0, 0.0, 1.0),
                           {p.label: p for p in self.wall_points}, self.wall_d_min),)
-        pairs = tuple(PairSpec(f"{a.label}|{b.label}", a, b, DEFAULT_COLLISION_DMIN)
-                      for a, b in self.collision_pairs)
+        pairs = tuple(PairSpec(f"{a.label}|{b.label}", a, b, float(d))
+                      for (a, b), d in zip(self.collision_pairs, self.pair_d_min))
         return SafetySpec(walls=walls, pairs=pairs)
 
     # ---- the loop hooks ---------------------------------------------------------------------
@@ -560,8 +575,7 @@ class HarvestEpisode:
         distance ``clearance`` [m] above its checked minimum, so the HQP can hold the posture
         without its safety level fighting it."""
         n_walls = len(self.wall_points)
-        n_pairs = len(self.collision_pairs)
-        lower = np.r_[np.full(n_walls, self.wall_d_min), np.full(n_pairs, DEFAULT_COLLISION_DMIN)]
+        lower = np.r_[np.full(n_walls, self.wall_d_min), self.pair_d_min]
         lower += clearance
 
         def margins(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1037,12 +1051,11 @@ class HarvestEpisode:
                 self.harvested -= 1
 
     def _abandon_cleanup(self, truth_id: int) -> None:
-        """After a failure: let go of a held bunch, open the fingers, hold the pose."""
+        """After a failure: let go of a held bunch, open the fingers, hold the pose (the
+        bunch's collisions with the robot come back after the move to the ready pose)."""
         bunch = self.world.bunches[truth_id]
         if bunch.attach_constraint is not None:
             self.world.release(truth_id)
-        else:
-            self.world.set_robot_collisions(truth_id, self.robot.body_id, True)
         self.set_fingers("right", self.cfg.gripper.open_m)
         q = self._read_q()
         self.target_r = self.model.frame_pose(self._tcp_r, q)
@@ -1050,6 +1063,18 @@ class HarvestEpisode:
         self._set_mode(False)
         with contextlib.suppress(_Abandon):
             self.hold(0.5)
+
+    def _back_off(self, distance_m: float) -> None:
+        """Both tools straight back from the vine by ``distance_m`` [m], horizontally towards
+        the right shoulder (uncoordinated, loose thresholds)."""
+        back = -self.planner.horizontal_towards(self.target_r[:3, 3], "shoulder")
+        poses = [Pose.from_matrix(t[:3, :3], t[:3, 3] + distance_m * back)
+                 for t in (self.target_r, self.target_l)]
+        th = self.cfg.thresholds
+        wp = Waypoint("back_off", poses[0], None if self.single else poses[1], False,
+                      3 * th.transit_position_m, th.transit_orientation)
+        with contextlib.suppress(_Abandon):
+            self.move(wp, timeout_s=TRANSIT_STALL_S)
 
     # ---- the episode ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -1107,10 +1132,16 @@ class HarvestEpisode:
                 if exc.failure == "unreachable":
                     row.reachable = False
                 log.info("bunch %d: %s (%s)", i, exc.failure, exc.reason)
+                vine_side = self.phase in ("pre_grasp", "look_again", "grasp", "post_grasp")
                 self._abandon_cleanup(i)
                 row.cycle_time_s = self.t - t0
                 with contextlib.suppress(_Abandon):
+                    if vine_side:  # out of the canopy first: a joint path may sweep bunches
+                        self._back_off(BACK_OFF_M)
                     self.move_ready()  # after a failure: back to the well-known ready pose
+                # only now, with the fingers away from its stem: turned on where they still
+                # overlap, the contact solver would kick the arm out of the bunch
+                self.world.set_robot_collisions(i, self.robot.body_id, True)
             row.phase_times_s = {ph: self.phase_time[ph] - before.get(ph, 0.0)
                                  for ph in self.phase_time
                                  if self.phase_time[ph] - before.get(ph, 0.0) > 0}

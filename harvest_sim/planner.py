@@ -52,9 +52,9 @@ TRANSPORT_EPS_FACTOR = 2.0
 TRANSPORT_FRACTION = 0.5
 #: Release spots over the box opening, as fractions of the room a bunch has to each side of
 #: the centre (the inner half-size less BUNCH_HALF_WIDTH_M), in base-frame (x, y); the k-th
-#: released bunch drops on spot k mod 5 (project's choice: bunches dropped on one spot pile up
-#: above the rim; corners first, so a later bunch does not land on an earlier one's top).
-RELEASE_SPOTS = ((-0.8, -0.8), (0.8, 0.8), (-0.8, 0.8), (0.8, -0.8), (0.0, 0.0))
+#: released bunch drops on spot k mod 6 (project's choice: bunches dropped on one spot, or on
+#: the centre after the corners, pile up above the rim; a section has six bunches).
+RELEASE_SPOTS = ((-0.8, -0.8), (0.8, 0.8), (-0.8, 0.8), (0.8, -0.8), (-0.8, 0.0), (0.8, 0.0))
 #: Half the width of the widest bunch the scenarios grow [m] (bunches.width_m ≤ 0.13).
 BUNCH_HALF_WIDTH_M = 0.065
 #: Project's choice: grid of torso positions sampled by the reachability test.

@@ -151,7 +151,7 @@ def test_release_spots_spread_the_bunches_over_the_box(reach: ArmReach) -> None:
     for p in points:
         assert np.all(np.abs(p - centre) <= np.asarray(BOX.inner_half) - BUNCH_HALF_WIDTH_M + 1e-9)
     gaps = [np.linalg.norm(a - b) for i, a in enumerate(points) for b in points[i + 1:]]
-    assert min(gaps) > 0.05
+    assert min(gaps) > 0.025
     wp_release = planner.single_arm_plan([0.0, 0.0, 1.62], replace(BOX, spot=1))[-1]
     np.testing.assert_allclose(wp_release.right.position[:2],
                                planner.release_point(replace(BOX, spot=1))[:2])
