@@ -63,6 +63,7 @@ import numpy as np
 
 from control.dls import DEFAULT_EPSILON, DEFAULT_LAMBDA_MAX, rational_damping_matrix_expr
 from control.exceptions import ControlError, TaskDefinitionError
+from control.kinematics import _FastFunction
 from control.solution import HqpResult
 from control.tasks.base import Bounds, BuildContext, Equality, Inequality, Task
 
@@ -281,7 +282,7 @@ class HqpController:
         self._level_solvers: dict[int, ca.Function] = {}
         # compiled task values (and Jacobians) by task name(s), built on first use
         self._value_funs: dict[str, ca.Function] = {}
-        self._value_jac_funs: dict[tuple[str, ...], ca.Function] = {}
+        self._value_jac_funs: dict[tuple[str, ...], _FastFunction] = {}
         self._prob_fast = None
         # the same cascade with another backend, tried only when the primary one fails a level
         # (the DAQP build inside casadi can fail on degenerate frozen rows that qpOASES solves)
@@ -666,13 +667,16 @@ class HqpController:
             missing = [t.name for t in tasks if t.output.jacobian is None]
             if missing:
                 raise ControlError(f"tasks {missing} have no Jacobian")
-            value = ca.vertcat(*[ca.vec(t.output.value) for t in tasks])
-            jac = ca.vertcat(*[ca.reshape(t.output.jacobian, -1, self.nzeta) for t in tasks])
-            fun = ca.Function(f"value_jac_{'_'.join(names)}",
-                              [self.ctx.q, self.ctx.params.vector()], [value, jac])
+            value = ca.densify(ca.vertcat(*[ca.vec(t.output.value) for t in tasks]))
+            jac = ca.densify(ca.vertcat(*[ca.reshape(t.output.jacobian, -1, self.nzeta)
+                                          for t in tasks]))
+            # called through numpy buffers: an IK solve evaluates this thousands of times
+            fun = _FastFunction(ca.Function(f"value_jac_{'_'.join(names)}",
+                                            [self.ctx.q, self.ctx.params.vector()], [value, jac],
+                                            {"cse": True}))
             self._value_jac_funs[names] = fun
         value, jac = fun(self._check_q(q), self._p)
-        return np.asarray(value).ravel(), np.asarray(jac).reshape(-1, self.nzeta)
+        return value.ravel(), jac
 
     def _task(self, task_name: str):
         task = next((t for lvl in self.hierarchy.levels for t in lvl.tasks

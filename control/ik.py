@@ -235,10 +235,11 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
             sf = scales[free]
             jf = jac[:, free] * sf
             jjt = jf @ jf.T + damping * np.eye(jf.shape[0])
-            step = np.zeros(len(x))
-            step[free] = sf * (jf.T @ np.linalg.solve(jjt, e))
             null_pull = posture_weight * (preferred - x)[free] / sf
-            step[free] += sf * (null_pull - jf.T @ np.linalg.solve(jjt, jf @ null_pull))
+            # one factorization for both right-hand sides: the pose step and the null-space pull
+            sol = np.linalg.solve(jjt, np.column_stack([e, jf @ null_pull]))
+            step = np.zeros(len(x))
+            step[free] = sf * (jf.T @ (sol[:, 0] - sol[:, 1]) + null_pull)
             blocked = ((x <= lower + 1e-9) & (step < 0)) | ((x >= upper - 1e-9) & (step > 0))
             if not np.any(blocked & free):
                 break

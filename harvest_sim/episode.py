@@ -684,8 +684,12 @@ class HarvestEpisode:
                 if rel_rot is not None and cand.coordinated and cand.left is not None:
                     cand = _with_left_rotation(cand, cand.right.rotation @ rel_rot)
                 # seeded from the previous waypoint's solution (a short joint motion), then from
-                # the ready pose (another branch of the arm's redundancy), then random starts
-                for attempt, seed_q in enumerate((q, self.ready_q, *self._random_seeds(q))):
+                # the ready pose (another branch of the arm's redundancy), then random starts;
+                # a box-side turn other than the first gets the first two only (an unreachable
+                # crate pose otherwise costs ~400 LM runs per bunch)
+                primary = off == offsets[0]
+                starts = (q, self.ready_q, *self._random_seeds(q)) if primary else (q, self.ready_q)
+                for attempt, seed_q in enumerate(starts):
                     # the supporting left tool only needs its place under the bunch: its
                     # orientation is free and taken from the solution (dual-arm mode) until
                     # the relative orientation is fixed, and when it leaves (release)
@@ -696,7 +700,7 @@ class HarvestEpisode:
                     res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
                                    q_preferred=self.ready_q if wp.name == "pre_grasp" else q,
                                    limit_margin=self._ik_margins, position_only=free,
-                                   restarts=IK_RESTARTS,
+                                   restarts=IK_RESTARTS if primary else 0,
                                    rng=np.random.default_rng([self.seed, attempt]),
                                    constraints=constraints, joint_scales=self._ik_scales)
                     best = res if best is None or res.position_error_m < best.position_error_m \
