@@ -134,8 +134,8 @@ RECOVERY_SPEED_FRACTION = 0.8
 RECOVERY_TIMEOUT_S = 2.0
 #: Dual arm: the supporting tool's angular limits are the scenario's times this factor where
 #: it does not hold its pose relative to the right tool (pre-grasp, release); project's choice
-#: (its first turn under a bunch is up to ~2.5 rad, 4 s at the scenario's 0.7 rad/s).
-SUPPORT_ANGLE_LIMIT_FACTOR = 2.5
+#: (its first turn under a bunch is up to ~2.5 rad).
+SUPPORT_ANGLE_LIMIT_FACTOR = 1.5
 #: After a failure at the vine the tools back off this far before the joint-space move to the
 #: ready pose [m] (project's choice: clear of the bunches hanging 0.17 m apart).
 BACK_OFF_M = 0.15
