@@ -418,6 +418,11 @@ class HqpController:
             self._plans.append(plan)
         self.ctx.params.freeze()
         self._n_active = n_active
+        # the block of every entry of the active vector (a step then maps its few active
+        # entries instead of looping over every block)
+        self._active_block = np.zeros(n_active, dtype=int)
+        for b, (_task, off, m) in enumerate(self._ineq_blocks):
+            self._active_block[off:off + m] = b
         p = self.ctx.params.vector()
         self._problem = ca.Function(
             "hqp_problem", [self.ctx.q, p], outputs, ["q", "p"], names, {"cse": True}
@@ -616,10 +621,13 @@ class HqpController:
         oks = out[n + nl : n + 2 * nl] > 0.5
         viols = out[n + 2 * nl : n + 3 * nl]
         act = out[n + 3 * nl :] > 0.5
-        active: dict[str, list] = {}
-        for task, off, m in self._ineq_blocks:
-            rows = np.flatnonzero(act[off : off + m])
-            if rows.size:
+        active: dict[str, np.ndarray] = {}
+        hits = np.flatnonzero(act)
+        if hits.size:
+            blocks = self._active_block[hits]
+            for b in np.unique(blocks):
+                task, off, _m = self._ineq_blocks[b]
+                rows = hits[blocks == b] - off
                 prev = active.get(task)
                 active[task] = rows if prev is None else np.concatenate([prev, rows])
         ok = bool(oks.all()) and bool(np.all(np.isfinite(zeta)))
