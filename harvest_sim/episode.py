@@ -239,6 +239,16 @@ class HarvestEpisode:
         self.events: list[dict[str, Any]] = []
         self._tcp_r = self.model.tcp_frame("right")
         self._tcp_l = self.model.tcp_frame("left")
+        # the links a held bunch passes through: the right hand (wrist roll link on); in the
+        # dual-arm mode the supporting hand too, which is the bunch's kinematic support (a
+        # cradle is not modelled: a bare gripper 3 cm under a swinging bunch only knocked it out
+        # of the crate at the release). The rest of the robot still touches the bunch.
+        hands = ("right", "left") if self.dual else ("right",)
+        prefixes = tuple(f"{kind}_{side}{tail}" for side in hands
+                         for kind, tail in (("gripper", ""), ("arm", "_7"), ("arm", "_tool"),
+                                            ("arm", "_tcp"), ("arm", "_wrist")))
+        self._hand_links = [self.robot.link_index(n) for n in self.robot.link_names
+                            if n.startswith(prefixes)]
         # targets held by the operational task (world poses, 4×4) and their twists
         self.target_l = self.model.frame_pose(self._tcp_l, q0)
         self.target_r = self.model.frame_pose(self._tcp_r, q0)
@@ -929,7 +939,8 @@ class HarvestEpisode:
             self.set_fingers("right", g.open_m)
             self.hold(g.actuation_s)
             return False
-        self.world.attach(truth_id, self.robot.body_id, self.robot.link_index(self._tcp_r))
+        self.world.attach(truth_id, self.robot.body_id, self.robot.link_index(self._tcp_r),
+                          collision_links=self._hand_links)
         return True
 
     def harvest_bunch(self, truth_id: int, estimate: np.ndarray, length: float | None,
@@ -962,7 +973,7 @@ class HarvestEpisode:
             self._move_or_recover(wps[0], refs[0])
         attempts = 0
         # the fingers pass round the stem from here on (see World.set_robot_collisions)
-        self.world.set_robot_collisions(truth_id, self.robot.body_id, False)
+        self.world.set_robot_collisions(truth_id, self.robot.body_id, False, self._hand_links)
         while True:
             attempts += 1
             row.grasp_attempts = attempts

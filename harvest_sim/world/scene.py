@@ -248,7 +248,8 @@ class World:
         bunch.hang_constraint = None
 
     def attach(self, bunch_id: int, robot_body: int, link: int,
-               offset: np.ndarray | None = None) -> int:
+               offset: np.ndarray | None = None,
+               collision_links: list[int] | None = None) -> int:
         """Hold the bunch's cut point at a point of ``link`` of ``robot_body`` (a grasp: a ball
         joint at the fingers, the bunch free to swing about it).
 
@@ -258,8 +259,9 @@ class World:
                 [m]; None keeps the current
                 relative pose (no jump). With an offset the bunch keeps its current orientation
                 relative to the link.
-        Returns the constraint id. Collisions between the bunch and that body are disabled
-        while it is held.
+            collision_links: links of ``robot_body`` whose collisions with the held bunch are
+                off (default: every link); the others still touch it.
+        Returns the constraint id.
         """
         bunch = self._bunch(bunch_id)
         if bunch.attach_constraint is not None:
@@ -283,7 +285,7 @@ class World:
             parentFrameOrientation=list(rel_orn), childFrameOrientation=[0.0, 0.0, 0.0, 1.0],
             physicsClientId=self.client))
         p.changeConstraint(constraint, maxForce=200.0, physicsClientId=self.client)
-        self._set_collisions(bunch, robot_body, enable=False)
+        self._set_collisions(bunch, robot_body, enable=False, links=collision_links)
         bunch.attach_constraint = constraint
         bunch.attached_to = (int(robot_body), int(link))
         return constraint
@@ -300,15 +302,18 @@ class World:
         if robot_body is not None:
             self._set_collisions(bunch, robot_body, enable=True)
 
-    def set_robot_collisions(self, bunch_id: int, robot_body: int, enabled: bool) -> None:
-        """Turn collisions between one bunch and every link of ``robot_body`` on or off (the
-        harvester disables them while its fingers close round the peduncle: the pinch itself is
-        the :meth:`attach` constraint, and box-shaped fingers squeezing a rigid stem would only
-        kick the arm)."""
-        self._set_collisions(self._bunch(bunch_id), robot_body, enable=enabled)
+    def set_robot_collisions(self, bunch_id: int, robot_body: int, enabled: bool,
+                             links: list[int] | None = None) -> None:
+        """Turn collisions between one bunch and ``links`` of ``robot_body`` (default: every
+        link) on or off (the harvester disables them for its hand while the fingers close round
+        the peduncle: the pinch itself is the :meth:`attach` constraint, and box-shaped fingers
+        squeezing a rigid stem would only kick the arm)."""
+        self._set_collisions(self._bunch(bunch_id), robot_body, enable=enabled, links=links)
 
-    def _set_collisions(self, bunch: Bunch, other: int, enable: bool) -> None:
-        links = [-1] + list(range(p.getNumJoints(other, physicsClientId=self.client)))
+    def _set_collisions(self, bunch: Bunch, other: int, enable: bool,
+                        links: list[int] | None = None) -> None:
+        if links is None:
+            links = [-1] + list(range(p.getNumJoints(other, physicsClientId=self.client)))
         for link in links:
             for own in (-1, PEDUNCLE_LINK):
                 p.setCollisionFilterPair(other, bunch.body, link, own, int(enable),

@@ -220,3 +220,26 @@ def test_bad_world_or_camera_config_names_the_field(tmp_path, text: str, pattern
     path.write_text("name: bad\n" + text)
     with pytest.raises(ScenarioError, match=pattern):
         load_scenario(path)
+
+
+def test_held_bunch_passes_through_the_hand_links_only(client: int) -> None:
+    """attach(collision_links=...): the held bunch does not touch the hand's links, but still
+    touches the other links of the same body (the rest of the arm)."""
+    world = _small_world(client, seed=5)
+    truth = world.truth(0)
+    sphere = p.createCollisionShape(p.GEOM_SPHERE, radius=0.03, physicsClientId=client)
+    slab = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.15, 0.15, 0.01],
+                                  physicsClientId=client)
+    # a static two-link "arm": the hand at the cut point, a slab through the bunch's centroid
+    arm = p.createMultiBody(0.0, sphere, -1, truth.cut_point.tolist(), linkMasses=[0.0],
+                            linkCollisionShapeIndices=[slab], linkVisualShapeIndices=[-1],
+                            linkPositions=[(truth.centroid - truth.cut_point).tolist()],
+                            linkOrientations=[[0, 0, 0, 1]], linkInertialFramePositions=[[0, 0, 0]],
+                            linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0],
+                            linkJointTypes=[p.JOINT_FIXED], linkJointAxis=[[0, 0, 1]],
+                            physicsClientId=client)
+    body = world.bunches[0].body
+    world.attach(0, arm, -1, collision_links=[-1])
+    p.stepSimulation(physicsClientId=client)
+    assert not p.getContactPoints(bodyA=body, bodyB=arm, linkIndexB=-1, physicsClientId=client)
+    assert p.getContactPoints(bodyA=body, bodyB=arm, linkIndexB=0, physicsClientId=client)
