@@ -263,6 +263,9 @@ class HqpController:
                                f"(level 0 is never best effort), got {best_effort_from}")
         self.best_effort_from = best_effort_from
         self.best_effort_steps = 0
+        #: False: :attr:`HqpResult.active_rows` stays empty (a caller that never reads it saves
+        #: the per-step bookkeeping)
+        self.track_active_rows = True
         self.model = model
         self.solver = solver
         self.mu, self.band = float(mu), float(band)
@@ -622,7 +625,7 @@ class HqpController:
         viols = out[n + 2 * nl : n + 3 * nl]
         act = out[n + 3 * nl :] > 0.5
         active: dict[str, np.ndarray] = {}
-        hits = np.flatnonzero(act)
+        hits = np.flatnonzero(act) if self.track_active_rows else np.zeros(0, dtype=int)
         if hits.size:
             blocks = self._active_block[hits]
             for b in np.unique(blocks):

@@ -357,6 +357,7 @@ class HarvestEpisode:
                                  mu=ctl.qp_regularization if ctl.qp_regularization > 0 else 1e-6,
                                  solver=ctl.qp_solver, fallback_solver=ctl.fallback_qp_solver,
                                  best_effort_from=operational + 1)
+        self.hqp.track_active_rows = False  # the episode never reads them
         # single arm: the right TCP pose task, the left arm locked still in joint space (seed
         # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
         self.single = self.cfg.mode != "dual_arm"
