@@ -543,10 +543,12 @@ class HqpController:
         all_ok = ca.MX(1)
         for ok in oks:
             all_ok = ca.logic_and(all_ok, ok)
-        zeta = ca.if_else(all_ok, z, ca.MX.zeros(n, 1))
-        if self.best_effort_from is not None:
+        if self.best_effort_from is None:
+            zeta = ca.if_else(all_ok, z, ca.MX.zeros(n, 1))
+        else:
             # the deepest level whose levels above all solved, if it is at or below the level
-            # above the first best-effort one (built from the top, so the deepest wins)
+            # above the first best-effort one (built from the top, so the deepest wins; the
+            # last level's prefix is all_ok and its solution z)
             prefix_ok, prefix = ca.MX(1), []
             for ok in oks:
                 prefix_ok = ca.logic_and(prefix_ok, ok)

@@ -23,6 +23,7 @@ goes on; too long on a waypoint → ``timeout``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import time
@@ -209,6 +210,9 @@ class HarvestEpisode:
         self.plant = self.robot
         self.detector = GrapeDetector(scenario.perception.to_detector_config())
         self.dual = self.cfg.mode == "dual_arm"
+        self.single = not self.dual
+        #: the arms the harvest moves (the left one is locked still in the single-arm mode)
+        self.active_sides = ("left", "right") if self.dual else ("right",)
         self._build_controller()
         # the robot arrives at the row in its ready pose (project's choice): set before t = 0,
         # the only time the runner sets joints; the tucked home pose is the driving pose
@@ -243,10 +247,9 @@ class HarvestEpisode:
         # dual-arm mode the supporting hand too, which is the bunch's kinematic support (a
         # cradle is not modelled: a bare gripper 3 cm under a swinging bunch only knocked it out
         # of the crate at the release). The rest of the robot still touches the bunch.
-        hands = ("right", "left") if self.dual else ("right",)
-        prefixes = tuple(f"{kind}_{side}{tail}" for side in hands
-                         for kind, tail in (("gripper", ""), ("arm", "_7"), ("arm", "_tool"),
-                                            ("arm", "_tcp"), ("arm", "_wrist")))
+        prefixes = tuple(name for s in self.active_sides
+                         for name in (f"gripper_{s}", f"arm_{s}_7", f"arm_{s}_tool",
+                                      f"arm_{s}_tcp", f"arm_{s}_wrist"))
         self._hand_links = [self.robot.link_index(n) for n in self.robot.link_names
                             if n.startswith(prefixes)]
         # targets held by the operational task (world poses, 4×4) and their twists
@@ -340,9 +343,8 @@ class HarvestEpisode:
         # segment (control.ik), so they never drift into their limits (project's choice)
         self.rest = Posture("rest", joints=self.ready_joints, gain=REST_POSTURE_GAIN)
         self._rest_idx = np.array([model.q_index(n) for n in self.ready_joints])
-        arm_sides = ("right",) if self.cfg.mode != "dual_arm" else ("left", "right")
-        self.ik_joints = [n for n in self.ready_joints
-                          if n.startswith("torso_") or any(n.startswith(f"arm_{s}_") for s in arm_sides)]
+        self.ik_joints = [n for n in self.ready_joints if n.startswith("torso_")
+                          or any(n.startswith(f"arm_{s}_") for s in self.active_sides)]
         levels.append(Level([self.rest], name="posture"))
         # IK steps scaled by the joints' speed limits: a reference posture is a short motion
         self._ik_scales = np.array([model.qdot_max[model.q_index(n)] for n in self.ik_joints])
@@ -360,7 +362,6 @@ class HarvestEpisode:
         self.hqp.track_active_rows = False  # the episode never reads them
         # single arm: the right TCP pose task, the left arm locked still in joint space (seed
         # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
-        self.single = self.cfg.mode != "dual_arm"
         self.hqp_flags = {"coordinated.enabled": 0.0, "ready.enabled": 0.0, "rest.enabled": 1.0,
                           "uncoordinated.enabled": 0.0 if self.single else 1.0,
                           "right_pose.enabled": 1.0 if self.single else 0.0,
@@ -581,6 +582,17 @@ class HarvestEpisode:
             seeds.append(s)
         return seeds
 
+    def _solve_waypoint(self, wp: Waypoint, seed_q: np.ndarray, q_preferred: np.ndarray,
+                        constraints: Callable[[np.ndarray], tuple], free_left: bool,
+                        **options: Any) -> IkResult:
+        """Collision-aware IK of the torso and the active arms for ``wp``'s tool poses, with the
+        episode's joint margins and speed-scaled steps; ``free_left``: the left tool's
+        orientation is free. ``options``: more :func:`control.ik.solve_ik` arguments."""
+        return solve_ik(self.model, self._ik_targets(wp), seed_q, self.ik_joints,
+                        q_preferred=q_preferred, limit_margin=self._ik_margins,
+                        position_only=[self._tcp_l] if free_left and wp.left is not None else [],
+                        constraints=constraints, joint_scales=self._ik_scales, **options)
+
     def _ik_constraints(self, clearance: float) -> Callable[[np.ndarray], tuple]:
         """The safety level's wall and self-collision distances as IK constraints: every
         distance ``clearance`` [m] above its checked minimum, so the HQP can hold the posture
@@ -622,11 +634,8 @@ class HarvestEpisode:
             wps = self.planner.plan(estimate, box, length, math.radians(deg))
             # a cheap ranking: one start from the current posture (references() then tries
             # the other starts for the turn it uses)
-            res = solve_ik(self.model, self._ik_targets(wps[0]), q_start, self.ik_joints,
-                           q_preferred=self.ready_q, limit_margin=self._ik_margins,
-                           restarts=0, max_iterations=100, constraints=constraints,
-                           joint_scales=self._ik_scales,
-                           position_only=[self._tcp_l] if wps[0].left is not None else [])
+            res = self._solve_waypoint(wps[0], q_start, self.ready_q, constraints,
+                                       free_left=True, restarts=0, max_iterations=100)
             cost = self._joint_time(q_now, res.q) if res.converged else math.inf
             ranked.append((cost, k, wps, res))
         ranked.sort(key=lambda item: (item[0], item[1]))
@@ -656,7 +665,6 @@ class HarvestEpisode:
         :data:`RELEASE_YAW_OFFSETS_DEG`. ``first``: an already converged solution of the first
         waypoint (from :meth:`plan_bunch`'s ranking). Raises ``_Abandon("unreachable", …)`` when
         no solution exists."""
-        joints = self.ik_joints
         q = np.asarray(self.runner.q_d, float).copy()
         out_wps: list[Waypoint] = []
         refs: list[np.ndarray] = []
@@ -704,16 +712,13 @@ class HarvestEpisode:
                     # the supporting left tool only needs its place under the bunch: its
                     # orientation is free and taken from the solution (dual-arm mode) until
                     # the relative orientation is fixed, and when it leaves (release)
-                    free = [self._tcp_l] if cand.left is not None and (
-                        rel_rot is None or not cand.coordinated) else []
                     # a bunch starts from the ready posture's branch; every later waypoint
                     # stays close to the previous one, slow joints (the lift) moving least
-                    res = solve_ik(self.model, self._ik_targets(cand), seed_q, joints,
-                                   q_preferred=self.ready_q if wp.name == "pre_grasp" else q,
-                                   limit_margin=self._ik_margins, position_only=free,
-                                   restarts=IK_RESTARTS if primary else 0,
-                                   rng=np.random.default_rng([self.seed, attempt]),
-                                   constraints=constraints, joint_scales=self._ik_scales)
+                    res = self._solve_waypoint(
+                        cand, seed_q, self.ready_q if wp.name == "pre_grasp" else q, constraints,
+                        free_left=rel_rot is None or not cand.coordinated,
+                        restarts=IK_RESTARTS if primary else 0,
+                        rng=np.random.default_rng([self.seed, attempt]))
                     best = res if best is None or res.position_error_m < best.position_error_m \
                         else best
                     if res.converged:
@@ -761,11 +766,9 @@ class HarvestEpisode:
         best_cost, best_off = math.inf, 0.0
         for deg in RELEASE_YAW_OFFSETS_DEG:
             cand = _turn_waypoint(wp, math.radians(deg)) if deg else wp
-            res = solve_ik(self.model, self._ik_targets(cand), self.ready_q, self.ik_joints,
-                           q_preferred=self.ready_q, limit_margin=self._ik_margins,
-                           restarts=IK_RESTARTS, rng=np.random.default_rng([self.seed, deg % 360]),
-                           constraints=constraints, joint_scales=self._ik_scales,
-                           position_only=[self._tcp_l] if cand.left is not None else [])
+            res = self._solve_waypoint(cand, self.ready_q, self.ready_q, constraints,
+                                       free_left=True, restarts=IK_RESTARTS,
+                                       rng=np.random.default_rng([self.seed, deg % 360]))
             if res.converged:
                 cost = self._joint_time(self.ready_q, res.q)
                 if cost < best_cost:
@@ -1024,11 +1027,8 @@ class HarvestEpisode:
         from where the arm stopped when it is nearer in joint time than the planned ``ref``
         (the HQP's path may have left the reference's branch), else ``ref``."""
         q_now = np.asarray(self.runner.q_d, float)
-        free = [self._tcp_l] if wp.left is not None and not wp.coordinated else []
-        res = solve_ik(self.model, self._ik_targets(wp), q_now, self.ik_joints, q_preferred=q_now,
-                       limit_margin=self._ik_margins, position_only=free, restarts=0,
-                       constraints=self._ik_constraints(IK_CLEARANCE_M),
-                       joint_scales=self._ik_scales)
+        res = self._solve_waypoint(wp, q_now, q_now, self._ik_constraints(IK_CLEARANCE_M),
+                                   free_left=not wp.coordinated, restarts=0)
         if res.converged and self._joint_time(q_now, res.q) < self._joint_time(q_now, ref):
             return res.q
         return ref
@@ -1315,9 +1315,7 @@ def _turn_waypoint(wp: Waypoint, yaw: float) -> Waypoint:
 
 def _with_left_rotation(wp: Waypoint, rot: np.ndarray) -> Waypoint:
     """``wp`` with the left tool's orientation replaced by ``rot`` (its position kept)."""
-    left = Pose.from_matrix(rot, wp.left.position)
-    return Waypoint(wp.name, wp.right, left, wp.coordinated, wp.eps_position,
-                    wp.eps_orientation, wp.action)
+    return dataclasses.replace(wp, left=Pose.from_matrix(rot, wp.left.position))
 
 
 def ripe_bunch_ids(world) -> list[int]:
