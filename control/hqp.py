@@ -64,6 +64,7 @@ import numpy as np
 from control.dls import DEFAULT_EPSILON, DEFAULT_LAMBDA_MAX, rational_damping_matrix_expr
 from control.exceptions import ControlError, TaskDefinitionError
 from control.kinematics import _FastFunction
+from control.native import compile_function
 from control.solution import HqpResult
 from control.tasks.base import Bounds, BuildContext, Equality, Inequality, Task
 
@@ -224,6 +225,10 @@ class HqpController:
             below it fails (and every level above is solved), the step returns the solution of
             the last solved level (it meets every task above) instead of a safe stop, and the
             fallback solver is not tried. ``None`` (default): every level must be solved.
+        native: compile the problem function (kinematics and every task: most of the step's
+            arithmetic) and :meth:`task_value_and_jacobian`'s functions to native code, cached on
+            disk (:mod:`control.native`; ~5 s once per machine and hierarchy, then ~5× faster
+            per call, same results). Without a C compiler they stay interpreted.
 
     Parameters are named ``"<task>.<field>"`` (see :attr:`param_names`); ``step`` and
     :meth:`set_params` accept a dict of them or keywords ``<task>__<field>=value``. Values persist
@@ -245,6 +250,7 @@ class HqpController:
         solver_options: dict | None = None,
         fallback_solver: str | None = "qpoases",
         best_effort_from: int | None = None,
+        native: bool = False,
     ) -> None:
         if solver not in SOLVERS:
             raise ControlError(f"unknown QP solver {solver!r}; allowed: {', '.join(SOLVERS)}")
@@ -275,7 +281,10 @@ class HqpController:
         self.ctx = BuildContext.create(model, nzeta, dt)
         self.nzeta = self.ctx.nzeta
         self.nq = 0 if model is None else int(model.nq)
+        self.native = bool(native)
         self._build_problem()
+        if self.native:
+            self._problem = compile_function(self._problem)
         with _quiet_stdout():  # qpOASES prints its licence banner when a solver is made
             self._build_step()
         self._p = self.ctx.params.defaults()
@@ -684,9 +693,9 @@ class HqpController:
             jac = ca.densify(ca.vertcat(*[ca.reshape(t.output.jacobian, -1, self.nzeta)
                                           for t in tasks]))
             # called through numpy buffers: an IK solve evaluates this thousands of times
-            fun = _FastFunction(ca.Function(f"value_jac_{'_'.join(names)}",
-                                            [self.ctx.q, self.ctx.params.vector()], [value, jac],
-                                            {"cse": True}))
+            fun = ca.Function(f"value_jac_{'_'.join(names)}",
+                              [self.ctx.q, self.ctx.params.vector()], [value, jac], {"cse": True})
+            fun = _FastFunction(compile_function(fun) if self.native else fun)
             self._value_jac_funs[names] = fun
         value, jac = fun(self._check_q(q), self._p)
         return value.ravel(), jac

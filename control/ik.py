@@ -37,6 +37,12 @@ ROTATION_TOLERANCE_RAD = 1e-3
 ROTATION_WEIGHT_M = 0.3
 #: Largest joint step of one iteration [rad or m] (project's choice).
 MAX_STEP_RAD = 0.3
+#: A start is given up when its cost has dropped by less than 1 − STALL_RATIO over the last
+#: STALL_WINDOW iterations (project's choice: in the harvesting episodes such runs were random
+#: or far starts creeping towards an unreachable pose; converging runs shrink the cost by orders
+#: of magnitude in that many iterations).
+STALL_WINDOW = 10
+STALL_RATIO = 0.9
 #: A constraint margin counts as held down to this much below zero [m] (project's choice).
 CONSTRAINT_TOLERANCE_M = 1e-3
 
@@ -72,14 +78,18 @@ class IkResult:
 
 def _pose_errors(poses: Sequence[np.ndarray], targets: Sequence[np.ndarray],
                  position_only: Sequence[bool]) -> tuple[np.ndarray, float, float]:
-    rows, e_pos, e_rot = [], 0.0, 0.0
-    for pose, target, pos_only in zip(poses, targets, position_only):
+    """Stacked (dp, rotation vector) errors of the frames and the largest of each [m, rad]."""
+    err = np.zeros(6 * len(poses))
+    e_pos, e_rot = 0.0, 0.0
+    for k, (pose, target, pos_only) in enumerate(zip(poses, targets, position_only)):
         dp = target[:3, 3] - pose[:3, 3]
-        dr = np.zeros(3) if pos_only else log_so3(target[:3, :3] @ pose[:3, :3].T)
-        rows.append(np.r_[dp, dr])
-        e_pos = max(e_pos, float(np.linalg.norm(dp)))
-        e_rot = max(e_rot, float(np.linalg.norm(dr)))
-    return np.concatenate(rows), e_pos, e_rot
+        err[6 * k:6 * k + 3] = dp
+        e_pos = max(e_pos, math.sqrt(float(dp @ dp)))
+        if not pos_only:
+            dr = log_so3(target[:3, :3] @ pose[:3, :3].T)
+            err[6 * k + 3:6 * k + 6] = dr
+            e_rot = max(e_rot, math.sqrt(float(dr @ dr)))
+    return err, e_pos, e_rot
 
 
 def solve_ik(
@@ -198,13 +208,15 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
                               for po in pos_only])
     rows = weights > 0.0
     weights = weights[rows]
+    jac_rows = np.ix_(np.flatnonzero(rows), z_idx)
+    weight_col = weights[:, None]
 
     def evaluate(x_val: np.ndarray):
         q[q_idx] = x_val
         poses, jacs = model.frame_kinematics(frames, q)
         err, e_p, e_r = _pose_errors(poses, goal, pos_only)
         e_all = weights * err[rows]
-        j_all = np.vstack(jacs)[:, z_idx][rows] * weights[:, None]
+        j_all = np.vstack(jacs)[jac_rows] * weight_col
         c_min = math.inf
         if constraints is not None:
             margins, c_jac = constraints(q)
@@ -212,7 +224,7 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
             c_min = float(np.min(margins)) if margins.size else math.inf
             # a violated margin asks for its own increase (one-sided, active rows only)
             active = margins < 0.0
-            if np.any(active):
+            if c_min < 0.0:
                 e_all = np.r_[e_all, -margins[active]]
                 j_all = np.vstack([j_all, np.asarray(c_jac)[active][:, z_idx]])
         return e_all, j_all, e_p, e_r, c_min
@@ -220,31 +232,44 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
     def done(e_p: float, e_r: float, c_min: float) -> bool:
         return e_p < tol_p and e_r < tol_r and c_min >= -CONSTRAINT_TOLERANCE_M
 
+    at_bound_lower, at_bound_upper = lower + 1e-9, upper - 1e-9
     e, jac, e_pos, e_rot, c_min = evaluate(x)
     cost = float(e @ e)
+    costs = [cost]  # cost after each iteration (for the stall test)
     damping = 1e-3
     iterations = 0
     while iterations < max_iterations:
         if done(e_pos, e_rot, c_min):
             break
+        if iterations >= STALL_WINDOW and cost > STALL_RATIO * costs[-1 - STALL_WINDOW]:
+            break  # creeping (a far start or an unreachable target): let the caller move on
         iterations += 1
         # joints resting on a bound and pushed outwards are held (projected LM step)
-        free = np.ones(len(x), bool)
+        pinned_low, pinned_high = x <= at_bound_lower, x >= at_bound_upper
+        free = None  # all joints free on the first pass
         for _ in range(2):
             # the step in the scaled joints y = x / scale (weighted least-norm step in x)
-            sf = scales[free]
-            jf = jac[:, free] * sf
-            jjt = jf @ jf.T + damping * np.eye(jf.shape[0])
-            null_pull = posture_weight * (preferred - x)[free] / sf
+            sf = scales if free is None else scales[free]
+            jf = (jac if free is None else jac[:, free]) * sf
+            jjt = jf @ jf.T
+            jjt.flat[::jjt.shape[0] + 1] += damping
+            null_pull = posture_weight * (preferred - x if free is None
+                                          else (preferred - x)[free]) / sf
             # one factorization for both right-hand sides: the pose step and the null-space pull
             sol = np.linalg.solve(jjt, np.column_stack([e, jf @ null_pull]))
-            step = np.zeros(len(x))
-            step[free] = sf * (jf.T @ (sol[:, 0] - sol[:, 1]) + null_pull)
-            blocked = ((x <= lower + 1e-9) & (step < 0)) | ((x >= upper - 1e-9) & (step > 0))
-            if not np.any(blocked & free):
+            free_step = sf * (jf.T @ (sol[:, 0] - sol[:, 1]) + null_pull)
+            if free is None:
+                step = free_step
+            else:
+                step = np.zeros(len(x))
+                step[free] = free_step
+            blocked = (pinned_low & (step < 0)) | (pinned_high & (step > 0))
+            if free is not None:
+                blocked &= free
+            if not blocked.any():
                 break
-            free &= ~blocked
-        norm = float(np.linalg.norm(step))
+            free = ~blocked if free is None else free & ~blocked
+        norm = math.sqrt(float(step @ step))
         if norm > MAX_STEP_RAD:  # Gauss–Newton is local: bound the step far from the goal
             step *= MAX_STEP_RAD / norm
         x_new = np.clip(x + step, lower, upper)
@@ -259,6 +284,7 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
             if damping >= 1e3:
                 break  # stuck in a local minimum: let the caller restart elsewhere
             q[q_idx] = x  # back to the accepted x (its errors and Jacobian are kept)
+        costs.append(cost)
     q[q_idx] = x
     converged = bool(done(e_pos, e_rot, c_min))
     return IkResult(q.copy(), converged, float(e_pos), float(e_rot),

@@ -14,6 +14,8 @@ controllers can build them into one compiled CasADi Function.
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -158,16 +160,13 @@ def log_so3(rot) -> np.ndarray:
 
     Goes through the quaternion so that it is accurate everywhere, including near 0 and near pi.
     """
-    quat = matrix_to_quat(rot)
-    if quat[3] < 0.0:
-        quat = -quat
-    vec = quat[:3]
-    s = float(np.linalg.norm(vec))
+    x, y, z, w = _matrix_to_quat_scalars(_mat3(rot, "rotation"))
+    s = math.sqrt(x * x + y * y + z * z)
     if s < _SMALL_ANGLE:
         # angle = 2 asin(s) ~ 2 s; rotvec = vec * 2 / w to second order.
-        return 2.0 * vec / quat[3]
-    angle = 2.0 * np.arctan2(s, quat[3])
-    return vec * (angle / s)
+        return np.array([2.0 * x / w, 2.0 * y / w, 2.0 * z / w])
+    k = 2.0 * math.atan2(s, w) / s
+    return np.array([x * k, y * k, z * k])
 
 
 def matrix_to_quat(rot) -> np.ndarray:
@@ -176,31 +175,31 @@ def matrix_to_quat(rot) -> np.ndarray:
     Shepperd's method: use the largest of (trace, R00, R11, R22) as the pivot so that the square
     root is never taken of a small number.
     """
-    m = _mat3(rot, "rotation")
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    diag = (m[0, 0], m[1, 1], m[2, 2])
-    if tr >= max(diag):
-        s = 2.0 * np.sqrt(1.0 + tr)
-        quat = np.array(
-            [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-        )
-    elif diag[0] >= diag[1] and diag[0] >= diag[2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        quat = np.array(
-            [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-        )
-    elif diag[1] >= diag[2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        quat = np.array(
-            [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-        )
+    return np.array(_matrix_to_quat_scalars(_mat3(rot, "rotation")))
+
+
+def _matrix_to_quat_scalars(m: np.ndarray) -> tuple[float, float, float, float]:
+    """:func:`matrix_to_quat` of a checked 3×3 array, as Python floats (scalar arithmetic: a
+    tenth of the time of the numpy element-wise version, which the IK calls ~10⁴ times)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()
+    tr = m00 + m11 + m22
+    if tr >= max(m00, m11, m22):
+        s = 2.0 * math.sqrt(1.0 + tr)
+        quat = ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        quat = (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        quat = ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        quat = np.array(
-            [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-        )
-    quat /= np.linalg.norm(quat)
-    return -quat if quat[3] < 0.0 else quat
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        quat = ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
+    x, y, z, w = quat
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if w < 0.0:
+        norm = -norm
+    return x / norm, y / norm, z / norm, w / norm
 
 
 def quat_to_matrix(quat) -> np.ndarray:
@@ -247,13 +246,14 @@ def quat_error(quat_desired, quat_current) -> np.ndarray:
     flipped first if η η_d + ε_dᵀ ε < 0, so the error takes the short way round and does not
     change when Q_d → −Q_d.
     """
-    qd = _quat(quat_desired, "desired quaternion")
-    qc = _quat(quat_current, "current quaternion")
-    if float(qd @ qc) < 0.0:
-        qd = -qd
-    eps_d, eta_d = qd[:3], qd[3]
-    eps, eta = qc[:3], qc[3]
-    return eta * eps_d - eta_d * eps - np.cross(eps_d, eps)
+    dx, dy, dz, dw = _quat(quat_desired, "desired quaternion").tolist()
+    cx, cy, cz, cw = _quat(quat_current, "current quaternion").tolist()
+    if dx * cx + dy * cy + dz * cz + dw * cw < 0.0:
+        dx, dy, dz, dw = -dx, -dy, -dz, -dw
+    # η ε_d − η_d ε − ε_d × ε
+    return np.array([cw * dx - dw * cx - (dy * cz - dz * cy),
+                     cw * dy - dw * cy - (dz * cx - dx * cz),
+                     cw * dz - dw * cz - (dx * cy - dy * cx)])
 
 
 def transform(rot=None, pos=None) -> np.ndarray:

@@ -223,6 +223,8 @@ class HarvestEpisode:
         self.runner.reset(q0)
         self._set_swivel_targets(q0)
         self.hqp.set_params({"rest.target": self.ready_q[self._rest_idx]})
+        # builds (and compiles, once per machine) the IK's safety distances now, not mid-episode
+        self._ik_constraints(IK_CLEARANCE_M)(q0)
         self.dt = self.runner.dt
         base = self.model.frame_pose("base_link", q0)
         self.reach = ArmReach.from_model(self.model, "right", q0)
@@ -358,7 +360,7 @@ class HarvestEpisode:
         self.hqp = HqpController(model, Hierarchy(levels), dt=ctl.dt,
                                  mu=ctl.qp_regularization if ctl.qp_regularization > 0 else 1e-6,
                                  solver=ctl.qp_solver, fallback_solver=ctl.fallback_qp_solver,
-                                 best_effort_from=operational + 1)
+                                 best_effort_from=operational + 1, native=True)
         self.hqp.track_active_rows = False  # the episode never reads them
         # single arm: the right TCP pose task, the left arm locked still in joint space (seed
         # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
