@@ -129,9 +129,13 @@ CACHE_MAX_JOINT_TIME_S = 1.5
 #: A transit waypoint not reached this long after its segment ends is finished in joint space
 #: [s] (project's choice; see HarvestEpisode._move_or_recover).
 TRANSIT_STALL_S = 1.0
-#: A stall recovery moves its joints at up to this fraction of their speed limits, and gives
-#: up waiting for them this long after its quintic ends [s] (project's choices).
+#: A stall recovery moves its joints (a trapezoid in time) at up to this fraction of their speed
+#: limits, and gives up waiting for them this long after its motion ends [s] (project's
+#: choices; with the quintic of the ready moves, recoveries took 2.4-5.6 s, 30-40 % longer).
 RECOVERY_SPEED_FRACTION = 0.8
+#: Acceleration of a trapezoidal joint motion: this many times each joint's speed limit per
+#: second (project's choice: full speed in 0.5 s; HarvestEpisode.move_joints).
+JOINT_ACCEL_PER_S = 2.0
 RECOVERY_TIMEOUT_S = 2.0
 #: Dual arm: the supporting tool's angular limits are the scenario's times this factor where
 #: it does not hold its pose relative to the right tool (pre-grasp, release); project's choice
@@ -787,10 +791,12 @@ class HarvestEpisode:
         self.move_joints(self.ready_q, "ready", timeout_s)
 
     def move_joints(self, q_goal: np.ndarray, phase: str, timeout_s: float = 10.0,
-                    speed_fraction: float = 0.5) -> None:
-        """Joint-space motion of the torso and arms to ``q_goal`` (a smooth quintic in time per
-        joint, feed-forward + gain in the operational level), then Cartesian holding there.
-        ``speed_fraction``: the quintic's peak speed as a fraction of each joint's limit.
+                    speed_fraction: float = 0.5, trapezoid: bool = False) -> None:
+        """Joint-space motion of the torso and arms to ``q_goal`` (feed-forward + gain in the
+        operational level), then Cartesian holding there. Every joint follows one time scaling
+        s(t) from 0 to 1: a smooth quintic, or with ``trapezoid`` the shortest trapezoid whose
+        acceleration stays below :data:`JOINT_ACCEL_PER_S` × each joint's speed limit per
+        second. ``speed_fraction``: the peak speed as a fraction of each joint's limit.
 
         A stalled transit between the vine and the box finishes with it too
         (:meth:`_move_or_recover`): the IK goal is known to be collision-free."""
@@ -800,14 +806,23 @@ class HarvestEpisode:
         start = np.asarray(self.runner.q_d, float)[idx].copy()
         goal = np.asarray(q_goal, float)[idx]
         delta = goal - start
-        # a quintic's peak speed is 1.875 × its mean speed
-        duration = float(max(0.5, np.max(1.875 * np.abs(delta)
-                                          / (speed_fraction * m.qdot_max[idx]))))
+        # each joint's time to make its move at its speed limit [s]
+        reach = np.abs(delta) / m.qdot_max[idx]
+        if trapezoid:
+            duration, scaling = _trapezoid(speed_fraction / max(float(np.max(reach)), 1e-9),
+                                           JOINT_ACCEL_PER_S / max(float(np.max(reach)), 1e-9))
+        else:
+            # a quintic's peak speed is 1.875 × its mean speed
+            duration = float(max(0.5, 1.875 * np.max(reach) / speed_fraction))
+
+            def scaling(x: float) -> tuple[float, float]:
+                pos, slope = _quintic(x / duration)
+                return pos, slope / duration
         t0 = self.t
 
         def params(t: float) -> dict:
-            pos, rate = _quintic((t - t0) / duration)
-            return {"ready.target": start + pos * delta, "ready.velocity": rate / duration * delta}
+            pos, rate = scaling(t - t0)
+            return {"ready.target": start + pos * delta, "ready.velocity": rate * delta}
 
         saved = {k: self.hqp_flags[k] for k in self.hqp_flags}
         off = dict.fromkeys(saved, 0.0)
@@ -1022,7 +1037,7 @@ class HarvestEpisode:
             log.info("%s stalled (%s); joint-space recovery to an IK posture %.1f s away",
                      wp.name, exc.reason, self._joint_time(self.runner.q_d, goal))
             self.move_joints(goal, f"{wp.name}_recovery", timeout_s=RECOVERY_TIMEOUT_S,
-                             speed_fraction=RECOVERY_SPEED_FRACTION)
+                             speed_fraction=RECOVERY_SPEED_FRACTION, trapezoid=True)
 
     def _recovery_posture(self, wp: Waypoint, ref: np.ndarray) -> np.ndarray:
         """The posture a stalled waypoint is finished in: a collision-free IK solution of ``wp``
@@ -1295,6 +1310,28 @@ class HarvestEpisode:
               (arr["q_d"] - arr["q"])[:, idx[3:]], "rad")],
             title="Intermediate controller error (right arm)", cols=2))
         return out
+
+
+def _trapezoid(rate_max: float, accel_max: float) -> tuple[float, Callable]:
+    """The shortest s(t) from 0 to 1 at rest to rest with |ṡ| ≤ ``rate_max`` [1/s] and
+    |s̈| ≤ ``accel_max`` [1/s²]: its duration [s] and ``t -> (s, ṡ)`` (t clipped to it)."""
+    t_acc = rate_max / accel_max
+    if rate_max * t_acc >= 1.0:  # never cruises: a triangle
+        t_acc = math.sqrt(1.0 / accel_max)
+        rate_max = accel_max * t_acc
+    duration = 1.0 / rate_max + t_acc
+    s_acc = 0.5 * accel_max * t_acc ** 2
+
+    def scaling(t: float) -> tuple[float, float]:
+        t = min(max(t, 0.0), duration)
+        if t < t_acc:
+            return 0.5 * accel_max * t * t, accel_max * t
+        if t > duration - t_acc:
+            left = duration - t
+            return 1.0 - 0.5 * accel_max * left * left, accel_max * left
+        return s_acc + rate_max * (t - t_acc), rate_max
+
+    return duration, scaling
 
 
 def _quintic(x: float) -> tuple[float, float]:

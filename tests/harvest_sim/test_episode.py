@@ -159,3 +159,25 @@ def test_unusable_head_view_gives_no_detections(tmp_path: Path, monkeypatch) -> 
         assert episode.t > t0  # the head still moved and waited through the loop
     finally:
         p.disconnect(client)
+
+
+@pytest.mark.parametrize(("rate_max", "accel_max"), [(0.4, 2.0), (3.0, 2.0)])
+def test_trapezoid_time_scaling_is_the_shortest_within_its_limits(rate_max: float,
+                                                                   accel_max: float) -> None:
+    """The stall recoveries' joint profile: rest to rest from s = 0 to 1, ṡ and s̈ within the
+    limits (cruising, and a triangle when it never reaches ṡ_max), ṡ the derivative of s, and
+    as short as the limits allow."""
+    from harvest_sim.episode import _trapezoid
+
+    duration, scaling = _trapezoid(rate_max, accel_max)
+    t = np.linspace(0.0, duration, 2001)
+    s, rate = np.array([scaling(x) for x in t]).T
+    assert s[0] == 0.0 and rate[0] == 0.0
+    assert s[-1] == pytest.approx(1.0, abs=1e-12) and rate[-1] == pytest.approx(0.0, abs=1e-12)
+    assert np.all(np.diff(s) >= 0.0) and rate.max() <= rate_max + 1e-12
+    np.testing.assert_allclose(np.gradient(s, t), rate, atol=2e-3 * max(rate.max(), 1.0))
+    assert np.max(np.abs(np.diff(rate) / np.diff(t))) <= accel_max * (1 + 1e-9)
+    shortest = 1.0 / rate_max + rate_max / accel_max if rate_max ** 2 < accel_max \
+        else 2.0 / np.sqrt(accel_max)
+    assert duration == pytest.approx(shortest)
+    assert scaling(duration + 1.0) == scaling(duration)
