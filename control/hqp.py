@@ -644,7 +644,7 @@ class HqpController:
                 rows = hits[blocks == b] - off
                 prev = active.get(task)
                 active[task] = rows if prev is None else np.concatenate([prev, rows])
-        ok = bool(oks.all()) and bool(np.all(np.isfinite(zeta)))
+        ok = bool(oks.all() and np.isfinite(zeta).all())
         status = "ok"
         if not ok:
             bad = int(np.flatnonzero(~oks)[0]) if (~oks).any() else nl - 1

@@ -635,8 +635,16 @@ class RobotModel:
         return self.frame_kinematics(frames, q)[0]
 
     def zeta_to_qdot(self, q) -> np.ndarray:
-        """(nq, nζ) map ``q̇ = S(q) ζ``: base model rows, identity on joints in ζ, 0 elsewhere."""
-        return self._get_fast(("qdot",))(self._q_array(q))[0]
+        """(nq, nζ) map ``q̇ = S(q) ζ``: base model rows, identity on joints in ζ, 0 elsewhere.
+
+        S depends on q only through the base yaw, so the last one is kept (the runner asks
+        every tick, and the base stands still while the arms work)."""
+        q = self._q_array(q)
+        yaw = float(q[self._q_idx["base_yaw"]]) if self.base_type != "fixed" else 0.0
+        cached = getattr(self, "_s_cache", None)
+        if cached is None or cached[0] != yaw:
+            cached = self._s_cache = (yaw, self._get_fast(("qdot",))(q)[0])
+        return cached[1].copy()
 
     def integrate(self, q, zeta, dt: float) -> np.ndarray:
         """Configuration after applying the constant velocity ``zeta`` for ``dt`` [s].

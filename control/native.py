@@ -85,8 +85,8 @@ def _build(fun: ca.Function, name: str, compiler: str, directory: Path, library:
     directory.mkdir(parents=True, exist_ok=True)
     args = [ca.MX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
     wrapper = ca.Function(name, args, fun.call(args), fun.name_in(), fun.name_out())
-    log.info("compiling %s to native code (once per machine; cached in %s)", fun.name(),
-             directory)
+    log.info("compiling %s to native code (once per machine, a few seconds; cached in %s)",
+             fun.name(), directory)
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         generator.add(wrapper)

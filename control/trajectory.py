@@ -15,11 +15,13 @@ returns the world position [m], rotation, linear velocity [m/s] and angular velo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from control.exceptions import TrajectoryError
-from control.spatial import axis_angle_matrix, log_so3
+from control.spatial import log_so3
 
 __all__ = ["CartesianTrajectory"]
 
@@ -78,6 +80,12 @@ class CartesianTrajectory:
         if result not in (Result.Working, Result.Finished):
             raise TrajectoryError(f"Ruckig could not calculate the trajectory: {result}")
         self.limits = np.array(limits, dtype=float)
+        # sample() is called every control tick: the rotation's constant parts, once
+        k = self.axis
+        self._skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        self._skew2 = self._skew @ self._skew
+        self._axis_world = r_a @ self.axis
+        self._duration = float(self._traj.duration)
 
     @staticmethod
     def _pose(pose, what: str) -> np.ndarray:
@@ -92,7 +100,7 @@ class CartesianTrajectory:
     @property
     def duration(self) -> float:
         """Total time [s]."""
-        return float(self._traj.duration)
+        return self._duration
 
     def sample_dofs(self, t: float):
         """Ruckig's (position, velocity, acceleration) of the 4 DoFs at ``t`` [s] (clamped)."""
@@ -102,8 +110,11 @@ class CartesianTrajectory:
 
     def sample(self, t: float):
         """``(p, R, v, ω)`` at time ``t`` [s]: world position, rotation, twist (t clamped)."""
-        pos, vel, _ = self.sample_dofs(t)
-        r_a = self.pose_a[:3, :3]
-        rot = r_a @ axis_angle_matrix(self.axis, float(pos[3]))
-        omega = float(vel[3]) * (r_a @ self.axis)
-        return pos[:3].copy(), rot, vel[:3].copy(), omega
+        t = min(max(float(t), 0.0), self._duration)
+        pos, vel, _ = self._traj.at_time(t)
+        # Rodrigues about the fixed axis (axis_angle_matrix without its checks)
+        angle = float(pos[3])
+        turn = np.eye(3) + math.sin(angle) * self._skew + (1.0 - math.cos(angle)) * self._skew2
+        rot = self.pose_a[:3, :3] @ turn
+        omega = float(vel[3]) * self._axis_world
+        return np.array(pos[:3]), rot, np.array(vel[:3]), omega

@@ -14,8 +14,10 @@ Entries:
   from Python) and vs ``daqp_hierarchical`` (DAQP's hierarchical mode, ``daqp.solve`` with break
   points, on the matrices of the same step; its time is the solve only), on the seed's FR safety
   hierarchy (§3.1.2.1: limits > wall > self-collision > sinusoid, the hierarchy of
-  ``tools/bench_hqp.py``) along a run where q_d integrates the HQP output; plus ``hqp_growth``: the
-  step's cost against the number of self-collision rows and of levels;
+  ``tools/bench_hqp.py``) along a run where q_d integrates the HQP output; ``hqp_step_native``
+  (the same step with its problem function compiled to C, ``HqpController(native=True)``) vs
+  ``hqp_step``; plus ``hqp_growth``: the step's cost against the number of self-collision rows
+  and of levels;
 * ``kinematics_both_tools`` (``RobotModel.frame_jacobians`` for both TCPs, one call) vs
   ``pybullet_calculate_jacobian`` (two ``calculateJacobian`` calls for the same frames);
 * ``detect_frame`` vs ``render_frame`` (the head camera of the default scenario, 640×480);
@@ -226,6 +228,33 @@ def _hqp_run(model: Any, levels: list, steps: int, baselines: bool) -> dict[str,
     return times
 
 
+def _hqp_native_run(model: Any, levels: list, steps: int) -> dict[str, Any]:
+    """``hqp_step`` and the same controller with its problem function compiled to C
+    (``HqpController(native=True)``; compiled once, then cached), stepped alternately at the
+    same q_d along one run; also the largest difference of their ζ."""
+    from control.hqp import HqpController
+
+    plain = HqpController(model, levels, dt=CONTROL_DT_S)
+    native = HqpController(model, levels, dt=CONTROL_DT_S, native=True)
+    q = model.home_q()
+    plain.step(q)
+    native.step(q)
+    times = {"hqp_step": np.empty(steps), "hqp_step_native": np.empty(steps)}
+    dz, clock = 0.0, time.perf_counter
+    for i in range(steps):
+        order = (("hqp_step", plain), ("hqp_step_native", native))
+        results = {}
+        for key, ctrl in (order if i % 2 == 0 else order[::-1]):
+            ctrl.set_params({"sinusoid.time": CONTROL_DT_S * i})
+            t0 = clock()
+            results[key] = ctrl.step(q)
+            times[key][i] = clock() - t0
+        dz = max(dz, float(np.abs(results["hqp_step_native"].zeta
+                                  - results["hqp_step"].zeta).max()))
+        q = model.integrate(q, results["hqp_step"].zeta, CONTROL_DT_S)
+    return {**times, "dz": dz}
+
+
 def bench_hqp(settings: BenchSettings) -> tuple[list[dict], dict]:
     """hqp_step vs the per-level path and DAQP, and the growth table."""
     from control.kinematics import RobotModel
@@ -253,6 +282,15 @@ def bench_hqp(settings: BenchSettings) -> tuple[list[dict], dict]:
                    times["daqp_hierarchical"], note=desc + "; DAQP timed on the solve only"),
         time_entry("hqp_step", times["hqp_step"], "daqp_hierarchical_incl_matrices",
                    times["daqp_hierarchical_incl_matrices"], note=desc),
+    ]
+    native = _hqp_native_run(model, levels, settings.hqp_steps)
+    entries += [
+        time_entry("hqp_step", native["hqp_step"], note=f"{desc}; stepped alternately with "
+                   "hqp_step_native"),
+        time_entry("hqp_step_native", native["hqp_step_native"], "hqp_step", native["hqp_step"],
+                   note=f"{desc}; the problem function compiled to C (HqpController(native="
+                        f"True), control.native); max |zeta - zeta_hqp_step| = "
+                        f"{native['dz']:.1e}"),
     ]
     growth: dict[str, list] = {"self_collision_rows": [], "levels": []}
     all_pairs = list(levels[2].tasks[0].pairs)
@@ -463,7 +501,8 @@ def run_bench(quick: bool = False, out: Path | None = None,
                                  ("daqp_hierarchical_incl_matrices", None),
                                  ("hqp_step", "hqp_step_per_level_calls"),
                                  ("hqp_step", "daqp_hierarchical"),
-                                 ("hqp_step", "daqp_hierarchical_incl_matrices")], hqp)
+                                 ("hqp_step", "daqp_hierarchical_incl_matrices"),
+                                 ("hqp_step", None), ("hqp_step_native", "hqp_step")], hqp)
         if "kinematics" in sections:
             results += _section([("pybullet_calculate_jacobian", None),
                                  ("kinematics_both_tools", "pybullet_calculate_jacobian")],

@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(levelname)s %(name)s: %(message)s",
     )
+    # the one-off native compile of the controller takes seconds: say so at the default level
+    logging.getLogger("control.native").setLevel(min(logging.INFO, logging.getLogger().level))
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()

@@ -524,7 +524,7 @@ class HarvestEpisode:
                 p, rot, v, w = tr.sample(tau)
                 pose = np.eye(4)
                 pose[:3, :3], pose[:3, 3] = rot, p
-                twist = np.r_[v, w] if tau < tr.duration else np.zeros(6)
+                twist = np.concatenate((v, w)) if tau < tr.duration else np.zeros(6)
                 if side == "right":
                     self.target_r, self.twist_r = pose, twist
                 else:

@@ -57,8 +57,13 @@ HOLD_SOLVER = SolverSettings(iterations=150, residual_threshold=0.0)
 # (tests/harvest_sim/test_validation.py): at 2 substeps 1.0019 at 80 iterations, 1.0048 at 60,
 # 1.0073 at 50, 1.0126 at 40; at 4 substeps 1.00006 at 80, 1.0026 at 60, 1.0062 at 40. The
 # check allows 1.01 (harvest_sim/config/validation.py). Wall time of one physics step of the
-# harvest world, one-off measurement: ~0.17 ms + ~4 µs per iteration.
-LOOP_SOLVER = SolverSettings(iterations=60, residual_threshold=0.0)
+# harvest world, one-off measurement: ~0.17 ms + ~4 µs per iteration. The residual threshold
+# 1e-6 lets a step stop once the solver has converged: in the harvesting episodes, physics steps
+# alternately with 0 and 1e-6 in one run took 0.49 / 0.41 ms (dual arm, seed 9) and 0.47 /
+# 0.42 ms (single arm, seed 0); the validation cases' largest |q̇|/q̇_max stayed within 0.001 of
+# the threshold-0 values (harvest-sim validate: 0.990, 1.001, 1.000, 0.222, 1.000). At 1e-5
+# (1.24-1.29x) the median tracking error of tests/harvest_sim/test_runner.py rose above 1e-4.
+LOOP_SOLVER = SolverSettings(iterations=60, residual_threshold=1e-6)
 # kept for callers of the old names
 SOLVER_ITERATIONS = HOLD_SOLVER.iterations
 SOLVER_RESIDUAL_THRESHOLD = HOLD_SOLVER.residual_threshold

@@ -6,7 +6,9 @@ Compares, on the same matrices along one simulated run (q_d integrated from the 
 ``HqpController.step`` (one compiled call), ``step_per_level_calls`` (one conic call per level
 from Python) and DAQP's hierarchical mode (``daqp.solve`` with break points, fed the per-level
 matrices that the compiled problem function returns; its time excludes building them).
-Then the growth of the step cost with the number of self-collision rows and of levels.
+Then the same step with the problem function compiled to native code
+(``HqpController(native=True)``, :mod:`control.native`; compiled once, then cached), and the
+growth of the step cost with the number of self-collision rows and of levels.
 
 Usage: PYTHONPATH=. python tools/bench_hqp.py [--steps N] [--robot NAME]
 """
@@ -60,14 +62,15 @@ def daqp_hier(ctrl, q):
     return time.perf_counter() - t0, x, flag
 
 
-def run(model, levels, steps, with_baselines=True):
-    ctrl = HqpController(model, levels)
+def run(model, levels, steps, with_baselines=True, native=False):
+    ctrl = HqpController(model, levels, native=native)
     q = model.home_q()
-    t_step, t_per, t_daqp, dz = [], [], [], []
+    t_step, t_per, t_daqp, dz, zetas = [], [], [], [], []
     for k in range(steps):
         ctrl.set_params(sinusoid__time=0.01 * k)
         res = ctrl.step(q)
         t_step.append(res.solve_time_s)
+        zetas.append(res.zeta)
         if with_baselines:
             res2 = ctrl.step_per_level_calls(q)
             t_per.append(res2.solve_time_s)
@@ -75,7 +78,7 @@ def run(model, levels, steps, with_baselines=True):
             t_daqp.append(td)
             dz.append(np.abs(res2.zeta - res.zeta).max())
         q = model.integrate(q, res.zeta, 0.01)
-    return np.array(t_step), np.array(t_per), np.array(t_daqp), np.array(dz)
+    return np.array(t_step), np.array(t_per), np.array(t_daqp), np.array(dz), np.array(zetas)
 
 
 def stats(t):
@@ -90,7 +93,7 @@ def main() -> int:
     model = RobotModel.load(args.robot)
     levels = hierarchy(model)
     n_sc = len(levels[2].tasks[0].pairs)
-    ts, tp, td, dz = run(model, levels, args.steps)
+    ts, tp, td, dz, zetas = run(model, levels, args.steps)
     ms, ps = stats(ts)
     mp, pp = stats(tp)
     md, pd = stats(td)
@@ -102,6 +105,11 @@ def main() -> int:
     print(f"DAQP hierarchical (solve only) median {md:8.1f} us  p99 {pd:8.1f} us  "
           f"ratio {md / ms:5.2f}x")
     print(f"max |zeta_step - zeta_per_level| = {dz.max():.2e}")
+    tn, _, _, _, zetas_native = run(model, levels, args.steps, with_baselines=False, native=True)
+    mn, pn = stats(tn)
+    print(f"hqp_step, native problem       median {mn:8.1f} us  p99 {pn:8.1f} us  "
+          f"ratio interpreted/native {ms / mn:5.2f}x, "
+          f"max |dzeta| = {np.abs(zetas_native - zetas).max():.1e}")
     print("growth with self-collision rows (median us of hqp_step):")
     all_pairs = levels[2].tasks[0].pairs
     for n in (8, 16, 32, len(all_pairs)):

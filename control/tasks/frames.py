@@ -20,6 +20,8 @@ asks for (orientation errors agree to first order).
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -67,12 +69,11 @@ def absolute_relative(pose_l: np.ndarray, pose_r: np.ndarray, alpha: float):
     pl, rl = pose_l[:3, 3], pose_l[:3, :3]
     pr, rr = pose_r[:3, 3], pose_r[:3, :3]
     r_rel = rl.T @ rr
-    q_rel = matrix_to_quat(r_rel)
-    half = np.arctan2(np.linalg.norm(q_rel[:3]), q_rel[3])
-    nv = np.linalg.norm(q_rel[:3])
-    scale = np.sin((1 - alpha) * half) / nv if nv > 1e-12 else (1 - alpha)
-    q_frac = np.r_[scale * q_rel[:3], np.cos((1 - alpha) * half)]
-    r_a = rl @ quat_to_matrix(q_frac)
+    x, y, z, w = matrix_to_quat(r_rel).tolist()
+    nv = math.sqrt(x * x + y * y + z * z)
+    half = math.atan2(nv, w)
+    scale = math.sin((1 - alpha) * half) / nv if nv > 1e-12 else (1 - alpha)
+    r_a = rl @ quat_to_matrix((scale * x, scale * y, scale * z, math.cos((1 - alpha) * half)))
     return alpha * pl + (1 - alpha) * pr, r_a, pr - pl, r_rel
 
 

@@ -570,3 +570,25 @@ def test_bad_robot_yaml(tmp_path: Path, yaml_text: str, message: str) -> None:
 def test_load_unknown_robot_lists_known() -> None:
     with pytest.raises(ControlError, match="unknown robot 'r2d2'; known robots:"):
         RobotModel.load("r2d2")
+
+
+@pytest.mark.parametrize("key", ROBOTS)
+def test_zeta_to_qdot_kept_between_calls_follows_the_base_yaw(key: str) -> None:
+    """The last S(q) is reused while the base yaw stays (the arms' joints do not enter it); a
+    turned base gets its own S; a caller's change to the returned matrix does not leak."""
+    model = get_model(key)
+    qs = ca.SX.sym("q", model.nq)
+    exact = ca.Function("s", [qs], [model.zeta_to_qdot_expr(qs)])
+    rng = np.random.default_rng(4)
+    q = random_q(model, rng)
+    s_0 = model.zeta_to_qdot(q)
+    s_0[:] = 99.0
+    q_arms = q.copy()
+    idx = [model.q_index(n) for n in model.zeta_names if not n.startswith("base_")]
+    q_arms[idx] += 0.3
+    np.testing.assert_allclose(model.zeta_to_qdot(q_arms), exact(q_arms).full(), atol=1e-15)
+    if model.base_type != "fixed":
+        turned = q.copy()
+        turned[model.q_index("base_yaw")] += 0.7
+        np.testing.assert_allclose(model.zeta_to_qdot(turned), exact(turned).full(), atol=1e-15)
+        assert not np.allclose(model.zeta_to_qdot(turned), model.zeta_to_qdot(q))

@@ -16,7 +16,7 @@ EXPECTED = {
     ("hqp_step_per_level_calls", None), ("daqp_hierarchical", None),
     ("daqp_hierarchical_incl_matrices", None), ("hqp_step", "hqp_step_per_level_calls"),
     ("hqp_step", "daqp_hierarchical"), ("hqp_step", "daqp_hierarchical_incl_matrices"),
-    ("pybullet_calculate_jacobian", None),
+    ("hqp_step", None), ("hqp_step_native", "hqp_step"), ("pybullet_calculate_jacobian", None),
     ("kinematics_both_tools", "pybullet_calculate_jacobian"), ("render_frame", None),
     ("detect_frame", "render_frame"), ("episode_realtime_factor", None),
     ("episode_realtime_factor_video", None), ("sweep_1_worker", None),
