@@ -3,10 +3,11 @@
 CasADi evaluates an ``SXFunction`` in its virtual machine, one instruction at a time. The
 controller's problem function (kinematics, Jacobians and every task of every level: ~31,000
 instructions for the dual-arm harvesting hierarchy) takes ~110 µs per call there and ~20 µs as
-C compiled with ``-O1`` (measured on the 2-core CI machine; ``tools/bench_hqp.py`` prints the
-ratio). Compiling it takes ~5 s, so the shared library is cached on disk under a key made of the
-Function's serialization, the flags, the compiler and the CasADi version: the first episode on a
-machine compiles, later ones (and other processes of a sweep) load the cached file.
+C compiled with ``-O1`` (measured on the 2-core CI machine; ``harvest-sim bench`` and
+``tools/bench_hqp.py`` print the ratio of the whole step). Compiling it takes ~5 s, so the shared
+library is cached on disk under a key made of the Function's serialization, the flags, the
+compiler, the CasADi version and the machine architecture: the first episode on a machine
+compiles, later ones (and other processes of a sweep) load the cached file.
 
 The generated code does the same IEEE operations in the same order as the virtual machine (no
 ``-ffast-math``, no FMA contraction at the default ``x86-64`` target), so the results agree
@@ -22,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -59,7 +61,7 @@ def compile_function(fun: ca.Function, directory: Path | None = None) -> ca.Func
         return fun
     key = hashlib.sha256()
     key.update(fun.serialize().encode())
-    key.update(repr((COMPILE_FLAGS, compiler, ca.__version__)).encode())
+    key.update(repr((COMPILE_FLAGS, compiler, ca.__version__, platform.machine())).encode())
     name = f"{fun.name()}_{key.hexdigest()[:20]}"
     directory = cache_dir() if directory is None else Path(directory)
     library = directory / f"{name}.so"

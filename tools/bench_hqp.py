@@ -107,7 +107,9 @@ def main() -> int:
     print(f"max |zeta_step - zeta_per_level| = {dz.max():.2e}")
     tn, _, _, _, zetas_native = run(model, levels, args.steps, with_baselines=False, native=True)
     mn, pn = stats(tn)
-    print(f"hqp_step, native problem       median {mn:8.1f} us  p99 {pn:8.1f} us  "
+    print("hqp_step, native problem (run after the above, warm caches: harvest-sim bench "
+          "steps the two alternately)")
+    print(f"                               median {mn:8.1f} us  p99 {pn:8.1f} us  "
           f"ratio interpreted/native {ms / mn:5.2f}x, "
           f"max |dzeta| = {np.abs(zetas_native - zetas).max():.1e}")
     print("growth with self-collision rows (median us of hqp_step):")
