@@ -204,6 +204,8 @@ class RobotModel:
         self._jac_fun: dict[str, ca.Function] = {}
         self._jacq_fun: dict[str, ca.Function] = {}
         self._fast: dict[tuple, _FastFunction] = {}
+        # the last S(q) of zeta_to_qdot and the base yaw it is for
+        self._s_cache: tuple[float, np.ndarray] | None = None
         self._s_fun = ca.Function("zeta_to_qdot", [self._q_sym], [ca.densify(self._s_sym)])
 
     @classmethod
@@ -641,7 +643,7 @@ class RobotModel:
         every tick, and the base stands still while the arms work)."""
         q = self._q_array(q)
         yaw = float(q[self._q_idx["base_yaw"]]) if self.base_type != "fixed" else 0.0
-        cached = getattr(self, "_s_cache", None)
+        cached = self._s_cache
         if cached is None or cached[0] != yaw:
             cached = self._s_cache = (yaw, self._get_fast(("qdot",))(q)[0])
         return cached[1].copy()

@@ -104,17 +104,16 @@ class CartesianTrajectory:
 
     def sample_dofs(self, t: float):
         """Ruckig's (position, velocity, acceleration) of the 4 DoFs at ``t`` [s] (clamped)."""
-        t = min(max(float(t), 0.0), self.duration)
+        t = min(max(float(t), 0.0), self._duration)
         pos, vel, acc = self._traj.at_time(t)
         return np.asarray(pos), np.asarray(vel), np.asarray(acc)
 
     def sample(self, t: float):
         """``(p, R, v, ω)`` at time ``t`` [s]: world position, rotation, twist (t clamped)."""
-        t = min(max(float(t), 0.0), self._duration)
-        pos, vel, _ = self._traj.at_time(t)
+        pos, vel, _ = self.sample_dofs(t)
         # Rodrigues about the fixed axis (axis_angle_matrix without its checks)
         angle = float(pos[3])
         turn = np.eye(3) + math.sin(angle) * self._skew + (1.0 - math.cos(angle)) * self._skew2
         rot = self.pose_a[:3, :3] @ turn
         omega = float(vel[3]) * self._axis_world
-        return np.array(pos[:3]), rot, np.array(vel[:3]), omega
+        return pos[:3].copy(), rot, vel[:3].copy(), omega

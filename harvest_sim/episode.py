@@ -806,14 +806,14 @@ class HarvestEpisode:
         start = np.asarray(self.runner.q_d, float)[idx].copy()
         goal = np.asarray(q_goal, float)[idx]
         delta = goal - start
-        # each joint's time to make its move at its speed limit [s]
-        reach = np.abs(delta) / m.qdot_max[idx]
+        # the slowest joint's time to make its move at its speed limit [s]
+        reach = float(np.max(np.abs(delta) / m.qdot_max[idx]))
         if trapezoid:
-            duration, scaling = _trapezoid(speed_fraction / max(float(np.max(reach)), 1e-9),
-                                           JOINT_ACCEL_PER_S / max(float(np.max(reach)), 1e-9))
+            reach = max(reach, 1e-9)
+            duration, scaling = _trapezoid(speed_fraction / reach, JOINT_ACCEL_PER_S / reach)
         else:
             # a quintic's peak speed is 1.875 × its mean speed
-            duration = float(max(0.5, 1.875 * np.max(reach) / speed_fraction))
+            duration = max(0.5, 1.875 * reach / speed_fraction)
 
             def scaling(x: float) -> tuple[float, float]:
                 pos, slope = _quintic(x / duration)
