@@ -257,8 +257,19 @@ class HeadCamera:
         self._renderer, self.renderer_name = resolve_renderer(self.client, cfg.renderer)
         self.intrinsics = camera_intrinsics(cfg, self.renderer_name)
         self.free_pose: np.ndarray | None = None
+        # (link, shape index, rgba) of the visuals that move rigidly with the camera: its housing
+        # and the head around it, hidden while the head camera renders (see render)
+        self._own_visuals: list[tuple[int, int, list[float]]] = []
         if robot is not None:
             self._frame_link = robot.link_index(cfg.frame)
+            own = set(robot.rigid_links(cfg.frame))
+            shape_index: dict[int, int] = {}
+            for row in p.getVisualShapeData(robot.body_id, physicsClientId=self.client):
+                link = int(row[1])
+                k = shape_index.get(link, 0)
+                shape_index[link] = k + 1
+                if link in own:
+                    self._own_visuals.append((link, k, list(row[7])))
 
     # ---- pose and pointing ------------------------------------------------------------------
     def pose(self) -> np.ndarray:
@@ -350,6 +361,12 @@ class HeadCamera:
         return res
 
     # ---- rendering --------------------------------------------------------------------------
+    def _set_alpha(self, visuals: list[tuple[int, int, list[float]]], visible: bool) -> None:
+        for link, shape, rgba in visuals:
+            colour = rgba if visible else [*rgba[:3], 0.0]
+            p.changeVisualShape(self.robot.body_id, link, shapeIndex=shape, rgbaColor=colour,
+                                physicsClientId=self.client)
+
     def render(self, cam_to_world: np.ndarray | None = None, *, noise: bool = True) -> CameraFrame:
         """Render RGB, metric depth and segmentation from the current (or given) pose.
 
@@ -360,14 +377,23 @@ class HeadCamera:
         pose = self.pose() if cam_to_world is None else np.asarray(cam_to_world, dtype=float)
         light = self.lighting
         w, h = self.cfg.width, self.cfg.height
+        # From the head, the camera's own housing lies behind the lens, so it never shows in the
+        # image; TinyRenderer does not clip at the near plane, though, and rasterizing those
+        # triangles round the eye took 20-40 ms of a 640x480 view (of ~140 ms). A transparent
+        # visual is skipped: the images are the same, pixel for pixel (tests/harvest_sim).
+        hide = self._own_visuals if cam_to_world is None else []
         t0 = time.perf_counter()
-        out = p.getCameraImage(
-            w, h, viewMatrix=view_matrix(pose), projectionMatrix=self._projection,
-            renderer=self._renderer, flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-            lightDirection=list(light.direction), lightAmbientCoeff=light.ambient,
-            lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular,
-            shadow=int(light.shadows), physicsClientId=self.client,
-        )
+        self._set_alpha(hide, visible=False)
+        try:
+            out = p.getCameraImage(
+                w, h, viewMatrix=view_matrix(pose), projectionMatrix=self._projection,
+                renderer=self._renderer, flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+                lightDirection=list(light.direction), lightAmbientCoeff=light.ambient,
+                lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular,
+                shadow=int(light.shadows), physicsClientId=self.client,
+            )
+        finally:
+            self._set_alpha(hide, visible=True)
         rgba = np.asarray(out[2], dtype=np.uint8).reshape(h, w, 4)
         zbuf = np.asarray(out[3], dtype=np.float64).reshape(h, w)
         seg = np.asarray(out[4], dtype=np.int64).reshape(h, w)

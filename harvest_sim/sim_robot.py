@@ -386,6 +386,26 @@ class SimRobot:
                 physicsClientId=self.client,
             )
 
+    def rigid_links(self, link_name: str) -> list[int]:
+        """PyBullet indices of the links rigidly attached to ``link_name`` (itself included):
+        the links reached from it through fixed joints only, up and down the tree."""
+        start = self.link_index(link_name)
+
+        def fixed(child: int) -> bool:  # the joint between ``child`` and its parent is fixed
+            return self.joint_types[self._joint_of_link[child]] == "fixed"
+
+        group, stack = {start}, [start]
+        while stack:
+            i = stack.pop()
+            near = [c for c, parent in self._parent_link.items() if parent == i and fixed(c)]
+            if i != -1 and fixed(i):
+                near.append(self._parent_link[i])
+            for j in near:
+                if j not in group:
+                    group.add(j)
+                    stack.append(j)
+        return sorted(group)
+
     # ---- frames --------------------------------------------------------------------------------
     def link_pose(self, link_name: str) -> np.ndarray:
         """``link_to_world`` (4x4) of the URDF link frame, from the current joint state."""

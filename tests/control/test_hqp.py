@@ -10,7 +10,7 @@ import quadprog
 from control.dls import damped_pinv
 from control.exceptions import ControlError, TaskDefinitionError
 from control.hqp import Damping, Hierarchy, HqpController, Level
-from control.tasks.base import LinearTask
+from control.tasks.base import Bounds, BuildContext, LinearTask, Task, TaskOutput
 
 N = 7
 
@@ -130,6 +130,49 @@ def test_feasible_higher_inequality_never_violated_and_infeasible_slack_kept():
         assert np.max(a1 @ res.zeta - b1) <= 1e-6  # the QP solver's primal tolerance
         assert res.level_slack_norms[1] == pytest.approx(np.sqrt(2.0), abs=1e-6)
         assert res.active_rows.get("t0") is not None or np.all(a1 @ res.zeta < b1)
+
+
+class _BoxTask(Task):
+    """ζ inside a parameter box [lower, upper]: a level made only of bounds."""
+
+    def _build(self, ctx: BuildContext) -> TaskOutput:
+        lower = self.param(ctx, "lower", ctx.nzeta, -1.0)
+        upper = self.param(ctx, "upper", ctx.nzeta, 1.0)
+        return TaskOutput([Bounds(list(range(ctx.nzeta)), lower, upper)])
+
+
+@pytest.mark.parametrize("case", ["box holds zero", "box away from zero", "box against level 0"])
+def test_bounds_level_below_a_general_level_matches_the_cascade(case):
+    """The acceleration-limit shape: a bounds-only level under an inequality level. Its closed
+    form (when the box's least-norm point meets level 0) and its freezing as bounds of ζ give the
+    cascade's slacks, in the compiled step and in the per-level path alike."""
+    rng = np.random.default_rng(5)
+    a0 = rng.normal(size=(4, N))
+    a0 /= np.linalg.norm(a0, axis=1, keepdims=True)
+    b0 = np.full(4, 0.5)
+    lower, upper = np.full(N, -0.3), np.full(N, 0.3)
+    if case == "box away from zero":
+        lower[:3], upper[:3] = 0.1, 0.2
+    elif case == "box against level 0":
+        lower[:], upper[:] = 1.0, 1.2  # a0 ζ <= 0.5 cannot hold everywhere in it
+        a0[0] = np.ones(N) / np.sqrt(N)
+    a2 = rng.normal(size=(N, N))
+    b2 = rng.normal(size=N)
+    tasks = [LinearTask("t0", 4, "inequality"), _BoxTask("box"), LinearTask("t2", N)]
+    ctrl = HqpController(None, Hierarchy(tasks), nzeta=N)
+    ctrl.set_params({"t0.A": LinearTask.pack_matrix(a0), "t0.b": b0, "box.lower": lower,
+                     "box.upper": upper, "t2.A": LinearTask.pack_matrix(a2), "t2.b": b2})
+    res = ctrl.step(np.zeros(0))
+    assert res.ok, res.status
+    box_rows = ("inequality", np.vstack([np.eye(N), -np.eye(N)]), np.r_[upper, -lower])
+    levels = [("inequality", a0, b0), box_rows, ("equality", a2, b2)]
+    reference = slack_norms(levels, quadprog_cascade(levels, mu=ctrl.mu))
+    np.testing.assert_allclose(slack_norms(levels, res.zeta), reference, atol=2e-5)
+    assert np.max(a0 @ res.zeta - b0) <= 1e-6 or case == "box against level 0"
+    if case != "box against level 0":
+        assert np.all(res.zeta >= lower - 1e-9) and np.all(res.zeta <= upper + 1e-9)
+    per_level = ctrl.step_per_level_calls(np.zeros(0))
+    np.testing.assert_allclose(per_level.zeta, res.zeta, atol=1e-9)
 
 
 def test_fulfilled_task_gives_zero_velocity():

@@ -121,6 +121,35 @@ def test_head_look_at_puts_the_target_on_the_optical_axis(client: int) -> None:
     assert res > 0.1
 
 
+def test_head_render_hides_only_the_camera_housing_and_sees_the_same_image(client: int) -> None:
+    world = World.build(client, WorldConfig(), CFG, seed=0, robot="farming_robot")
+    cam, robot = world.camera, world.robot
+    hidden = {robot.link_name(link) for link, _, _ in cam._own_visuals}
+    # the links that move rigidly with the optical frame: the tilting head and the camera
+    assert hidden == {"head_2_link", "xtion_link"}
+    cam.look_at(world.truth(2).cut_point)
+    eye = cam.pose()[:3, 3] + np.array([0.0, -0.6, 0.0])
+    outside_pose = look_at_pose(eye, cam.pose()[:3, 3])
+    outside_before = cam.render(outside_pose, noise=False)
+    with_housing_hidden = cam.render(noise=False)
+    own = cam._own_visuals
+    cam._own_visuals = []
+    try:
+        with_housing = cam.render(noise=False)
+    finally:
+        cam._own_visuals = own
+    np.testing.assert_array_equal(with_housing_hidden.rgb, with_housing.rgb)
+    np.testing.assert_array_equal(with_housing_hidden.seg_body, with_housing.seg_body)
+    np.testing.assert_array_equal(with_housing_hidden.depth_clean, with_housing.depth_clean)
+    # a render from another pose hides nothing (from outside, the head is seen), and the
+    # colours are back after the head renders (the video and the GUI show the head)
+    outside = cam.render(outside_pose, noise=False)
+    np.testing.assert_array_equal(outside.rgb, outside_before.rgb)
+    head_links = {robot.link_index(n) for n in hidden}
+    seen = set(outside.seg_link[outside.seg_body == robot.body_id].tolist())
+    assert head_links & seen
+
+
 def test_depth_noise_grows_with_z_squared_and_drops_pixels() -> None:
     rng = np.random.default_rng(0)
     cfg = DepthNoiseConfig(enabled=True, quantization_m=0.0, random_dropout=0.01)
