@@ -215,6 +215,17 @@ def _evaluate(evaluate) -> None:
         log.debug("HQP evaluation raised: %s", exc)
 
 
+def _bounds_box(bounds: list[tuple[str, Bounds]], n: int) -> tuple[ca.SX, ca.SX]:
+    """(lower, upper) (n × 1) of ζ: the intersection of the level's bounds, ±inf where none."""
+    lo = ca.SX(np.full((n, 1), -np.inf))
+    hi = ca.SX(np.full((n, 1), np.inf))
+    for _task_name, b in bounds:
+        for r, i in enumerate(b.index):
+            lo[i] = ca.fmax(lo[i], b.lower[r])
+            hi[i] = ca.fmin(hi[i], b.upper[r])
+    return lo, hi
+
+
 def _stack(parts, ncol):
     parts = [p for p in parts if p.shape[0] > 0]
     return ca.vertcat(*parts) if parts else ca.SX.zeros(0, ncol)
@@ -398,12 +409,8 @@ class HqpController:
             closed = not general_seen and not eq_a and not in_a
             plan = _LevelPlan(k, level.name, closed)
             if closed:
-                lo = ca.SX(np.full((n, 1), -np.inf))
-                hi = ca.SX(np.full((n, 1), np.inf))
+                lo, hi = _bounds_box(bnd, n)
                 for j, (tname, b) in enumerate(bnd):
-                    for r, i in enumerate(b.index):
-                        lo[i] = ca.fmax(lo[i], b.lower[r])
-                        hi[i] = ca.fmin(hi[i], b.upper[r])
                     blocks.append(_RowBlock(tname, "bounds", b.m, 0))
                     plan.out_slot.setdefault("bounds", []).append(
                         (tname, list(b.index), add(f"L{k}_{tname}_{j}_lo", b.lower),
@@ -415,12 +422,7 @@ class HqpController:
                 general_seen = True
                 if bnd and not eq_a and not in_a:
                     plan.bound_level = True
-                    lo_k = ca.SX(np.full((n, 1), -np.inf))
-                    hi_k = ca.SX(np.full((n, 1), np.inf))
-                    for _tname, b in bnd:
-                        for r, i in enumerate(b.index):
-                            lo_k[i] = ca.fmax(lo_k[i], b.lower[r])
-                            hi_k[i] = ca.fmin(hi_k[i], b.upper[r])
+                    lo_k, hi_k = _bounds_box(bnd, n)
                     plan.out_slot["blo"] = add(f"L{k}_blo", lo_k)
                     plan.out_slot["bhi"] = add(f"L{k}_bhi", hi_k)
                 for tname, b in bnd:  # bounds inside a general level: plain inequality rows
@@ -803,18 +805,19 @@ class HqpController:
             uba = np.concatenate(ru) if ru else np.zeros(0)
             lbx = np.concatenate([lo, np.zeros(mi)])
             ubx = np.concatenate([hi, np.full(mi, np.inf)])
-            b_lo, b_hi = lo, hi
-            if plan.bound_level:
-                b_lo = np.maximum(lo, vals[s["blo"]].ravel())
-                b_hi = np.minimum(hi, vals[s["bhi"]].ravel())
-            with np.errstate(invalid="ignore"):
-                x0 = np.concatenate([np.minimum(np.maximum(np.zeros(n), b_lo), b_hi),
-                                     np.zeros(mi)])
-            ax0 = a_con @ x0
-            if (plan.n_eq == 0 and np.all(b_hi - b_lo >= 0) and np.all(ax0 - lba >= 0)
-                    and np.all(uba - ax0 >= 0)):
-                x = x0  # the compiled step's shortcut: this point is the level's optimum
-            else:
+            x = None
+            if plan.n_eq == 0:  # the compiled step's shortcut (see _build_step)
+                b_lo, b_hi = lo, hi
+                if plan.bound_level:
+                    b_lo = np.maximum(lo, vals[s["blo"]].ravel())
+                    b_hi = np.minimum(hi, vals[s["bhi"]].ravel())
+                with np.errstate(invalid="ignore"):
+                    x0 = np.concatenate([np.minimum(np.maximum(np.zeros(n), b_lo), b_hi),
+                                         np.zeros(mi)])
+                ax0 = a_con @ x0
+                if np.all(b_hi - b_lo >= 0) and np.all(ax0 - lba >= 0) and np.all(uba - ax0 >= 0):
+                    x = x0
+            if x is None:
                 sol = self._level_solvers[k](h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx,
                                              ubx=ubx)
                 x = np.asarray(sol["x"]).ravel()
