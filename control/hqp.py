@@ -367,6 +367,24 @@ class HqpController:
     def param_vector(self) -> np.ndarray:
         return self._p.copy()
 
+    @contextlib.contextmanager
+    def scratch(self):
+        """Steps taken inside leave no trace: the stored parameters and the best-effort and
+        fallback counters are restored on exit (a look-ahead rollout of the controller)."""
+        saved = self._p.copy()
+        counters = (self.best_effort_steps, self.fallback_steps)
+        try:
+            yield self
+        finally:
+            self._p[:] = saved
+            self.best_effort_steps, self.fallback_steps = counters
+
+    def count_replayed(self, best_effort: int, fallback: int) -> None:
+        """Add the best-effort and fallback counts of a step computed inside :meth:`scratch`
+        and used now as this tick's step."""
+        self.best_effort_steps += int(best_effort)
+        self.fallback_steps += int(fallback)
+
     # --------------------------------------------------------------------- problem build
 
     def _build_problem(self) -> None:

@@ -14,6 +14,12 @@ position/velocity limits and the locked base > the wall over the base deck and t
 self-collision > the operational task (uncoordinated, or coordinated in the dual-arm mode,
 switched online with the tasks' ``enabled`` flags) > the swivel angles.
 
+Transits (pre-grasp, transport, pre-release, release): before the robot moves, the controller
+is rolled out over the segment (it integrates its own state, so the rollout is exact, and the
+segment then replays its steps); when the rollout stalls short of the waypoint (a joint limit or
+the safety level blocks the straight line), the waypoint is made in joint space to its IK posture
+instead, and a real stall is finished that way too.
+
 Failures: out of reach → skipped with the reason; detection lost at pre-grasp → looked again, then
 the scan estimate is kept and the row says so; missed grasp → retried ``grasp_retries`` times;
 bunch not in the box → ``dropped``; QP failure → safe stop (the runner), bunch abandoned, episode
@@ -37,6 +43,7 @@ import numpy as np
 from control.hqp import Hierarchy, HqpController, Level
 from control.ik import IkResult, solve_ik
 from control.kinematics import RobotModel
+from control.solution import HqpResult
 from control.spatial import matrix_to_quat, quat_error, rot_z
 from control.tasks import (
     Coordinated,
@@ -126,8 +133,9 @@ JOINT_ACCELERATION_LIMIT = 10.0
 #: previous waypoint's posture [s]; otherwise it is solved again from there, so the arm stays on
 #: its branch (project's choice).
 CACHE_MAX_JOINT_TIME_S = 1.5
-#: A transit waypoint not reached this long after its segment ends is finished in joint space
-#: [s] (project's choice; see HarvestEpisode._move_or_recover).
+#: A transit waypoint not reached this long after its segment ends is finished in joint space;
+#: one the controller's rollout does not reach by then is made in joint space from the start
+#: [s] (project's choice; see HarvestEpisode._move_or_recover and _roll_out).
 TRANSIT_STALL_S = 1.0
 #: A stall recovery moves its joints (a trapezoid in time) at up to this fraction of their speed
 #: limits, and gives up waiting for them this long after its motion ends [s] (project's
@@ -174,6 +182,41 @@ class BunchRow:
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+
+@dataclass
+class _Segment:
+    """The Ruckig segments of one waypoint (side → trajectory), the reference follower
+    ``f(tau, duration) -> params`` or None, and the longest segment's duration [s]."""
+
+    trajs: dict[str, CartesianTrajectory]
+    follow: Callable[[float, float], dict] | None
+    duration: float
+
+    def targets(self, tau: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Side → (world pose 4×4, twist (6,) [m/s, rad/s]) at ``tau`` [s] into the segment
+        (zero twist once a side's segment has ended)."""
+        out = {}
+        for side, tr in self.trajs.items():
+            p, rot, v, w = tr.sample(tau)
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = rot, p
+            out[side] = (pose, np.concatenate((v, w)) if tau < tr.duration else np.zeros(6))
+        return out
+
+
+@dataclass
+class _Rollout:
+    """The controller's steps over one segment, computed before the robot moves: the state
+    q_d each step starts from, its result, whether the tools arrive, and how many steps the
+    real segment has used so far (HarvestEpisode._replayed)."""
+
+    q_d: list[np.ndarray] = field(default_factory=list)
+    results: list[HqpResult] = field(default_factory=list)
+    #: (best-effort, fallback) solves of each step (the controller's counters)
+    counts: list[tuple[int, int]] = field(default_factory=list)
+    arrives: bool = False
+    used: int = 0
 
 
 class _Abandon(Exception):  # noqa: N818 (control flow inside one bunch, not an error for users)
@@ -245,7 +288,15 @@ class HarvestEpisode:
         self._release_cache: dict[tuple, tuple[float, np.ndarray]] = {}
         self._release_yaw: float | None = None  # chosen at the first bunch
         self.approach_deg = 0.0  # the approach turn of the current bunch (plan_bunch)
+        #: waypoint name -> (turn [rad], IK posture) of the last plan (references)
+        self.last_solutions: dict[str, tuple[float, np.ndarray]] = {}
         self.false_positives = 0
+        #: transit waypoints made in joint space because the controller's rollout stalled, and
+        #: those finished in joint space after a real stall
+        self.stalls_predicted = 0
+        self.stall_recoveries = 0
+        #: the steps of the current transit, computed ahead (_roll_out), replayed by _control
+        self._rollout: _Rollout | None = None
         self.events: list[dict[str, Any]] = []
         self._tcp_r = self.model.tcp_frame("right")
         self._tcp_l = self.model.tcp_frame("left")
@@ -397,34 +448,65 @@ class HarvestEpisode:
 
     # ---- the loop hooks ---------------------------------------------------------------------
     def _control(self, q_d: np.ndarray, ctx: TickContext) -> ControlStep:
-        if self.joint_motion is not None:
-            params = self.joint_motion(ctx.t)
-        elif self.single:
-            params = {"right_pose.position": self.target_r[:3, 3],
-                      "right_pose.quaternion": matrix_to_quat(self.target_r[:3, :3]),
-                      "right_pose.twist": self.twist_r}
-        elif self.coordinated:
-            params = coordinated_targets("coordinated", self.target_l, self.target_r,
-                                         self.cfg.dual_arm.alpha, self.twist_l, self.twist_r)
-        else:
-            params = uncoordinated_targets("uncoordinated", self.target_l, self.target_r,
-                                           self.twist_l, self.twist_r)
-        params["joint_acceleration_limits.previous"] = self._zeta_prev
-        res = self.hqp.step(q_d, params)
+        res = self._replayed(q_d)
+        if res is None:
+            if self.joint_motion is not None:
+                params = self.joint_motion(ctx.t)
+            else:
+                params = self._task_params({"right": (self.target_r, self.twist_r),
+                                            "left": (self.target_l, self.twist_l)},
+                                           self.coordinated)
+            params["joint_acceleration_limits.previous"] = self._zeta_prev
+            res = self.hqp.step(q_d, params)
         self._zeta_prev = np.asarray(res.zeta)[self._accel_idx]
         return ControlStep(zeta=np.asarray(res.zeta), ok=bool(res.ok), status=str(res.status),
                            solve_time_s=float(res.solve_time_s),
                            level_slack_norms=list(res.level_slack_norms))
 
+    def _replayed(self, q_d: np.ndarray) -> HqpResult | None:
+        """The rollout's step for this tick when the controller is in the state the rollout
+        computed it from (it always is, unless something outside the segment moved q_d: then
+        the rollout is dropped and the controller steps live). A live step sets every target
+        parameter again, so a replayed one need not store them."""
+        rollout = self._rollout
+        if rollout is None:
+            return None
+        k = rollout.used
+        if k >= len(rollout.results) or not np.array_equal(rollout.q_d[k], q_d):
+            self._rollout = None
+            return None
+        rollout.used += 1
+        self.hqp.count_replayed(*rollout.counts[k])
+        return rollout.results[k]
+
     def _on_tick(self, ctx: TickContext) -> None:
         ctx.phase = self.phase
+
+    def _task_params(self, targets: dict[str, tuple[np.ndarray, np.ndarray]],
+                     coordinated: bool) -> dict[str, np.ndarray]:
+        """The operational task's parameters for the tools' ``targets`` (side → (world pose 4×4,
+        twist (6,) [m/s, rad/s])): the right pose task (single arm), else the coordinated or
+        uncoordinated task."""
+        (pose_r, twist_r), (pose_l, twist_l) = targets["right"], targets["left"]
+        if self.single:
+            return {"right_pose.position": pose_r[:3, 3],
+                    "right_pose.quaternion": matrix_to_quat(pose_r[:3, :3]),
+                    "right_pose.twist": twist_r}
+        if coordinated:
+            return coordinated_targets("coordinated", pose_l, pose_r, self.cfg.dual_arm.alpha,
+                                       twist_l, twist_r)
+        return uncoordinated_targets("uncoordinated", pose_l, pose_r, twist_l, twist_r)
+
+    @staticmethod
+    def _mode_flags(coordinated: bool) -> dict[str, float]:
+        return {"coordinated.enabled": 1.0 if coordinated else 0.0,
+                "uncoordinated.enabled": 0.0 if coordinated else 1.0}
 
     def _set_mode(self, coordinated: bool) -> None:
         if self.single or coordinated == self.coordinated:
             return
         self.coordinated = coordinated
-        self.hqp_flags.update({"coordinated.enabled": 1.0 if coordinated else 0.0,
-                               "uncoordinated.enabled": 0.0 if coordinated else 1.0})
+        self.hqp_flags.update(self._mode_flags(coordinated))
         self.hqp.set_params(self.hqp_flags)
 
     def tick(self) -> TickContext:
@@ -493,15 +575,9 @@ class HarvestEpisode:
                                    angle_scale * lim.v_max_angle,
                                    angle_scale * lim.a_max_angle)
 
-    def move(self, wp: Waypoint, reference: np.ndarray | None = None,
-             timeout_s: float | None = None) -> None:
-        """Follow Ruckig segments to ``wp`` and wait until the tools are within its thresholds.
-
-        ``reference``: an IK configuration at ``wp`` (:meth:`references`); the lowest-priority
-        posture task and the swivel targets move from the current state towards it along the
-        segment, so the redundant joints follow a known-good path instead of drifting."""
-        self.phase = wp.name
-        self._set_mode(wp.coordinated)
+    def _segment(self, wp: Waypoint, reference: np.ndarray | None) -> _Segment:
+        """The Ruckig segments from the current targets to ``wp`` and the reference follower
+        (see :meth:`move`)."""
         follow = None
         if reference is not None:
             follow = self._reference_follower(np.asarray(reference, float))
@@ -514,35 +590,98 @@ class HarvestEpisode:
             scale = SUPPORT_ANGLE_LIMIT_FACTOR if wp.name in ("pre_grasp", "release") else 1.0
             trajs["left"] = self._trajectory(self.target_l, wp.left, scale)
         duration = max((tr.duration for tr in trajs.values()), default=0.0)
+        return _Segment(trajs, follow, duration)
+
+    def move(self, wp: Waypoint, reference: np.ndarray | None = None,
+             timeout_s: float | None = None) -> None:
+        """Follow Ruckig segments to ``wp`` and wait until the tools are within its thresholds.
+
+        ``reference``: an IK configuration at ``wp`` (:meth:`references`); the lowest-priority
+        posture task and the swivel targets move from the current state towards it along the
+        segment, so the redundant joints follow a known-good path instead of drifting."""
+        self.phase = wp.name
+        self._set_mode(wp.coordinated)
+        seg = self._segment(wp, reference)
         t0 = self.t
-        deadline = duration + (self.cfg.timeouts.segment_s if timeout_s is None else timeout_s)
+        deadline = seg.duration + (self.cfg.timeouts.segment_s if timeout_s is None
+                                   else timeout_s)
         while True:
             tau = self.t - t0
-            if follow is not None:
-                self.hqp.set_params(follow(tau, duration))
-            for side, tr in trajs.items():
-                p, rot, v, w = tr.sample(tau)
-                pose = np.eye(4)
-                pose[:3, :3], pose[:3, 3] = rot, p
-                twist = np.concatenate((v, w)) if tau < tr.duration else np.zeros(6)
-                if side == "right":
-                    self.target_r, self.twist_r = pose, twist
-                else:
-                    self.target_l, self.twist_l = pose, twist
+            if seg.follow is not None:
+                self.hqp.set_params(seg.follow(tau, seg.duration))
+            targets = seg.targets(tau)
+            if "right" in targets:
+                self.target_r, self.twist_r = targets["right"]
+            if "left" in targets:
+                self.target_l, self.twist_l = targets["left"]
             ctx = self.tick()
             self._check_solver()
-            if tau >= duration:
-                ok = True
-                for side in trajs:
-                    e_p, e_o = self._errors(ctx.q, side)
-                    if e_p >= wp.eps_position or e_o >= wp.eps_orientation:
-                        ok = False
-                if ok:
-                    return
+            if tau >= seg.duration and self._reached(wp, seg, ctx.q):
+                return
             if tau > deadline:
                 e_p, e_o = self._errors(ctx.q, "right")
                 raise _Abandon("timeout", f"{wp.name} not reached within {deadline:.1f} s "
                                f"(|e_P| = {e_p:.3f} m, |e_O| = {e_o:.3f})")
+
+    def _reached(self, wp: Waypoint, seg: _Segment, q: np.ndarray) -> bool:
+        """Every tool of the segment within ``wp``'s thresholds at the measured ``q``."""
+        for side in seg.trajs:
+            e_p, e_o = self._errors(q, side)
+            if e_p >= wp.eps_position or e_o >= wp.eps_orientation:
+                return False
+        return True
+
+    def _roll_out(self, wp: Waypoint, reference: np.ndarray) -> _Rollout:
+        """The controller's steps over the segment to ``wp``, before the robot moves.
+
+        The controller integrates its own state q_d and never reads the measured q, so a
+        kinematic rollout of q_d with the targets :meth:`move` will set, tick by tick, is
+        exactly the motion the robot is about to command (the same floating-point operations:
+        tests/harvest_sim/test_episode.py checks it bit for bit). :meth:`move` then replays
+        the steps instead of solving them again, so the look-ahead costs only the steps past
+        the real segment's end. It stops when the tools are within ``wp``'s thresholds after
+        the segment's end (``arrives``), or TRANSIT_STALL_S [s] after it (a stall; the measured
+        tools lag q_d by millimetres, so a real segment may still stall where the rollout just
+        arrives, and is then finished in joint space as before)."""
+        seg = self._segment(wp, reference)
+        m, dt, k0 = self.model, self.dt, self.runner.k
+        q = np.asarray(self.runner.q_d, float).copy()
+        zeta_prev = self._zeta_prev.copy()
+        held = {"right": (self.target_r, self.twist_r), "left": (self.target_l, self.twist_l)}
+        coordinated = wp.coordinated and not self.single
+        goals = {side: tr.sample(tr.duration)[:2] for side, tr in seg.trajs.items()}
+        frames = [self._tcp_r if side == "right" else self._tcp_l for side in goals]
+        out = _Rollout()
+        n_steps = int(math.ceil((seg.duration + TRANSIT_STALL_S) / dt))
+        with self.hqp.scratch():
+            if not self.single:
+                self.hqp.set_params(self._mode_flags(coordinated))
+            for k in range(n_steps + 1):
+                # tau as move() computes it from the runner's clock (t = k dt)
+                tau = (k0 + k) * dt - k0 * dt
+                if tau >= seg.duration:
+                    poses = m.frame_poses(frames, q)
+                    if all(np.linalg.norm(goal[0] - pose[:3, 3]) < wp.eps_position
+                           and np.linalg.norm(quat_error(matrix_to_quat(goal[1]),
+                                                         matrix_to_quat(pose[:3, :3])))
+                           < wp.eps_orientation for goal, pose in zip(goals.values(), poses)):
+                        out.arrives = True
+                        break
+                if k == n_steps:
+                    break
+                if seg.follow is not None:
+                    self.hqp.set_params(seg.follow(tau, seg.duration))
+                params = self._task_params({**held, **seg.targets(tau)}, coordinated)
+                params["joint_acceleration_limits.previous"] = zeta_prev
+                counters = (self.hqp.best_effort_steps, self.hqp.fallback_steps)
+                res = self.hqp.step(q, params)
+                out.q_d.append(q)
+                out.results.append(res)
+                out.counts.append((self.hqp.best_effort_steps - counters[0],
+                                   self.hqp.fallback_steps - counters[1]))
+                zeta_prev = np.asarray(res.zeta)[self._accel_idx]
+                q = m.integrate(q, res.zeta, dt)  # as the runner does (head, fingers held)
+        return out
 
     def _reference_follower(self, reference: np.ndarray) -> Callable[[float, float], dict]:
         """``f(tau, duration) -> params``: quintic blend of the posture and swivel targets from
@@ -614,7 +753,9 @@ class HarvestEpisode:
         return margins
 
     def plan_bunch(self, estimate: np.ndarray, box: BoxTarget, length: float | None,
-                   approach_deg: float | None = None) -> tuple[list[Waypoint], list[np.ndarray]]:
+                   approach_deg: float | None = None,
+                   hints: dict[str, tuple[float, np.ndarray]] | None = None,
+                   ) -> tuple[list[Waypoint], list[np.ndarray]]:
         """Waypoints and IK references for one bunch.
 
         The approach may turn about the vertical by :data:`APPROACH_YAW_OFFSETS_DEG` (the
@@ -622,11 +763,13 @@ class HarvestEpisode:
         is solved, and the turns are tried in the order of their joint time from the current
         posture, so the arm takes the short way and a bunch next to the head is reached from
         the side. ``approach_deg``: a turn to try first, without ranking (the refined estimate
-        of a bunch keeps the turn chosen for its first estimate)."""
+        of a bunch keeps the turn chosen for its first estimate). ``hints``: first IK starts
+        (see :meth:`references`)."""
         if approach_deg is not None:
             with contextlib.suppress(_Abandon):
                 wps, refs = self.references(self.planner.plan(estimate, box, length,
-                                                              math.radians(approach_deg)))
+                                                              math.radians(approach_deg)),
+                                            hints=hints)
                 self.approach_deg = approach_deg
                 return wps, refs
         q_now = np.asarray(self.runner.q_d, float)
@@ -659,8 +802,9 @@ class HarvestEpisode:
                 failure = failure or exc
         raise failure
 
-    def references(self, wps: list[Waypoint],
-                   first: IkResult | None = None) -> tuple[list[Waypoint], list[np.ndarray]]:
+    def references(self, wps: list[Waypoint], first: IkResult | None = None,
+                   hints: dict[str, tuple[float, np.ndarray]] | None = None,
+                   ) -> tuple[list[Waypoint], list[np.ndarray]]:
         """An IK configuration for every waypoint, each seeded from the previous one.
 
         Every solution keeps the controller's wall and self-collision distances a clearance
@@ -669,8 +813,11 @@ class HarvestEpisode:
         the vertical (the held bunch hangs the same): the turn chosen for the episode
         (:meth:`_choose_release_yaw`) first, then the other offsets of
         :data:`RELEASE_YAW_OFFSETS_DEG`. ``first``: an already converged solution of the first
-        waypoint (from :meth:`plan_bunch`'s ranking). Raises ``_Abandon("unreachable", …)`` when
-        no solution exists."""
+        waypoint (from :meth:`plan_bunch`'s ranking). ``hints``: waypoint name → (turn [rad],
+        posture), tried first for that turn (the refined plan of a bunch starts from the
+        postures of its first plan, a few millimetres away). The solutions are kept in
+        :attr:`last_solutions` in the same form. Raises ``_Abandon("unreachable", …)`` when no
+        solution exists."""
         q = np.asarray(self.runner.q_d, float).copy()
         out_wps: list[Waypoint] = []
         refs: list[np.ndarray] = []
@@ -680,6 +827,7 @@ class HarvestEpisode:
         # dual arm: the tools' relative orientation R_r^T R_l, taken from the first coordinated
         # solution (where the left one's orientation is free) and held from then on
         rel_rot: np.ndarray | None = None
+        solved: dict[str, tuple[float, np.ndarray]] = {}
         for wp in wps:
             releasing = wp.name in ("transport", "pre_release", "release")
             key = (wp.name, *np.round(wp.right.position, 3)) if wp.right is not None else None
@@ -692,6 +840,7 @@ class HarvestEpisode:
                 yaw_offset = off
                 out_wps.append(_turn_waypoint(wp, off) if off else wp)
                 refs.append(ref)
+                solved[wp.name] = (off, ref)
                 q = ref
                 continue
             offsets = [0.0]
@@ -713,7 +862,10 @@ class HarvestEpisode:
                 # a box-side turn other than the first gets the first two only (an unreachable
                 # crate pose otherwise costs ~400 LM runs per bunch)
                 primary = off == offsets[0]
-                starts = (q, self.ready_q, *self._random_seeds(q)) if primary else (q, self.ready_q)
+                hint = (hints or {}).get(wp.name)
+                hinted = (hint[1],) if hint is not None and abs(hint[0] - off) < 1e-9 else ()
+                starts = (*hinted, q, self.ready_q, *self._random_seeds(q)) if primary \
+                    else (*hinted, q, self.ready_q)
                 for attempt, seed_q in enumerate(starts):
                     # the supporting left tool only needs its place under the bunch: its
                     # orientation is free and taken from the solution (dual-arm mode) until
@@ -751,7 +903,9 @@ class HarvestEpisode:
                     rel_rot = cand.right.rotation.T @ left_rot
             out_wps.append(cand)
             refs.append(res.q)
+            solved[wp.name] = (off, res.q)
             q = res.q
+        self.last_solutions = solved
         return out_wps, refs
 
     def _joint_time(self, q_a: np.ndarray, q_b: np.ndarray) -> float:
@@ -990,7 +1144,8 @@ class HarvestEpisode:
             estimate = refined
             truth = self.world.truth(truth_id).cut_point
             row.localization_error_m = float(np.linalg.norm(estimate - truth))
-            wps, refs = self.plan_bunch(estimate, box, length, self.approach_deg)
+            wps, refs = self.plan_bunch(estimate, box, length, self.approach_deg,
+                                        hints=self.last_solutions)
             self._move_or_recover(wps[0], refs[0])
         attempts = 0
         # the fingers pass round the stem from here on (see World.set_robot_collisions)
@@ -1024,20 +1179,37 @@ class HarvestEpisode:
         """A transit waypoint (all but the grasp and the short lift after it): the Cartesian
         segment; when the tools stall short of it (the safety level or a joint limit blocks the
         straight line), the rest of the way in joint space to the waypoint's collision-free IK
-        posture, then on."""
+        posture, then on. A stall the controller's rollout predicts (:meth:`_roll_out`)
+        is not waited for: the whole waypoint is made in joint space to ``ref`` (a stalled
+        segment usually ends with the torso lift or an arm joint at a limit, further in joint
+        time from the posture than where it started)."""
         if wp.name not in RECOVERABLE_WAYPOINTS:
             self.move(wp, ref)
             return
+        rollout = self._roll_out(wp, ref)
+        if not rollout.arrives:
+            self.stalls_predicted += 1
+            log.info("%s: the controller's rollout stalls short of it; joint-space motion to "
+                     "its IK posture %.1f s away", wp.name, self._joint_time(self.runner.q_d, ref))
+            self.move_joints(ref, f"{wp.name}_joint_space", timeout_s=RECOVERY_TIMEOUT_S,
+                             speed_fraction=RECOVERY_SPEED_FRACTION, trapezoid=True)
+            return
+        self._rollout = rollout
         try:
             self.move(wp, ref, timeout_s=TRANSIT_STALL_S)
+            return
         except _Abandon as exc:
             if exc.failure != "timeout":
                 raise
-            goal = self._recovery_posture(wp, ref)
-            log.info("%s stalled (%s); joint-space recovery to an IK posture %.1f s away",
-                     wp.name, exc.reason, self._joint_time(self.runner.q_d, goal))
-            self.move_joints(goal, f"{wp.name}_recovery", timeout_s=RECOVERY_TIMEOUT_S,
-                             speed_fraction=RECOVERY_SPEED_FRACTION, trapezoid=True)
+            reason = exc.reason
+        finally:
+            self._rollout = None
+        self.stall_recoveries += 1
+        goal = self._recovery_posture(wp, ref)
+        log.info("%s stalled (%s); joint-space recovery to an IK posture %.1f s away",
+                 wp.name, reason, self._joint_time(self.runner.q_d, goal))
+        self.move_joints(goal, f"{wp.name}_recovery", timeout_s=RECOVERY_TIMEOUT_S,
+                         speed_fraction=RECOVERY_SPEED_FRACTION, trapezoid=True)
 
     def _recovery_posture(self, wp: Waypoint, ref: np.ndarray) -> np.ndarray:
         """The posture a stalled waypoint is finished in: a collision-free IK solution of ``wp``
@@ -1214,6 +1386,10 @@ class HarvestEpisode:
             "wall_time_s": wall,
             "real_time_factor": sim_t / wall if wall else None,
             "failures": {f: sum(r["failure"] == f for r in rows) for f in FAILURES},
+            # transits made in joint space: from the start (the controller's rollout stalled),
+            # or after a stall of the Cartesian segment
+            "joint_space_transits": {"predicted": self.stalls_predicted,
+                                     "after_stall": self.stall_recoveries},
         }
         return {"bunches": rows, "summary": summary, "safety": self.safety(),
                 "controller": self.runner.stats.summary(), "mode": self.cfg.mode}

@@ -130,6 +130,17 @@ def profile_harvest(args: argparse.Namespace) -> None:
                 spent["episode.tick"] += time.perf_counter() - s
 
         episode.tick = timed_tick  # instance attribute: the episode's own calls go through it
+        inner_roll_out = episode._roll_out
+        spent["rollouts"] = 0.0
+
+        def timed_roll_out(*a):
+            s = time.perf_counter()
+            try:
+                return inner_roll_out(*a)
+            finally:
+                spent["rollouts"] += time.perf_counter() - s
+
+        episode._roll_out = timed_roll_out
         cpu0 = time.process_time()
         results = episode.run()
         cpu = time.process_time() - cpu0
@@ -142,7 +153,10 @@ def profile_harvest(args: argparse.Namespace) -> None:
     wall = summ["wall_time_s"]
     outside = {
         "episode.tick bookkeeping": 1e3 * (spent["episode.tick"] - runner_wall) / n,
-        "outside ticks (perception…)": 1e3 * (wall - spent["episode.tick"]) / n,
+        # the transits' controller steps, solved ahead and replayed by the ticks
+        "controller rollouts (outside ticks)": 1e3 * spent["rollouts"] / n,
+        "outside ticks (perception, planning…)":
+            1e3 * (wall - spent["episode.tick"] - spent["rollouts"]) / n,
     }
     _breakdown(f"{scenario.name} seed {args.seed}", runner, wall, summ["sim_time_s"], outside)
     print(f"world + controller build: {build:.2f} s (not in the episode's wall time)")

@@ -234,6 +234,23 @@ def test_best_effort_level_failure_returns_the_solution_of_the_levels_above():
         make_controller(lv, best_effort_from=0)
 
 
+def test_scratch_steps_leave_parameters_and_counters_as_they_were():
+    """A look-ahead inside ``scratch()`` may change parameters and fail levels; afterwards the
+    controller steps exactly as before it."""
+    rng = np.random.default_rng(8)
+    lv = [("inequality", np.eye(N)[:2], np.full(2, 0.3)),
+          ("equality", rng.normal(size=(3, N)), rng.normal(size=3)),
+          ("equality", np.eye(N), np.ones(N))]
+    ctrl = make_controller(lv, best_effort_from=2)
+    before = ctrl.step(np.zeros(0)).zeta
+    with ctrl.scratch():
+        ctrl.set_params({"t2.b": np.full(N, np.nan), "t1.b": np.zeros(3)})
+        assert "best effort" in ctrl.step(np.zeros(0)).status
+        assert ctrl.best_effort_steps == 1
+    assert ctrl.best_effort_steps == 0
+    np.testing.assert_array_equal(ctrl.step(np.zeros(0)).zeta, before)
+
+
 @pytest.mark.parametrize("solver,tol", [("qpoases", 1e-5), ("osqp", 1e-3), ("proxqp", 1e-4)])
 def test_other_backends_agree(solver, tol):
     rng = np.random.default_rng(11)

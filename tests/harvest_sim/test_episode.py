@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -181,3 +182,143 @@ def test_trapezoid_time_scaling_is_the_shortest_within_its_limits(rate_max: floa
         else 2.0 / np.sqrt(accel_max)
     assert duration == pytest.approx(shortest)
     assert scaling(duration + 1.0) == scaling(duration)
+
+
+def _episode_with_waypoint(tmp_path: Path, mode: str, shift_m: float):
+    """A small episode at its ready pose and a transit waypoint ``shift_m`` [m] forward and
+    0.1 m down from each active tool (a left tool held where it is in the single-arm mode),
+    and the waypoint back from there."""
+    import pybullet as p
+
+    from harvest_sim.planner import Pose, Waypoint
+
+    client = p.connect(p.DIRECT)
+    episode = HarvestEpisode(load_scenario(_scenario(tmp_path, mode=mode)), 0, client)
+    forward = episode.model.frame_pose("base_link", episode.runner.q_d)[:3, 0]
+    shift = shift_m * forward + np.array([0.0, 0.0, -0.1])
+    poses = [Pose.from_matrix(t[:3, :3], t[:3, 3] + shift)
+             for t in (episode.target_r, episode.target_l)]
+    th = episode.cfg.thresholds
+    wp = Waypoint("transport", poses[0], None if episode.single else poses[1], False,
+                  th.transit_position_m, th.transit_orientation)
+    back = dataclasses.replace(wp, right=Pose.from_matrix(poses[0].rotation,
+                                                          poses[0].position - shift),
+                               left=None if episode.single else
+                               Pose.from_matrix(poses[1].rotation, poses[1].position - shift))
+    return client, episode, wp, back
+
+
+@pytest.mark.parametrize("mode", ["single_arm", "dual_arm"])
+def test_rollout_is_the_motion_the_controller_commands(tmp_path: Path, mode: str,
+                                                       monkeypatch) -> None:
+    """The look-ahead of a transit reproduces, bit for bit, the controller's state q_d of the
+    segment solved live (the HQP never reads the measured q), predicts that it arrives, and
+    leaves the controller's parameters as they were; a transit then replays those steps
+    instead of solving them again."""
+    import pybullet as p
+
+    import harvest_sim.episode as episode_module
+
+    client, episode, wp, back = _episode_with_waypoint(tmp_path, mode, 0.10)
+    try:
+        ref = np.asarray(episode.runner.q_d, float).copy()
+        params_before = episode.hqp.param_vector
+        rollout = episode._roll_out(wp, ref)
+        assert rollout.arrives
+        np.testing.assert_array_equal(episode.hqp.param_vector, params_before)
+        commanded = []
+        tick = episode.tick
+
+        def recording_tick():
+            commanded.append(np.array(episode.runner.q_d, float))
+            return tick()
+
+        monkeypatch.setattr(episode, "tick", recording_tick)
+        episode.move(wp, ref, timeout_s=episode_module.TRANSIT_STALL_S)  # solved live
+        n = min(len(rollout.q_d), len(commanded))
+        assert n > 50
+        np.testing.assert_array_equal(np.array(rollout.q_d[:n]), np.array(commanded[:n]))
+        # back the same way, as the harvest makes a transit: its steps are replayed
+        rollouts, live_steps = [], []
+        roll_out, step = episode._roll_out, episode.hqp.step
+        monkeypatch.setattr(episode, "_roll_out", lambda *a: rollouts.append(roll_out(*a))
+                            or rollouts[-1])
+        monkeypatch.setattr(episode.hqp, "step", lambda *a, **k: live_steps.append(1)
+                            or step(*a, **k))
+        commanded.clear()
+        episode._move_or_recover(back, ref)
+        (replay,) = rollouts
+        assert replay.arrives and replay.used > 50 and episode._rollout is None
+        assert len(live_steps) == len(replay.results) + len(commanded) - replay.used
+    finally:
+        p.disconnect(client)
+
+
+def test_predicted_stall_is_made_in_joint_space(tmp_path: Path, monkeypatch) -> None:
+    """A tool target out of the arm's reach: the rollout predicts the stall that the Cartesian
+    segment really has (it times out), and the waypoint is then made in joint space from the
+    start, to its IK posture, without the Cartesian segment."""
+    import pybullet as p
+
+    import harvest_sim.episode as episode_module
+
+    client, episode, wp, _ = _episode_with_waypoint(tmp_path, "single_arm", 1.5)
+    try:
+        q0 = np.asarray(episode.runner.q_d, float).copy()
+        ref = q0.copy()
+        i = episode.model.q_index("arm_right_4_joint")
+        ref[i] += 0.3 if ref[i] + 0.3 < episode.model.q_upper[i] else -0.3
+        assert not episode._roll_out(wp, ref).arrives
+        with pytest.raises(episode_module._Abandon, match="not reached"):
+            episode.move(wp, ref, timeout_s=episode_module.TRANSIT_STALL_S)
+        # back to the start, then the transit as the harvest makes it
+        episode.move_joints(q0, "ready", speed_fraction=0.8, trapezoid=True)
+        episode.phase_time.clear()
+
+        def no_cartesian(*args, **kwargs):
+            raise AssertionError("the Cartesian segment was tried")
+
+        monkeypatch.setattr(episode, "move", no_cartesian)
+        episode._move_or_recover(wp, ref)
+        assert episode.stalls_predicted == 1
+        assert set(episode.phase_time) == {"transport_joint_space"}
+        idx = episode._rest_idx
+        np.testing.assert_allclose(episode._read_q()[idx], ref[idx],
+                                   atol=episode_module.READY_TOLERANCE_RAD)
+    finally:
+        p.disconnect(client)
+
+
+def test_refined_plan_starts_from_the_postures_of_the_first_plan(tmp_path: Path,
+                                                                 monkeypatch) -> None:
+    """After the look-again the cut point moves by millimetres: every waypoint of the new plan
+    is solved from its first start (the first plan's posture), in a few iterations, and stays
+    on the same branch of the arm's redundancy."""
+    import pybullet as p
+
+    client = p.connect(p.DIRECT)
+    try:
+        episode = HarvestEpisode(load_scenario(_scenario(tmp_path)), 0, client)
+        cut = episode.world.ground_truth()[0].cut_point
+        box = episode._box_target()
+        _, refs = episode.plan_bunch(cut, box, None)
+        first = dict(episode.last_solutions)
+        assert set(first) >= {"pre_grasp", "grasp", "transport", "release"}
+        solves = []
+        solve = episode._solve_waypoint
+
+        def counting(*args, **kwargs):
+            res = solve(*args, **kwargs)
+            solves.append(res)
+            return res
+
+        monkeypatch.setattr(episode, "_solve_waypoint", counting)
+        _, refined = episode.plan_bunch(cut + np.array([0.003, -0.002, 0.002]), box, None,
+                                        episode.approach_deg, hints=first)
+        assert solves and all(r.converged and r.attempts == 1 and r.iterations <= 10
+                              for r in solves)
+        idx = episode._rest_idx
+        for a, b in zip(refs, refined):
+            assert np.max(np.abs(a[idx] - b[idx])) < 0.05
+    finally:
+        p.disconnect(client)
