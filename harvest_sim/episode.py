@@ -98,6 +98,11 @@ RELEASE_SETTLE_S = 0.25
 #: The swivel level (lowest priority, seed §2.3): on. Its error is wrapped to (−π, π] in
 #: control/tasks/swivel.py (the home swivel angle is ≈ −2.75 rad, next to the ±π seam).
 USE_SWIVEL = True
+#: Tolerance band of the HQP's frozen equality rows in the harvest [task units/s] (project's
+#: choice: with the library's 1e-9 DAQP called the posture level infeasible on 59 of 217 sampled
+#: dual-arm ticks, which then skipped it (best effort); with 1e-7 on 22, for a ζ that moves by a
+#: median 2e-6).
+HQP_BAND = 1e-7
 #: Gain of the lowest-priority posture task towards the IK reference of each segment [1/s]
 #: (project's choice: slow, it only steers the redundancy).
 REST_POSTURE_GAIN = 1.0
@@ -408,14 +413,15 @@ class HarvestEpisode:
         self._ik_margins = np.array([IK_LIFT_MARGIN_M if n == "torso_lift_joint" else
                                      IK_LIMIT_MARGIN for n in self.ik_joints])
         # the swivel and posture levels only choose among the motions the tasks above leave:
-        # a tick on which DAQP misses one of them (it does on degenerate frozen rows, ~15 % of
-        # the dual-arm ticks) keeps the operational level's solution instead of a qpOASES
-        # re-solve of the whole cascade (project's choice)
+        # a tick on which DAQP misses one of them (it does on degenerate frozen rows: 6 % of
+        # the ticks of dual seed 13 with HQP_BAND, 15 % with the library's band) keeps the
+        # operational level's solution instead of a qpOASES re-solve of the whole cascade
+        # (project's choice; report.json counts them, controller.hqp_best_effort_steps)
         operational = next(k for k, lv in enumerate(levels) if lv.name == "operational")
         self.hqp = HqpController(model, Hierarchy(levels), dt=ctl.dt,
                                  mu=ctl.qp_regularization if ctl.qp_regularization > 0 else 1e-6,
                                  solver=ctl.qp_solver, fallback_solver=ctl.fallback_qp_solver,
-                                 best_effort_from=operational + 1, native=True)
+                                 best_effort_from=operational + 1, band=HQP_BAND, native=True)
         self.hqp.track_active_rows = False  # the episode never reads them
         # single arm: the right TCP pose task, the left arm locked still in joint space (seed
         # §3.2.1: "the left arm is kept still"); dual arm: uncoordinated/coordinated, switched
@@ -1391,8 +1397,13 @@ class HarvestEpisode:
             "joint_space_transits": {"predicted": self.stalls_predicted,
                                      "after_stall": self.stall_recoveries},
         }
+        controller = {**self.runner.stats.summary(),
+                      # ticks whose lowest levels failed and used the level above, and ticks
+                      # solved by the fallback backend
+                      "hqp_best_effort_steps": self.hqp.best_effort_steps,
+                      "hqp_fallback_steps": self.hqp.fallback_steps}
         return {"bunches": rows, "summary": summary, "safety": self.safety(),
-                "controller": self.runner.stats.summary(), "mode": self.cfg.mode}
+                "controller": controller, "mode": self.cfg.mode}
 
     def safety(self) -> dict[str, Any]:
         """Margins measured on the simulated robot over the whole run (runner's monitor)."""
