@@ -562,8 +562,7 @@ class HarvestEpisode:
             pose = self._poses[0] if side == "right" else self._poses[1]
         else:
             pose = self.model.frame_pose(self._tcp_r if side == "right" else self._tcp_l, q)
-        e_o = quat_error(matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3]))
-        return float(np.linalg.norm(target[:3, 3] - pose[:3, 3])), float(np.linalg.norm(e_o))
+        return _pose_errors(target, pose)
 
     def _check_solver(self) -> None:
         if self.solver_failures_in_row >= SOLVER_FAILURE_TICKS:
@@ -631,11 +630,7 @@ class HarvestEpisode:
 
     def _reached(self, wp: Waypoint, seg: _Segment, q: np.ndarray) -> bool:
         """Every tool of the segment within ``wp``'s thresholds at the measured ``q``."""
-        for side in seg.trajs:
-            e_p, e_o = self._errors(q, side)
-            if e_p >= wp.eps_position or e_o >= wp.eps_orientation:
-                return False
-        return True
+        return all(wp.within(*self._errors(q, side)) for side in seg.trajs)
 
     def _roll_out(self, wp: Waypoint, reference: np.ndarray) -> _Rollout:
         """The controller's steps over the segment to ``wp``, before the robot moves.
@@ -655,8 +650,8 @@ class HarvestEpisode:
         zeta_prev = self._zeta_prev.copy()
         held = {"right": (self.target_r, self.twist_r), "left": (self.target_l, self.twist_l)}
         coordinated = wp.coordinated and not self.single
-        goals = {side: tr.sample(tr.duration)[:2] for side, tr in seg.trajs.items()}
-        frames = [self._tcp_r if side == "right" else self._tcp_l for side in goals]
+        goals = [pose for pose, _ in seg.targets(seg.duration).values()]
+        frames = [self._tcp_r if side == "right" else self._tcp_l for side in seg.trajs]
         out = _Rollout()
         n_steps = int(math.ceil((seg.duration + TRANSIT_STALL_S) / dt))
         with self.hqp.scratch():
@@ -665,14 +660,11 @@ class HarvestEpisode:
             for k in range(n_steps + 1):
                 # tau as move() computes it from the runner's clock (t = k dt)
                 tau = (k0 + k) * dt - k0 * dt
-                if tau >= seg.duration:
-                    poses = m.frame_poses(frames, q)
-                    if all(np.linalg.norm(goal[0] - pose[:3, 3]) < wp.eps_position
-                           and np.linalg.norm(quat_error(matrix_to_quat(goal[1]),
-                                                         matrix_to_quat(pose[:3, :3])))
-                           < wp.eps_orientation for goal, pose in zip(goals.values(), poses)):
-                        out.arrives = True
-                        break
+                if tau >= seg.duration and all(
+                        wp.within(*_pose_errors(goal, pose))
+                        for goal, pose in zip(goals, m.frame_poses(frames, q))):
+                    out.arrives = True
+                    break
                 if k == n_steps:
                     break
                 if seg.follow is not None:
@@ -1497,6 +1489,12 @@ class HarvestEpisode:
               (arr["q_d"] - arr["q"])[:, idx[3:]], "rad")],
             title="Intermediate controller error (right arm)", cols=2))
         return out
+
+
+def _pose_errors(target: np.ndarray, pose: np.ndarray) -> tuple[float, float]:
+    """(‖e_P‖ [m], ‖e_O‖ [-]) of a tool ``pose`` against its ``target`` (world 4×4 each)."""
+    e_o = quat_error(matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3]))
+    return float(np.linalg.norm(target[:3, 3] - pose[:3, 3])), float(np.linalg.norm(e_o))
 
 
 def _trapezoid(rate_max: float, accel_max: float) -> tuple[float, Callable]:

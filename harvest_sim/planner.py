@@ -121,6 +121,10 @@ class Waypoint:
     eps_orientation: float
     action: str | None = None
 
+    def within(self, e_position: float, e_orientation: float) -> bool:
+        """Both tool errors (‖e_P‖ [m], ‖e_O‖ [-]) below this waypoint's thresholds."""
+        return e_position < self.eps_position and e_orientation < self.eps_orientation
+
 
 @dataclass(frozen=True)
 class BoxTarget:
