@@ -52,6 +52,8 @@ DEFAULT_ROBOT_CONFIG = {
     "base_velocity_limits": {"linear": 0.5, "angular": 0.6},  # m/s, rad/s
     "camera_frame": "xtion_optical_frame",  # used only if the URDF has this link
     "home": {},
+    # read by the application (harvest_sim.robot_profile), not by the kinematics
+    "profile": {},
     "self_collision_primitives": {},
 }
 ROBOT_CONFIG_KEYS = tuple(DEFAULT_ROBOT_CONFIG)

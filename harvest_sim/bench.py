@@ -411,7 +411,7 @@ def bench_episodes(settings: BenchSettings, workdir: Path, seed: int = 0) -> lis
     if not settings.episodes:
         return [skipped_entry(n, "--quick: a harvesting episode takes about a minute")
                 for n in names]
-    from harvest_sim.commands.run import run_episode
+    from harvest_sim.api import run_episode
     from harvest_sim.scenario import DEFAULT_SCENARIO
 
     out = []

@@ -504,6 +504,8 @@ class Runner:
         self._app_vmax = [float(model.qdot_max[i]) for i in self._app_idx]
         self.q_d = np.zeros(nq)
         self.k = 0
+        #: the label recorded with each tick (``phase`` of the time series); on_tick may change it
+        self.phase = ""
         self._forces = [config.motor_force_scale * plant.motor_force(n) for n in model.q_names]
         self._vmax = np.asarray(model.qdot_max, dtype=float)
         self._read_state = getattr(plant, "read_state", None)
@@ -557,6 +559,15 @@ class Runner:
         i = self._app_index(name)
         self._app_target[int(self._app_idx[i])] = float(value)
 
+    def set_motor_force(self, name: str, force: float) -> None:
+        """Cap the velocity motor of joint ``name`` at ``force`` [N or N·m] from now on (a
+        force-limited gripper: the fingers stop on what is between them)."""
+        if name not in self._q_names:
+            raise SimulationError(f"{name!r} is not a joint; allowed: {', '.join(self._q_names)}")
+        if not force > 0:
+            raise SimulationError(f"motor force of {name!r} must be > 0, got {force}")
+        self._forces[self._q_names.index(name)] = float(force)
+
     def _app_index(self, name: str) -> int:
         if name not in self.app_joints:
             raise SimulationError(
@@ -600,7 +611,7 @@ class Runner:
         model = self.model
         q, qdot = self._read()
         ctx = TickContext(k=self.k, t=self.t, dt=self.dt, q=q, qdot=qdot, q_d=self.q_d.copy(),
-                          runner=self)
+                          runner=self, phase=self.phase)
         rec = self.recorder
         rec.begin_tick(ctx.t)  # the callback may record case signals into this tick's row
         t1 = clock()

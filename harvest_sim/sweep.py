@@ -171,7 +171,7 @@ def distribution(values: Iterable[float | None]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------
 def default_episode(scenario: str, seed: int, out_dir: Path) -> dict:
     """The real harvesting episode without video or progress bar; returns its report."""
-    from harvest_sim.commands.run import run_episode
+    from harvest_sim.api import run_episode
 
     _, report = run_episode(scenario, seed, Path(out_dir), video=False, progress=False)
     return report
@@ -632,14 +632,38 @@ def _violations(safety: dict) -> int:
     return int(v) if isinstance(v, (int, float)) else 0
 
 
+#: Episode summary counts pooled over a sweep (harvest_sim.harvest.evaluation).
+CANDIDATE_COUNTS = ("candidates", "false_positives", "false_positive_attempts",
+                    "false_positive_time_s", "grasp_attempts", "wrong_bunch_cuts", "dropped",
+                    "knocked", "refused_detections")
+
+
+def _candidate_totals(records) -> dict[str, Any]:
+    """The candidates' counts of every episode added up, with grasp attempts per success."""
+    totals: dict[str, float] = dict.fromkeys(CANDIDATE_COUNTS, 0)
+    in_box = 0
+    for rec in records:
+        summ = rec["report"].get("summary")
+        if not isinstance(summ, dict):
+            continue
+        in_box += int(summ.get("in_box") or 0)
+        for key in CANDIDATE_COUNTS:
+            value = summ.get(key)
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                totals[key] += value
+    totals["grasp_attempts_per_success"] = totals["grasp_attempts"] / in_box if in_box else None
+    return totals
+
+
 def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: float,
               ran: int) -> dict[str, Any]:
     """Pooled statistics over the finished episodes (bunches pooled across episodes)."""
     rows = [(seed, row) for seed, rec in records.items() for row in bunch_rows(rec["report"])]
     n_all = len(rows)
     in_box = sum(bool(r.get("in_box")) for _, r in rows)
-    # the denominator of success_rate_reachable: bunches found and in reach (as in the episode)
-    reach = [r for _, r in rows if r.get("detected") and r.get("reachable")]
+    # the denominator of success_rate_reachable: bunches whose TRUE cut point is reachable (the
+    # evaluator's IK check), whatever perception saw (as in the episode)
+    reach = [r for _, r in rows if r.get("reachable")]
     failures: dict[str, int] = {}
     for _, r in rows:
         if r.get("failure"):
@@ -679,14 +703,14 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
         brs = bunch_rows(rec["report"])
         per_seed.append({"seed": seed, "outcome": rec.get("outcome"), "bunches": len(brs),
                          "in_box": sum(bool(r.get("in_box")) for r in brs),
-                         "reachable": sum(bool(r.get("detected") and r.get("reachable"))
-                                          for r in brs),
+                         "reachable": sum(bool(r.get("reachable")) for r in brs),
                          "resumed": bool(rec.get("resumed")), "error": rec.get("error")})
     return {
         "episodes": {"requested": len(seeds), "finished": len(records), "run": ran,
                      "resumed": sum(bool(r.get("resumed")) for r in records.values()),
                      "missing": [s for s in seeds if s not in records], "outcomes": outcomes},
-        "bunches": {"total": n_all, "reachable_and_detected": len(reach), "in_box": in_box},
+        "bunches": {"total": n_all, "reachable": len(reach), "in_box": in_box},
+        "candidates": _candidate_totals(records.values()),
         "success_rate_all": rate(in_box, n_all),
         "success_rate_reachable": rate(sum(bool(r.get("in_box")) for r in reach), len(reach)),
         "failures": dict(sorted(failures.items())),

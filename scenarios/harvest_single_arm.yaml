@@ -63,7 +63,7 @@ harvest:
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
   limits: {v_max_position: 0.5, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}
-  gripper: {open_m: 0.03, closed_m: 0.0, actuation_s: 0.35, grasp_tolerance_m: 0.02}
+  gripper: {open_m: 0.03, closed_m: 0.0, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03}

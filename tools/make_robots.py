@@ -1261,9 +1261,37 @@ BUILDERS = {
 }
 
 
+def application_profile(robot: Robot) -> dict:
+    """The ``profile:`` section of robot.yaml (harvest_sim.robot_profile): which joints and links
+    the application commands and senses, so no joint name is hard-coded there."""
+    links = set(robot.links)
+    joints = {joint.name for joint in robot.joints}
+    hands = {}
+    for side in ("left", "right"):
+        blade = f"gripper_{side}_blade_link"
+        hands[side] = {
+            "fingers": [f"gripper_{side}_{f}_finger_joint" for f in ("left", "right")],
+            "pads": [f"gripper_{side}_{f}_finger_link" for f in ("left", "right")],
+            "blade": blade if blade in links else None,
+            # links that carry a held object (the hand): the collision exemptions of a held
+            # bunch and the wrist-load reading refer to them
+            "hand_link_prefixes": [f"gripper_{side}", f"arm_{side}_7", f"arm_{side}_tool",
+                                   f"arm_{side}_tcp", f"arm_{side}_wrist"],
+        }
+    return {
+        "base_frame": "base_link",
+        "head_pan": "head_1_joint",
+        "head_tilt": "head_2_joint",
+        "lift": "torso_lift_joint",
+        "torso_yaw": "torso_yaw_joint" if "torso_yaw_joint" in joints else None,
+        "hands": hands,
+    }
+
+
 def write_robot(name: str, check: bool) -> list[str]:
     """Write (or compare) one robot's URDF and robot.yaml; return the paths that differ."""
     robot, meta = BUILDERS[name]()
+    meta = {**meta, "profile": application_profile(robot)}
     folder = ROBOTS_DIR / name
     files = {
         folder / f"{name}.urdf": robot.to_urdf(),

@@ -106,7 +106,7 @@ def profile_harvest(args: argparse.Namespace) -> None:
     """One harvesting episode (``harvest_single_arm`` unless ``--scenario``), no video."""
     import pybullet as p
 
-    from harvest_sim.episode import HarvestEpisode
+    from harvest_sim.harvest.episode import HarvestEpisode
     from harvest_sim.scenario import load_scenario
 
     if args.box_follows_base:
@@ -119,7 +119,8 @@ def profile_harvest(args: argparse.Namespace) -> None:
         t0 = time.perf_counter()
         episode = HarvestEpisode(scenario, args.seed, client)
         build = time.perf_counter() - t0
-        inner_tick = episode.tick
+        skills = episode.skills
+        inner_tick = skills.tick
         spent = {"episode.tick": 0.0}
 
         def timed_tick():
@@ -129,8 +130,8 @@ def profile_harvest(args: argparse.Namespace) -> None:
             finally:
                 spent["episode.tick"] += time.perf_counter() - s
 
-        episode.tick = timed_tick  # instance attribute: the episode's own calls go through it
-        inner_roll_out = episode._roll_out
+        skills.tick = timed_tick  # instance attribute: the skills' own calls go through it
+        inner_roll_out = skills.roll_out
         spent["rollouts"] = 0.0
 
         def timed_roll_out(*a):
@@ -140,7 +141,7 @@ def profile_harvest(args: argparse.Namespace) -> None:
             finally:
                 spent["rollouts"] += time.perf_counter() - s
 
-        episode._roll_out = timed_roll_out
+        skills.roll_out = timed_roll_out
         cpu0 = time.process_time()
         results = episode.run()
         cpu = time.process_time() - cpu0
@@ -165,7 +166,7 @@ def profile_harvest(args: argparse.Namespace) -> None:
     print(f"max measured |q̇|/q̇_max {results['safety']['max_velocity_ratio']:.5f}")
     print(_tracking(runner))
     safety = results["safety"]
-    print(f"outcome: in_box {summ['in_box']}/{summ['reachable_and_detected']} reachable, "
+    print(f"outcome: in_box {summ['in_box']}/{summ['reachable']} truly reachable, "
           f"failures {({k: v for k, v in summ['failures'].items() if v})}, "
           f"violations {safety['violations']}, min wall gap "
           f"{safety['min_wall_distance_minus_d_min_m']}, min pair gap "

@@ -4,7 +4,8 @@ Runs one harvesting episode and writes the run directory: ``report.json`` (schem
 harvest-sim/report/1), ``timeseries.npz``, ``plots/*.png`` and, with ``--video``, ``video.mp4``.
 Ctrl-C or an error inside the episode still leaves a valid ``report.json`` (``"outcome":
 "interrupted"`` or ``"error"`` with the message) and a playable video up to that point.
-Exit status: 0 when every reachable (and detected) bunch ended in the box, 1 otherwise, 2 for bad
+Exit status: 0 when every truly reachable bunch ended in the crate (none dropped, no safety
+violation), 1 otherwise, 2 for bad
 input, 130 when interrupted.
 """
 
@@ -13,17 +14,15 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
-import traceback
 from pathlib import Path
 from typing import Any
 
-from harvest_sim.report import base_report, write_json
-from harvest_sim.scenario import DEFAULT_SCENARIO, load_scenario
+from harvest_sim.api import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, run_episode
+from harvest_sim.scenario import DEFAULT_SCENARIO
 
 log = logging.getLogger(__name__)
 
-EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+__all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "add_parser", "run", "run_episode"]
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -48,113 +47,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return parser
 
 
-class _Progress:
-    """A tqdm bar on stderr over the bunches, with the phase and simulated time."""
-
-    def __init__(self, enabled: bool) -> None:
-        self.bar = None
-        self.enabled = enabled and sys.stderr is not None
-
-    def __call__(self, event: str, info: dict) -> None:
-        if not self.enabled:
-            return
-        from tqdm import tqdm
-
-        if event == "scanned":
-            self.bar = tqdm(total=info["bunches"], desc="harvest", unit="bunch", file=sys.stderr,
-                            leave=True, dynamic_ncols=True)
-            self.bar.set_postfix_str(f"{info['detections']} detected")
-        elif self.bar is not None and event == "bunch":
-            self.bar.set_postfix_str(f"bunch #{info['id']}")
-        elif self.bar is not None and event == "bunch_done":
-            self.bar.update(1)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def run_episode(scenario_name: str | Path | None, seed: int | None = None,
-                out: Path | None = None, *, video: bool = False, gui: bool = False,
-                frames_every: int = 0, progress: bool = False) -> tuple[int, dict[str, Any]]:
-    """Run one episode and write its run directory; returns (exit status, report).
-
-    Raises :class:`~harvest_sim.exceptions.ScenarioError` for a bad scenario (before anything
-    is written). Everything else that goes wrong inside the episode ends up in the report.
-    """
-    import pybullet as p
-
-    from harvest_sim.episode import HarvestEpisode
-    from harvest_sim.exceptions import ScenarioError
-
-    scenario = load_scenario(scenario_name)
-    if scenario.harvest is None:
-        raise ScenarioError(f"{scenario.source_path}: harvest: required for `run`; allowed: a "
-                            "harvesting scenario such as harvest_single_arm or harvest_dual_arm")
-    if frames_every < 0:
-        raise ScenarioError(f"--frames-every {frames_every}: allowed: 0 or K ≥ 1")
-    seed = scenario.seed if seed is None else int(seed)
-    run_dir = Path(out) if out is not None else Path("runs") / f"{scenario.name}-seed{seed}"
-    run_dir.mkdir(parents=True, exist_ok=True)
-    report = base_report("run", scenario, seed)
-    report_path = run_dir / "report.json"
-    write_json(report_path, report)
-    client = p.connect(p.GUI if gui else p.DIRECT)
-    bar = _Progress(progress)
-    episode = None
-    status = EXIT_FAILED
-    wall0 = time.perf_counter()
-
-    def make_video(client_id: int, dt: float):
-        from harvest_sim.video import EpisodeVideo
-
-        return EpisodeVideo(run_dir / "video.mp4", client_id, scenario.harvest.video, dt,
-                            frames_every)
-
-    try:
-        episode = HarvestEpisode(scenario, seed, client, make_video if video else None, bar)
-        results = episode.run()
-        report.update(results)
-        reach = [r for r in results["bunches"] if r["detected"] and r["reachable"]]
-        # nothing detected in a section with bunches is a failed goal, not a vacuous success
-        found = bool(reach) or not results["bunches"]
-        ok = found and all(r["in_box"] for r in reach) and \
-            results["safety"]["violations_count"] == 0
-        report["outcome"] = "success" if ok else "failed"
-        status = EXIT_OK if ok else EXIT_FAILED
-    except KeyboardInterrupt:
-        report["outcome"], report["error"] = "interrupted", "interrupted by the user (Ctrl-C)"
-        status = EXIT_INTERRUPTED
-    except Exception as exc:  # the report must say what happened, whatever it was
-        log.debug("episode failed", exc_info=True)
-        report["outcome"] = "error"
-        report["error"] = f"{type(exc).__name__}: {exc}"
-        report["traceback"] = traceback.format_exc(limit=8)
-    finally:
-        bar.close()
-        report["wall_time_s"] = time.perf_counter() - wall0
-        if episode is not None:
-            if report["outcome"] in ("interrupted", "error"):
-                try:  # partial results of what ran
-                    partial = episode.results()
-                    for key in ("bunches", "summary", "safety", "controller"):
-                        report.setdefault(key, partial[key])
-                except Exception as exc:  # keep the report writable
-                    report["partial_results_error"] = str(exc)
-            try:
-                report["outputs"] = [str(pth.relative_to(run_dir))
-                                     for pth in episode.write_outputs(run_dir)]
-            except Exception as exc:
-                report["outputs_error"] = f"{type(exc).__name__}: {exc}"
-            if episode.video is not None:
-                path = episode.video.close()
-                report["video"] = None if path is None else str(path.relative_to(run_dir))
-                report["video_frames"] = episode.video.frames_written
-        write_json(report_path, report)
-        p.disconnect(client)
-    return status, report
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim run``."""
     status, report = run_episode(args.scenario, args.seed, args.out, video=args.video,
@@ -163,8 +55,10 @@ def run(args: argparse.Namespace) -> int:
     summary = report.get("summary") or {}
     out = args.out or Path("runs") / f"{report['scenario_name']}-seed{report['seed']}"
     line = (f"{report['outcome']}: {summary.get('in_box', 0)}/{summary.get('bunches', '?')} "
-            f"bunches in the box ({summary.get('reachable_and_detected', '?')} reachable and "
-            f"detected); report: {Path(out) / 'report.json'}")
+            f"bunches in the crate ({summary.get('reachable', '?')} truly reachable; "
+            f"{summary.get('candidates', '?')} candidates, "
+            f"{summary.get('false_positive_attempts', 0)} false-positive attempts); "
+            f"report: {Path(out) / 'report.json'}")
     if report.get("error"):
         line += f"; {report['error']}"
     sys.stderr.write(line + "\n")

@@ -15,6 +15,13 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from harvest_sim.config.base import StrictModel
+from harvest_sim.config.harvest_tuning import (
+    HarvestControllerConfig,
+    HarvestIkConfig,
+    HarvestMotionConfig,
+    HarvestSafetyConfig,
+    HarvestSensingConfig,
+)
 
 #: Project's choice: Ruckig limits of the position DoFs (x, y, z) [m/s], [m/s²]: about a third of the
 #: TIAGo arm's Cartesian speed, fast enough for the 5-11 s per-fruit cycles of dual-arm harvesters
@@ -180,10 +187,10 @@ class GripperConfig(StrictModel):
     actuation_s: float = Field(
         0.5, gt=0.0, le=5.0, description="Time to close or open the fingers [s]."
     )
-    grasp_tolerance_m: float = Field(
-        0.02, gt=0.0, le=0.2,
-        description="The grasp holds when the closed fingertips' midpoint is this close to the "
-        "peduncle's cut point [m] (project's choice).",
+    force_n: float = Field(
+        20.0, gt=0.0, le=200.0,
+        description="Force limit of each finger's motor while closing [N]: the fingers stop on "
+        "what is between them (project's choice, a small electric gripper's grip).",
     )
 
 
@@ -282,6 +289,11 @@ class HarvestConfig(StrictModel):
     timeouts: TimeoutConfig = Field(default_factory=TimeoutConfig)
     gripper: GripperConfig = Field(default_factory=GripperConfig)
     video: VideoConfig = Field(default_factory=VideoConfig)
+    safety: HarvestSafetyConfig = Field(default_factory=HarvestSafetyConfig)
+    controller: HarvestControllerConfig = Field(default_factory=HarvestControllerConfig)
+    ik: HarvestIkConfig = Field(default_factory=HarvestIkConfig)
+    motion: HarvestMotionConfig = Field(default_factory=HarvestMotionConfig)
+    sensing: HarvestSensingConfig = Field(default_factory=HarvestSensingConfig)
 
     @model_validator(mode="after")
     def _consistent(self) -> HarvestConfig:

@@ -353,6 +353,11 @@ class World:
             attached=bunch.on_vine,
         )
 
+    def bunch_speed(self, bunch_id: int) -> float:
+        """Linear speed of a bunch's centre of mass [m/s]."""
+        v, _ = p.getBaseVelocity(self._bunch(bunch_id).body, physicsClientId=self.client)
+        return float(np.linalg.norm(v))
+
     def ground_truth(self) -> list[BunchTruth]:
         """Ground truth of every bunch at the current state."""
         return [self.truth(b.index) for b in self.bunches]

@@ -10,9 +10,11 @@ import imageio.v2 as iio
 import numpy as np
 import pytest
 
+from harvest_sim.api import run_episode
 from harvest_sim.cli import main
-from harvest_sim.commands.run import run_episode
-from harvest_sim.episode import HarvestEpisode
+from harvest_sim.harvest.episode import HarvestEpisode
+from harvest_sim.harvest.policy import HarvestPolicy
+from harvest_sim.harvest.skills import Abandon, trapezoid_scaling
 from harvest_sim.scenario import load_scenario
 
 # One bunch, small images, one scan view: keeps each episode to a few seconds.
@@ -66,6 +68,10 @@ def test_unreachable_bunch_is_skipped_with_the_reason(tmp_path: Path) -> None:
     assert row["detected"] and row["reachable"] is False
     assert row["failure"] == "unreachable"
     assert "workspace sphere" in row["reason"]
+    # the robot decided it from its own estimate, and did not move for it
+    (cand,) = report["candidates"]
+    assert cand["outcome"] == "unreachable" and cand["matched_bunch"] == 0
+    assert "workspace sphere" in cand["reason"]
     assert report["safety"]["violations_count"] == 0
     assert _report(tmp_path / "far")["schema"] == "harvest-sim/report/1"
     assert (tmp_path / "far" / "timeseries.npz").is_file()
@@ -75,7 +81,7 @@ def test_interrupted_run_leaves_a_valid_report_and_video(tmp_path: Path, monkeyp
     def interrupt(self, *args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(HarvestEpisode, "harvest_bunch", interrupt)
+    monkeypatch.setattr(HarvestPolicy, "_harvest", interrupt)
     out = tmp_path / "int"
     status, _ = run_episode(_scenario(tmp_path), 0, out, video=True, frames_every=10)
     assert status == 130
@@ -93,7 +99,7 @@ def test_error_inside_the_episode_is_reported(tmp_path: Path, monkeypatch) -> No
     def boom(self, *args, **kwargs):
         raise RuntimeError("simulated fault")
 
-    monkeypatch.setattr(HarvestEpisode, "harvest_bunch", boom)
+    monkeypatch.setattr(HarvestPolicy, "_harvest", boom)
     status, report = run_episode(_scenario(tmp_path), 0, tmp_path / "err")
     assert status == 1
     assert _report(tmp_path / "err")["outcome"] == "error"
@@ -104,7 +110,7 @@ def test_same_seed_same_report(tmp_path: Path) -> None:
     path = _scenario(tmp_path, distance=2.2)
     _, a = run_episode(path, 3, tmp_path / "a")
     _, b = run_episode(path, 3, tmp_path / "b")
-    for key in ("bunches", "safety"):
+    for key in ("bunches", "candidates", "safety"):
         assert a[key] == b[key]
     timing = {"wall_time_s", "real_time_factor"}
     assert {k: v for k, v in a["summary"].items() if k not in timing} == \
@@ -118,6 +124,9 @@ def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> No
     assert row["grasped"] and row["cut"] and row["in_box"], row
     assert report["safety"]["violations_count"] == 0
     assert status == 0
+    (cand,) = report["candidates"]
+    assert cand["outcome"] == "released" and cand["matched_bunch"] == 0
+    assert cand["bunches_held"] == [0] and cand["bunches_cut"] == [0]
     if mode == "dual_arm":
         # seed §3.2.1: coordinated from the grasp to the pre-release with the relative pose
         # held (the left tool under the right one), uncoordinated while the left one leaves
@@ -156,7 +165,7 @@ def test_unusable_head_view_gives_no_detections(tmp_path: Path, monkeypatch) -> 
 
         monkeypatch.setattr(episode.world.camera, "render", broken)
         t0 = episode.t
-        assert episode.look(episode.world.scan_targets()[0]) == []
+        assert episode.skills.look(episode.world.scan_targets()[0]) == []
         assert episode.t > t0  # the head still moved and waited through the loop
     finally:
         p.disconnect(client)
@@ -168,9 +177,7 @@ def test_trapezoid_time_scaling_is_the_shortest_within_its_limits(rate_max: floa
     """The stall recoveries' joint profile: rest to rest from s = 0 to 1, ṡ and s̈ within the
     limits (cruising, and a triangle when it never reaches ṡ_max), ṡ the derivative of s, and
     as short as the limits allow."""
-    from harvest_sim.episode import _trapezoid
-
-    duration, scaling = _trapezoid(rate_max, accel_max)
+    duration, scaling = trapezoid_scaling(rate_max, accel_max)
     t = np.linspace(0.0, duration, 2001)
     s, rate = np.array([scaling(x) for x in t]).T
     assert s[0] == 0.0 and rate[0] == 0.0
@@ -194,16 +201,18 @@ def _episode_with_waypoint(tmp_path: Path, mode: str, shift_m: float):
 
     client = p.connect(p.DIRECT)
     episode = HarvestEpisode(load_scenario(_scenario(tmp_path, mode=mode)), 0, client)
+    single = not episode.controller.dual
     forward = episode.model.frame_pose("base_link", episode.runner.q_d)[:3, 0]
     shift = shift_m * forward + np.array([0.0, 0.0, -0.1])
+    u = episode.skills.u
     poses = [Pose.from_matrix(t[:3, :3], t[:3, 3] + shift)
-             for t in (episode.target_r, episode.target_l)]
+             for t in (u.poses["right"], u.poses["left"])]
     th = episode.cfg.thresholds
-    wp = Waypoint("transport", poses[0], None if episode.single else poses[1], False,
+    wp = Waypoint("transport", poses[0], None if single else poses[1], False,
                   th.transit_position_m, th.transit_orientation)
     back = dataclasses.replace(wp, right=Pose.from_matrix(poses[0].rotation,
                                                           poses[0].position - shift),
-                               left=None if episode.single else
+                               left=None if single else
                                Pose.from_matrix(poses[1].rotation, poses[1].position - shift))
     return client, episode, wp, back
 
@@ -213,42 +222,47 @@ def test_rollout_is_the_motion_the_controller_commands(tmp_path: Path, mode: str
                                                        monkeypatch) -> None:
     """The look-ahead of a transit reproduces, bit for bit, the controller's state q_d of the
     segment solved live (the HQP never reads the measured q), predicts that it arrives, and
-    leaves the controller's parameters as they were; a transit then replays those steps
-    instead of solving them again."""
+    leaves the controller's input as it was (the step is a function of its inputs); a transit
+    then replays those steps instead of solving them again."""
     import pybullet as p
 
-    import harvest_sim.episode as episode_module
-
     client, episode, wp, back = _episode_with_waypoint(tmp_path, mode, 0.10)
+    skills = episode.skills
+    stall_s = episode.cfg.motion.transit_stall_s
     try:
         ref = np.asarray(episode.runner.q_d, float).copy()
-        params_before = episode.hqp.param_vector
-        rollout = episode._roll_out(wp, ref)
+        before = skills.u.copy()
+        rollout = skills.roll_out(wp, ref)
         assert rollout.arrives
-        np.testing.assert_array_equal(episode.hqp.param_vector, params_before)
+        after = skills.u
+        for side in ("left", "right"):
+            np.testing.assert_array_equal(after.poses[side], before.poses[side])
+        np.testing.assert_array_equal(after.zeta_prev, before.zeta_prev)
+        np.testing.assert_array_equal(after.rest_target, before.rest_target)
         commanded = []
-        tick = episode.tick
+        tick = skills.tick
 
         def recording_tick():
             commanded.append(np.array(episode.runner.q_d, float))
             return tick()
 
-        monkeypatch.setattr(episode, "tick", recording_tick)
-        episode.move(wp, ref, timeout_s=episode_module.TRANSIT_STALL_S)  # solved live
+        monkeypatch.setattr(skills, "tick", recording_tick)
+        skills.move(wp, ref, timeout_s=stall_s)  # solved live
         n = min(len(rollout.q_d), len(commanded))
         assert n > 50
         np.testing.assert_array_equal(np.array(rollout.q_d[:n]), np.array(commanded[:n]))
         # back the same way, as the harvest makes a transit: its steps are replayed
         rollouts, live_steps = [], []
-        roll_out, step = episode._roll_out, episode.hqp.step
-        monkeypatch.setattr(episode, "_roll_out", lambda *a: rollouts.append(roll_out(*a))
+        roll_out, step = skills.roll_out, episode.controller.step
+        monkeypatch.setattr(skills, "roll_out", lambda *a: rollouts.append(roll_out(*a))
                             or rollouts[-1])
-        monkeypatch.setattr(episode.hqp, "step", lambda *a, **k: live_steps.append(1)
-                            or step(*a, **k))
         commanded.clear()
-        episode._move_or_recover(back, ref)
+        monkeypatch.setattr(episode.controller, "step", lambda *a, **k: live_steps.append(1)
+                            or step(*a, **k))
+        skills.move_or_recover(back, ref)
         (replay,) = rollouts
-        assert replay.arrives and replay.used > 50 and episode._rollout is None
+        assert replay.arrives and replay.used > 50 and skills._rollout is None
+        # the live calls: the rollout's own steps, and the ticks after it ran out
         assert len(live_steps) == len(replay.results) + len(commanded) - replay.used
     finally:
         p.disconnect(client)
@@ -260,31 +274,30 @@ def test_predicted_stall_is_made_in_joint_space(tmp_path: Path, monkeypatch) -> 
     start, to its IK posture, without the Cartesian segment."""
     import pybullet as p
 
-    import harvest_sim.episode as episode_module
-
     client, episode, wp, _ = _episode_with_waypoint(tmp_path, "single_arm", 1.5)
+    skills = episode.skills
     try:
         q0 = np.asarray(episode.runner.q_d, float).copy()
         ref = q0.copy()
         i = episode.model.q_index("arm_right_4_joint")
         ref[i] += 0.3 if ref[i] + 0.3 < episode.model.q_upper[i] else -0.3
-        assert not episode._roll_out(wp, ref).arrives
-        with pytest.raises(episode_module._Abandon, match="not reached"):
-            episode.move(wp, ref, timeout_s=episode_module.TRANSIT_STALL_S)
+        assert not skills.roll_out(wp, ref).arrives
+        with pytest.raises(Abandon, match="not reached"):
+            skills.move(wp, ref, timeout_s=episode.cfg.motion.transit_stall_s)
         # back to the start, then the transit as the harvest makes it
-        episode.move_joints(q0, "ready", speed_fraction=0.8, trapezoid=True)
-        episode.phase_time.clear()
+        skills.move_joints(q0, "ready", speed_fraction=0.8, trapezoid=True)
+        skills.phase_time.clear()
 
         def no_cartesian(*args, **kwargs):
             raise AssertionError("the Cartesian segment was tried")
 
-        monkeypatch.setattr(episode, "move", no_cartesian)
-        episode._move_or_recover(wp, ref)
-        assert episode.stalls_predicted == 1
-        assert set(episode.phase_time) == {"transport_joint_space"}
-        idx = episode._rest_idx
-        np.testing.assert_allclose(episode._read_q()[idx], ref[idx],
-                                   atol=episode_module.READY_TOLERANCE_RAD)
+        monkeypatch.setattr(skills, "move", no_cartesian)
+        skills.move_or_recover(wp, ref)
+        assert skills.stalls_predicted == 1
+        assert set(skills.phase_time) == {"transport_joint_space"}
+        idx = episode.controller.joint_idx
+        np.testing.assert_allclose(episode.robot.joint_state()[idx], ref[idx],
+                                   atol=episode.cfg.motion.ready_tolerance)
     finally:
         p.disconnect(client)
 
@@ -299,26 +312,28 @@ def test_refined_plan_starts_from_the_postures_of_the_first_plan(tmp_path: Path,
     client = p.connect(p.DIRECT)
     try:
         episode = HarvestEpisode(load_scenario(_scenario(tmp_path)), 0, client)
+        from harvest_sim.harvest.planning import PlanCache
+
         cut = episode.world.ground_truth()[0].cut_point
-        box = episode._box_target()
-        _, refs = episode.plan_bunch(cut, box, None)
-        first = dict(episode.last_solutions)
-        assert set(first) >= {"pre_grasp", "grasp", "transport", "release"}
+        box, planning, q = episode.crate(0), episode.planning, episode.runner.q_d
+        cache = PlanCache()
+        first = planning.plan(cut, box, None, q, cache)
+        assert set(first.solutions) >= {"pre_grasp", "grasp", "transport", "release"}
         solves = []
-        solve = episode._solve_waypoint
+        solve = planning.solve
 
         def counting(*args, **kwargs):
             res = solve(*args, **kwargs)
             solves.append(res)
             return res
 
-        monkeypatch.setattr(episode, "_solve_waypoint", counting)
-        _, refined = episode.plan_bunch(cut + np.array([0.003, -0.002, 0.002]), box, None,
-                                        episode.approach_deg, hints=first)
+        monkeypatch.setattr(planning, "solve", counting)
+        refined = planning.plan(cut + np.array([0.003, -0.002, 0.002]), box, None, q, cache,
+                                first.approach_deg, hints=first.solutions)
         assert solves and all(r.converged and r.attempts == 1 and r.iterations <= 10
                               for r in solves)
-        idx = episode._rest_idx
-        for a, b in zip(refs, refined):
+        idx = episode.controller.joint_idx
+        for a, b in zip(first.postures, refined.postures):
             assert np.max(np.abs(a[idx] - b[idx])) < 0.05
     finally:
         p.disconnect(client)

@@ -19,3 +19,20 @@ self_collision_primitives:
     a: [0.005, 0.07, -0.06]
     b: [0.005, 0.07, 0.06]
     radius: 0.1
+profile:
+  base_frame: base_link
+  head_pan: head_1_joint
+  head_tilt: head_2_joint
+  lift: torso_lift_joint
+  torso_yaw: null
+  hands:
+    left:
+      fingers: [gripper_left_left_finger_joint, gripper_left_right_finger_joint]
+      pads: [gripper_left_left_finger_link, gripper_left_right_finger_link]
+      blade: null
+      hand_link_prefixes: [gripper_left, arm_left_7, arm_left_tool, arm_left_tcp, arm_left_wrist]
+    right:
+      fingers: [gripper_right_left_finger_joint, gripper_right_right_finger_joint]
+      pads: [gripper_right_left_finger_link, gripper_right_right_finger_link]
+      blade: null
+      hand_link_prefixes: [gripper_right, arm_right_7, arm_right_tool, arm_right_tcp, arm_right_wrist]

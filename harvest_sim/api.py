@@ -1,0 +1,122 @@
+"""The public entry points a script uses to do what the CLI does.
+
+``run_episode(scenario, seed, out)`` runs one harvesting episode and writes its run directory;
+the ``run``, ``sweep`` and ``bench`` commands call it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from harvest_sim.report import base_report, write_json
+from harvest_sim.scenario import load_scenario
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+
+
+def outcome_of(results: dict[str, Any]) -> tuple[bool, list[str]]:
+    """Whether an episode met its goal, and why not: every truly reachable bunch in the crate,
+    none dropped, no safety violation, something harvested where there was something to harvest."""
+    summary, rows = results["summary"], results["bunches"]
+    why = []
+    missing = [r["id"] for r in rows if r["reachable"] and not r["in_box"]]
+    if missing:
+        why.append(f"{len(missing)} truly reachable bunch(es) not in the crate: {missing}")
+    if rows and summary["reachable"] == 0:
+        why.append("no bunch is reachable")
+    if summary.get("dropped"):
+        why.append(f"{summary['dropped']} bunch(es) dropped")
+    if results["safety"]["violations_count"]:
+        why.append(f"{results['safety']['violations_count']} safety-violation ticks")
+    return not why, why
+
+
+def run_episode(scenario_name: str | Path | None, seed: int | None = None,
+                out: Path | None = None, *, video: bool = False, gui: bool = False,
+                frames_every: int = 0, progress: bool = False,
+                on_progress: Callable[[str, dict], None] | None = None,
+                detector: Any = None) -> tuple[int, dict[str, Any]]:
+    """Run one episode and write its run directory; returns (exit status, report).
+
+    ``detector``: an object with ``detect(perception.RgbdFrame) -> detections`` used instead of
+    the scenario's. Raises :class:`~harvest_sim.exceptions.ScenarioError` for a bad scenario
+    (before anything is written). Everything else that goes wrong inside the episode ends up in
+    the report (``outcome`` ``error`` or ``interrupted``), which is always written.
+    """
+    import pybullet as p
+
+    from harvest_sim.exceptions import ScenarioError
+    from harvest_sim.harvest.episode import HarvestEpisode
+    from harvest_sim.progress import EpisodeProgress
+
+    scenario = load_scenario(scenario_name)
+    if scenario.harvest is None:
+        raise ScenarioError(f"{scenario.source_path}: harvest: required for `run`; allowed: a "
+                            "harvesting scenario such as harvest_single_arm or harvest_dual_arm")
+    if frames_every < 0:
+        raise ScenarioError(f"--frames-every {frames_every}: allowed: 0 or K ≥ 1")
+    seed = scenario.seed if seed is None else int(seed)
+    run_dir = Path(out) if out is not None else Path("runs") / f"{scenario.name}-seed{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    report = base_report("run", scenario, seed)
+    report_path = run_dir / "report.json"
+    write_json(report_path, report)
+    client = p.connect(p.GUI if gui else p.DIRECT)
+    bar = EpisodeProgress(progress, on_progress)
+    episode = None
+    status = EXIT_FAILED
+    wall0 = time.perf_counter()
+
+    def make_video(client_id: int, dt: float):
+        from harvest_sim.video import EpisodeVideo
+
+        return EpisodeVideo(run_dir / "video.mp4", client_id, scenario.harvest.video, dt,
+                            frames_every)
+
+    try:
+        episode = HarvestEpisode(scenario, seed, client, make_video if video else None, bar,
+                                 detector=detector)
+        results = episode.run()
+        report.update(results)
+        ok, why = outcome_of(results)
+        report["outcome"] = "success" if ok else "failed"
+        report["outcome_reasons"] = why
+        status = EXIT_OK if ok else EXIT_FAILED
+    except KeyboardInterrupt:
+        report["outcome"], report["error"] = "interrupted", "interrupted by the user (Ctrl-C)"
+        status = EXIT_INTERRUPTED
+    except Exception as exc:  # the report must say what happened, whatever it was
+        log.debug("episode failed", exc_info=True)
+        report["outcome"] = "error"
+        report["error"] = f"{type(exc).__name__}: {exc}"
+        report["traceback"] = traceback.format_exc(limit=8)
+    finally:
+        bar.close()
+        report["wall_time_s"] = time.perf_counter() - wall0
+        if episode is not None:
+            if report["outcome"] in ("interrupted", "error"):
+                try:  # partial results of what ran
+                    partial = episode.results()
+                    for key in ("bunches", "candidates", "summary", "safety", "controller"):
+                        report.setdefault(key, partial[key])
+                except Exception as exc:  # keep the report writable
+                    report["partial_results_error"] = str(exc)
+            try:
+                report["outputs"] = [str(pth.relative_to(run_dir))
+                                     for pth in episode.write_outputs(run_dir)]
+            except Exception as exc:
+                report["outputs_error"] = f"{type(exc).__name__}: {exc}"
+            if episode.video is not None:
+                path = episode.video.close()
+                report["video"] = None if path is None else str(path.relative_to(run_dir))
+                report["video_frames"] = episode.video.frames_written
+        write_json(report_path, report)
+        p.disconnect(client)
+    return status, report

@@ -1,0 +1,162 @@
+"""Scenario sections ``harvest.safety``, ``harvest.controller``, ``harvest.ik``, ``harvest.motion``
+and ``harvest.sensing``: the harvest's tunables (owner: harvest_sim/harvest/).
+
+Every value here is the project's choice (the seed gives none of them); the defaults are the
+values the harvesting scenarios were tuned with on seeds 0–49. Each field says what it trades.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from harvest_sim.config.base import StrictModel
+
+
+class HarvestSafetyConfig(StrictModel):
+    """Safety distances of the harvesting hierarchy (checked on the simulated robot)."""
+
+    wall_clearance_above_box_m: float = Field(
+        0.04, ge=0.0, le=0.5,
+        description="The wall over the base deck keeps elbows, wrists and tools this far above the "
+        "crate's height [m] (4 cm over the 0.16 m crate).")
+    controller_margin_m: float = Field(
+        0.01, ge=0.0, le=0.1,
+        description="The HQP's wall and self-collision minima exceed the checked ones by this much "
+        "[m]: the simulated arm lags the controller's state q_d by millimetres.")
+    tool_pair_d_min_m: float = Field(
+        0.16, gt=0.0, le=0.5,
+        description="Dual arm: checked minimum distance between the two TCP points [m] (the "
+        "grippers reach ~0.08 m round their TCPs; the seed's 0.10 m let the two tools touch).")
+    forearm_capsule_radius_m: float = Field(
+        0.03, gt=0.0, le=0.2,
+        description="Dual arm: radius of the forearm capsules checked against the other arm's "
+        "wrist points [m] (with d_min 0.10 m the forearm axis keeps 0.13 m).")
+    head_clearance_m: float = Field(
+        0.02, ge=0.0, le=0.2,
+        description="A head view is taken only where every self-collision distance of the head "
+        "stays this far above its minimum along the whole head motion [m]: the head moves outside "
+        "the HQP, so its distances are checked on the robot's own model before it turns.")
+
+
+class HarvestControllerConfig(StrictModel):
+    """The harvesting HQP (hierarchy, band, gains of its lowest levels)."""
+
+    hqp_band: float = Field(
+        1e-7, ge=0.0, le=1e-3,
+        description="Tolerance band of the HQP's frozen equality rows [task units/s] (with the "
+        "library's 1e-9 DAQP called the posture level infeasible on 59 of 217 sampled dual-arm "
+        "ticks; with 1e-7 on 22, for a ζ that moves by a median 2e-6).")
+    rest_posture_gain: float = Field(
+        1.0, ge=0.0, le=50.0,
+        description="Gain of the lowest-priority posture task towards each segment's IK reference "
+        "[1/s] (slow: it only steers the redundancy).")
+    velocity_limit_scale: float = Field(
+        0.95, gt=0.0, le=1.0,
+        description="The HQP plans with this fraction of each joint's speed limit (the loaded "
+        "velocity motors overshoot a command at the limit by a few per cent).")
+    joint_acceleration_limit: float = Field(
+        10.0, gt=0.0, le=1000.0,
+        description="Largest change of a torso or arm joint's velocity command per second "
+        "[rad/s², m/s²] (0.1 rad/s per 100 Hz tick, several times what the segments need).")
+    use_swivel: bool = Field(True, description="The swivel level (lowest task priority, seed §2.3).")
+    solver_failure_ticks: int = Field(
+        20, ge=1, le=10_000,
+        description="Consecutive safe-stop ticks that abandon the current candidate [-].")
+
+
+class HarvestIkConfig(StrictModel):
+    """The collision-aware IK that gives each waypoint its reference posture (control.ik)."""
+
+    clearance_m: float = Field(
+        0.03, ge=0.0, le=0.3,
+        description="Margin of a box-side reference posture above every wall and self-collision "
+        "minimum [m].")
+    approach_clearance_m: float = Field(
+        0.02, ge=0.0, le=0.3,
+        description="The same margin for the vine-side waypoints, where the tool works close to "
+        "the head [m] (twice the controller's own margin).")
+    approach_yaw_offsets_deg: tuple[float, ...] = Field(
+        (0.0, 25.0, -25.0), min_length=1, max_length=12,
+        description="Turns of the approach direction about the vertical solved for each "
+        "candidate; the one closest in joint time to the current posture is used [deg].")
+    release_yaw_offsets_deg: tuple[float, ...] = Field(
+        (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0), min_length=1, max_length=16,
+        description="Turns of the tool about the vertical over the crate; the one whose "
+        "pre-release posture is closest to the ready pose is chosen once per episode [deg].")
+    random_starts: int = Field(
+        4, ge=0, le=64, description="Random IK starts for a box-side waypoint [-].")
+    restarts: int = Field(2, ge=0, le=64, description="Random restarts inside one IK solve [-].")
+    limit_margin_rad: float = Field(
+        0.2, ge=0.0, le=1.0,
+        description="Distance the reference postures keep from every revolute joint limit [rad].")
+    lift_margin_m: float = Field(
+        0.02, ge=0.0, le=0.2,
+        description="Distance the reference postures keep from the torso lift's limits [m].")
+    cache_max_joint_time_s: float = Field(
+        1.5, gt=0.0, le=60.0,
+        description="A cached box-side posture is reused only this close in joint time to the "
+        "previous waypoint's posture [s], so the arm stays on its branch.")
+
+
+class HarvestMotionConfig(StrictModel):
+    """Transits, joint-space moves, stall handling and settling."""
+
+    transit_stall_s: float = Field(
+        1.0, gt=0.0, le=30.0,
+        description="A transit waypoint not reached this long after its segment ends is finished "
+        "in joint space; one the controller's rollout does not reach by then is made in joint "
+        "space from the start [s].")
+    recovery_speed_fraction: float = Field(
+        0.8, gt=0.0, le=1.0,
+        description="A joint-space recovery moves at up to this fraction of the speed limits.")
+    recovery_timeout_s: float = Field(
+        2.0, gt=0.0, le=60.0,
+        description="A joint-space recovery gives up this long after its motion ends [s].")
+    joint_accel_per_s: float = Field(
+        2.0, gt=0.0, le=100.0,
+        description="Acceleration of a trapezoidal joint motion: this many times each joint's "
+        "speed limit per second (full speed in 0.5 s).")
+    support_angle_limit_factor: float = Field(
+        1.5, gt=0.0, le=10.0,
+        description="Dual arm: the supporting tool's angular limits are the scenario's times this "
+        "where it does not hold its pose relative to the right tool (pre-grasp, release).")
+    back_off_m: float = Field(
+        0.15, ge=0.0, le=0.5,
+        description="After a failure at the vine the tools back off this far before the joint "
+        "move to the ready pose [m] (clear of bunches hanging 0.17 m apart).")
+    head_tolerance_rad: float = Field(
+        0.01, gt=0.0, le=0.5, description="Head joint error that counts as arrived [rad].")
+    ready_tolerance: float = Field(
+        0.02, gt=0.0, le=0.5,
+        description="Joint error that counts as arrived at the ready pose [rad or m].")
+    settle_hold_s: float = Field(
+        0.3, gt=0.0, le=10.0,
+        description="A released bunch must stay below settle_speed_mps this long to rest [s].")
+    release_settle_s: float = Field(
+        0.25, ge=0.0, le=10.0,
+        description="Wait after a release before the arm moves on [s] (the bunch clears the "
+        "fingers; whether it rests in the crate is judged at the end).")
+
+
+class HarvestSensingConfig(StrictModel):
+    """How the robot reads its own senses (finger gap, touch, wrist load) and its detections."""
+
+    stem_gap_m: tuple[float, float] = Field(
+        (0.002, 0.016),
+        description="Finger gap after closing that means 'a stem is between the fingers' [m] "
+        "(peduncles of table grapes are 2–8 mm thick, so a closed gap of 0–2 mm is nothing and a "
+        "wider one is a cane, a wire or a berry; project's choice).")
+    min_touch_force_n: float = Field(
+        0.5, ge=0.0, le=100.0,
+        description="Least normal force on the finger pads that counts as touch [N].")
+    min_load_n: float = Field(
+        1.0, ge=0.0, le=100.0,
+        description="Least wrist load of a cut, held bunch [N] (the lightest bunch weighs ~2 N): "
+        "below it after the cut the stem was not cut, in transport the bunch is lost.")
+    dedupe_radius_m: float = Field(
+        0.04, gt=0.0, le=0.5,
+        description="Two candidates whose estimates are this close are one [m].")
+    max_range_m: float = Field(
+        3.0, gt=0.1, le=20.0,
+        description="A detection farther than this from the camera (or behind it) is refused "
+        "[m] (the head camera's useful depth range).")

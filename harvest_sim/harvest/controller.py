@@ -1,0 +1,271 @@
+"""The harvest's whole-body controller: the HQP hierarchy and its typed inputs.
+
+Hierarchy (highest first, seed §2.3 with the project's additions): joint position/velocity
+limits and the locked base > the wall over the base deck and the crate + self-collision >
+joint-acceleration smoothness > the operational task (the right tool's pose in the single-arm
+mode; uncoordinated or coordinated in the dual-arm mode; a joint-space posture for the ready
+moves) > the swivel angles > the rest posture towards each segment's IK reference.
+
+:meth:`HarvestController.step` is a function of its inputs: every parameter of the compiled
+problem is set from a :class:`ControlInput` on every call, so a rollout (a look-ahead over a
+segment) is just the same calls on a copy of the input, with no state to save and restore.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from control.hqp import Hierarchy, HqpController, Level
+from control.solution import HqpResult
+from control.spatial import matrix_to_quat
+from control.tasks import (
+    Coordinated,
+    DofSwitch,
+    JointAccelerationLimits,
+    JointPositionLimits,
+    JointVelocityLimits,
+    Point,
+    PoseTask,
+    Posture,
+    SelfCollision,
+    Swivel,
+    Uncoordinated,
+    VirtualWall,
+    coordinated_targets,
+    seed_self_collision_pairs,
+    swivel_angle,
+    uncoordinated_targets,
+)
+from control.tasks.self_collision import DEFAULT_COLLISION_DMIN, forearm_pairs
+
+SIDES = ("left", "right")
+
+
+@dataclass
+class ControlInput:
+    """Everything one controller step depends on besides q_d (world frame, SI units).
+
+    Attributes:
+        poses: side → tool target pose (4×4, world).
+        twists: side → feed-forward twist (6,) [m/s, rad/s], world-aligned [v; ω].
+        coordinated: dual arm: the coordinated task (absolute/relative frames) instead of the
+            uncoordinated one.
+        joint_target, joint_velocity: set for a joint-space move: the torso/arm posture target
+            [rad, m] and its rate, held by the operational level instead of the tool poses.
+        rest_target, rest_velocity: the lowest level's posture reference and its rate.
+        swivel: side → swivel angle target ψ [rad].
+        zeta_prev: the previous command of the torso/arm joints (acceleration level).
+    """
+
+    poses: dict[str, np.ndarray]
+    twists: dict[str, np.ndarray]
+    rest_target: np.ndarray
+    swivel: dict[str, float]
+    zeta_prev: np.ndarray
+    coordinated: bool = False
+    joint_target: np.ndarray | None = None
+    joint_velocity: np.ndarray | None = None
+    rest_velocity: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def copy(self) -> ControlInput:
+        return dataclasses.replace(self, poses=dict(self.poses), twists=dict(self.twists),
+                                   swivel=dict(self.swivel), extra=dict(self.extra))
+
+
+@dataclass(frozen=True)
+class SafetyGeometry:
+    """The wall and self-collision geometry the controller keeps and the runner checks.
+
+    ``deck_height_m``: the deck top in the base frame [m] (the crate stands on it: the robot's
+    own calibration of its crate, not a world measurement)."""
+
+    wall_plane: np.ndarray           # three points of the deck plane in the base frame [m]
+    wall_points: list                # control.tasks.Point of elbows, wrists, tools
+    wall_d_min: float                # checked minimum above the deck [m]
+    pairs: list                      # (a, b) self-collision point pairs
+    pair_d_min: np.ndarray           # checked minimum of each pair [m]
+
+
+class HarvestController:
+    """Build the harvest's HQP for ``model`` and step it from a :class:`ControlInput`.
+
+    Args:
+        model: control.RobotModel.
+        profile: harvest_sim.robot_profile.RobotProfile.
+        harvest: the scenario's HarvestConfig (safety, controller sections, mode, alpha).
+        control: the scenario's ControlConfig (rate, gains, QP solver).
+        deck_height_m: the deck top in the base frame [m].
+        crate_height_m: the crate's height [m].
+    """
+
+    def __init__(self, model, profile, harvest, control, deck_height_m: float,
+                 crate_height_m: float) -> None:
+        self.model, self.profile, self.cfg = model, profile, harvest
+        self.dual = harvest.mode == "dual_arm"
+        self.active_sides = SIDES if self.dual else ("right",)
+        self.tcp = {s: model.tcp_frame(s) for s in SIDES}
+        gains, safety, ctl = control.gains, harvest.safety, harvest.controller
+        margin = safety.controller_margin_m
+        wall_d_min = crate_height_m + safety.wall_clearance_above_box_m
+        wall_points = [Point(f) for s in SIDES
+                       for f in (model.elbow_frame(s), model.wrist_frame(s), model.tcp_frame(s))]
+        plane = np.array([[0.0, 0.0, deck_height_m], [1.0, 0.0, deck_height_m],
+                          [0.0, 1.0, deck_height_m]])
+        wall = VirtualWall("deck_wall", plane.tolist(), wall_points, frame=profile.base_frame,
+                           d_min=wall_d_min + margin, gain=gains.wall)
+        pairs = seed_self_collision_pairs(model)
+        if self.dual:  # the supporting arm works under the harvesting one
+            pairs += forearm_pairs(model, safety.forearm_capsule_radius_m)
+        tcps = set(self.tcp.values())
+        pair_d_min = np.array([
+            safety.tool_pair_d_min_m if self.dual and {getattr(a, "frame", None),
+                                                       getattr(b, "frame", None)} == tcps
+            else DEFAULT_COLLISION_DMIN for a, b in pairs])
+        self.geometry = SafetyGeometry(plane, wall_points, wall_d_min, pairs, pair_d_min)
+        self_col = SelfCollision("self_collision", [(a, b, d + margin) for (a, b), d
+                                                    in zip(pairs, pair_d_min)],
+                                 gain=gains.self_collision)
+        #: the torso and arm joints (the posture tasks, the acceleration level, the IK's space)
+        self.joints = [n for n in model.zeta_names if n in model.q_names and not n.startswith("base_")]
+        self.joint_idx = np.array([model.q_index(n) for n in self.joints])
+        self.accel_idx = np.array([model.zeta_index(n) for n in self.joints])
+        levels = [
+            Level([JointPositionLimits(gain=gains.joint_limit),
+                   JointVelocityLimits(scale=ctl.velocity_limit_scale),
+                   DofSwitch(locked=("base",))], name="limits"),
+            Level([wall, self_col], name="safety"),
+            # the command of a joint changes by at most joint_acceleration_limit · dt per tick,
+            # so no task can make it chatter between its velocity bounds
+            Level([JointAccelerationLimits(names=self.joints, a_max=ctl.joint_acceleration_limit)],
+                  name="smoothness"),
+            Level([PoseTask("right_pose", self.tcp["right"], gain=gains.task),
+                   Uncoordinated("uncoordinated", gain=gains.task),
+                   Coordinated("coordinated", alpha=harvest.dual_arm.alpha, gain=gains.task),
+                   Posture("ready", joints=self.joints, gain=gains.task)], name="operational"),
+        ]
+        if ctl.use_swivel:
+            levels.append(Level([Swivel(f"swivel_{s}", s, psi=0.0, gain=gains.swivel)
+                                 for s in SIDES], name="swivel"))
+        levels.append(Level([Posture("rest", joints=self.joints, gain=ctl.rest_posture_gain)],
+                            name="posture"))
+        operational = next(k for k, lv in enumerate(levels) if lv.name == "operational")
+        # the swivel and posture levels only choose among the motions the tasks above leave: a
+        # tick on which DAQP misses one of them keeps the operational level's solution
+        # (best effort, counted in the report) instead of a re-solve of the whole cascade
+        self.hqp = HqpController(model, Hierarchy(levels), dt=control.dt,
+                                 mu=control.qp_regularization if control.qp_regularization > 0
+                                 else 1e-6, solver=control.qp_solver,
+                                 fallback_solver=control.fallback_qp_solver,
+                                 best_effort_from=operational + 1, band=ctl.hqp_band, native=True)
+        self.hqp.track_active_rows = False  # the harvest never reads them
+        self.best_effort_steps = 0
+        self.fallback_steps = 0
+        self.steps = 0
+
+    # ---- inputs -----------------------------------------------------------------------------
+    def swivel(self, side: str, q: np.ndarray) -> float:
+        """Swivel angle ψ of one arm at ``q`` [rad] (seed §2.3.4)."""
+        m = self.model
+        pts = [m.frame_pose(f, q)[:3, 3] for f in (m.mount_frame(side), m.shoulder_frame(side),
+                                                    m.elbow_frame(side), m.wrist_frame(side))]
+        return float(swivel_angle(*pts))
+
+    def holding_input(self, q: np.ndarray, q_ref: np.ndarray | None = None) -> ControlInput:
+        """An input that holds the tools where they are at ``q`` (zero twist), the rest posture
+        and the swivel angles at ``q_ref`` (default ``q``)."""
+        q_ref = q if q_ref is None else q_ref
+        poses = dict(zip(SIDES, self.model.frame_poses([self.tcp[s] for s in SIDES], q)))
+        return ControlInput(poses=poses, twists={s: np.zeros(6) for s in SIDES},
+                            rest_target=np.asarray(q_ref, float)[self.joint_idx].copy(),
+                            swivel={s: self.swivel(s, q_ref) for s in SIDES},
+                            zeta_prev=np.zeros(len(self.joints)))
+
+    def params(self, u: ControlInput) -> dict[str, np.ndarray | float]:
+        """Every parameter of the compiled problem for input ``u``."""
+        joint_move = u.joint_target is not None
+        single = not self.dual
+        coordinated = self.dual and u.coordinated and not joint_move
+        n = len(self.joints)
+        out: dict[str, np.ndarray | float] = {
+            "right_pose.enabled": 1.0 if single and not joint_move else 0.0,
+            "uncoordinated.enabled": 1.0 if self.dual and not coordinated and not joint_move
+            else 0.0,
+            "coordinated.enabled": 1.0 if coordinated else 0.0,
+            "ready.enabled": 1.0 if joint_move else 0.0,
+            "rest.enabled": 1.0,
+            # single arm: the left arm is kept still (seed §3.2.1), except in joint-space moves
+            "dof_switch.lock_arm_left": 1.0 if single and not joint_move else 0.0,
+            "ready.target": u.joint_target if joint_move else u.rest_target,
+            "ready.velocity": u.joint_velocity if joint_move and u.joint_velocity is not None
+            else np.zeros(n),
+            "rest.target": u.rest_target,
+            "rest.velocity": u.rest_velocity if u.rest_velocity is not None else np.zeros(n),
+            "joint_acceleration_limits.previous": u.zeta_prev,
+        }
+        if self.cfg.controller.use_swivel:
+            out.update({f"swivel_{s}.psi": float(u.swivel[s]) for s in SIDES})
+        pose_r, pose_l = u.poses["right"], u.poses["left"]
+        twist_r, twist_l = u.twists["right"], u.twists["left"]
+        out.update({"right_pose.position": pose_r[:3, 3],
+                    "right_pose.quaternion": matrix_to_quat(pose_r[:3, :3]),
+                    "right_pose.twist": twist_r})
+        if self.dual:
+            out.update(coordinated_targets("coordinated", pose_l, pose_r, self.cfg.dual_arm.alpha,
+                                           twist_l, twist_r))
+            out.update(uncoordinated_targets("uncoordinated", pose_l, pose_r, twist_l, twist_r))
+        out.update(u.extra)
+        return out
+
+    # ---- stepping ---------------------------------------------------------------------------
+    def step(self, q_d: np.ndarray, u: ControlInput) -> HqpResult:
+        """One HQP step from the controller's state ``q_d`` with input ``u`` (no counting)."""
+        return self.hqp.step(q_d, self.params(u))
+
+    def count(self, result: HqpResult) -> None:
+        """Count a step that is sent to the robot (best effort / fallback solves)."""
+        self.steps += 1
+        if "best effort" in result.status:
+            self.best_effort_steps += 1
+        if "fallback" in result.status:
+            self.fallback_steps += 1
+
+    def next_input(self, u: ControlInput, result: HqpResult) -> None:
+        """Carry the step's torso/arm command into ``u`` (the acceleration level's memory)."""
+        u.zeta_prev = np.asarray(result.zeta)[self.accel_idx]
+
+    # ---- for planning -----------------------------------------------------------------------
+    def safety_margins(self, clearance_m: float):
+        """``f(q) -> (margins, jacobian)``: the safety level's wall and self-collision distances
+        minus their checked minima plus ``clearance_m`` [m] (IK constraints: a posture the HQP
+        can hold without its safety level fighting it)."""
+        g = self.geometry
+        lower = np.r_[np.full(len(g.wall_points), g.wall_d_min), g.pair_d_min] + clearance_m
+        names = ("deck_wall", "self_collision")
+
+        def margins(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            values, jac = self.hqp.task_value_and_jacobian(names, q)
+            return values - lower, jac
+
+        return margins
+
+    def self_collision_margins(self, q: np.ndarray) -> dict[str, float]:
+        """Each self-collision pair's distance minus its checked minimum at ``q`` [m], by label."""
+        values = np.asarray(self.hqp.task_values("self_collision", q), float).reshape(-1)
+        g = self.geometry
+        return {f"{a.label}|{b.label}": float(v - d)
+                for (a, b), d, v in zip(g.pairs, g.pair_d_min, values)}
+
+    def joint_time(self, q_a: np.ndarray, q_b: np.ndarray) -> float:
+        """Time of the slowest torso/arm joint from ``q_a`` to ``q_b`` at its speed limit [s]."""
+        idx = self.joint_idx
+        return float(np.max(np.abs(q_b[idx] - q_a[idx]) / self.model.qdot_max[idx]))
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` wrapped to (−π, π] [rad]."""
+    return math.atan2(math.sin(a), math.cos(a))

@@ -1,0 +1,226 @@
+"""One harvesting episode, assembled: world, robot, controller, skills, policy, evaluator.
+
+The robot side (controller, planning, skills, policy) gets a :class:`~harvest_sim.sim.robot_io.
+RobotIO` and the robot's own calibration (its kinematic model and profile, where its crate sits);
+the world side (the world, the grasp physics, the evaluator) holds the truth. :meth:`run` lets
+the policy harvest, waits for released bunches to settle, then scores.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.kinematics import RobotModel
+from harvest_sim.exceptions import HarvestSimError, ScenarioError
+from harvest_sim.harvest.controller import HarvestController
+from harvest_sim.harvest.evaluation import Evaluator, safety_summary
+from harvest_sim.harvest.observers import TargetSeries, VideoObserver, write_plots
+from harvest_sim.harvest.planning import HarvestPlanning
+from harvest_sim.harvest.policy import HarvestPolicy, crate_target
+from harvest_sim.harvest.skills import Skills
+from harvest_sim.planner import ArmReach, HarvestPlanner
+from harvest_sim.robot_profile import RobotProfile
+from harvest_sim.runner import ControlStep, Runner, SafetySpec, WallSpec
+from harvest_sim.runner import PairSpec as _PairSpec
+from harvest_sim.scenario import Scenario
+from harvest_sim.sim.robot_io import RobotIO
+
+log = logging.getLogger(__name__)
+
+
+class HarvestEpisode:
+    """Build one episode of a harvesting scenario; :meth:`run` it.
+
+    Args:
+        scenario: a validated scenario with a ``harvest:`` section.
+        seed: the episode seed (world sampling, depth noise, IK starts, detector noise).
+        client: PyBullet client id (DIRECT or GUI), owned by the caller.
+        video: an ``f(client, dt) -> EpisodeVideo`` factory or None.
+        on_progress: called with (event, info dict) at phase changes (progress bars).
+        detector: ``detect(RgbdFrame) -> detections``; default: the scenario's detector.
+    """
+
+    def __init__(self, scenario: Scenario, seed: int, client: int,
+                 video: Callable[[int, float], Any] | None = None,
+                 on_progress: Callable[[str, dict], None] | None = None,
+                 detector: Any = None) -> None:
+        from harvest_sim.world import World
+
+        if scenario.harvest is None:
+            raise ScenarioError(f"scenario {scenario.name!r} has no harvest: section; allowed: a "
+                                "harvesting scenario (e.g. harvest_single_arm)")
+        self.scenario, self.seed, self.client = scenario, int(seed), int(client)
+        self.cfg = cfg = scenario.harvest
+        self.on_progress = on_progress or (lambda event, info: None)
+        self.world = world = World.build(client, scenario.world, scenario.camera, seed=self.seed,
+                                         robot=scenario.robot)
+        self.model = model = RobotModel.load(scenario.robot)
+        self.profile = RobotProfile.load(model)
+        if not hasattr(world, "grasping"):
+            from harvest_sim.world._grasp_provisional import ProvisionalGrasping
+
+            world.grasping = ProvisionalGrasping(world, self.profile)
+        crate = self._crate_calibration()
+        self.controller = ctl = HarvestController(model, self.profile, cfg, scenario.control,
+                                                  crate["deck_height_in_base_m"],
+                                                  scenario.world.box.size_m[2])
+        q0 = world.robot.read_q(model.q_names)
+        self.ready_q = self._ready_q(q0)
+        self._skills: Skills | None = None
+        self.runner = Runner(world.robot, model, scenario.control, self._control,
+                             safety=self._safety_spec())
+        self.runner.reset(self.ready_q)
+        self.robot = RobotIO(world, self.runner, self.profile, cfg.gripper)
+        if hasattr(world, "grasping"):
+            self.robot.after_physics(world.grasping.update)
+        self.detector = detector if detector is not None else self._default_detector()
+        base = model.frame_pose(self.profile.base_frame, self.ready_q)
+        self.planner = HarvestPlanner(cfg, ArmReach.from_model(model, "right", self.ready_q), base)
+        self.planning = HarvestPlanning(self.planner, ctl, self.ready_q, self.seed)
+        # builds (and compiles, once per machine) the IK's safety distances now, not mid-episode
+        ctl.safety_margins(0.0)(self.ready_q)
+        self.skills = Skills(self.robot, ctl, self.planning, cfg, self.detector, self.ready_q)
+        self._skills = self.skills
+        self.crate = crate_target(crate["opening_centre"], crate["floor_z"], crate["inner_half"])
+        self.policy = HarvestPolicy(self.skills, self.planning, self.planner, cfg,
+                                    scenario.perception.fusion_radius_m, world.scan_targets(),
+                                    self.crate, self.on_progress)
+        self.evaluator = Evaluator(world, HarvestPlanning(self.planner, ctl, self.ready_q,
+                                                          self.seed), self.ready_q, self.crate,
+                                   cfg.settle_speed_mps)
+        self.skills.observers.append(TargetSeries(self.runner.recorder, ctl.active_sides))
+        self.video = video(client, self.runner.dt) if video is not None else None
+        if self.video is not None:
+            self.skills.observers.append(VideoObserver(self.video, model, ctl.dual,
+                                                       lambda: self.policy.releases))
+            self.skills.view_observers.append(self.video.set_head_view)
+        self.wall_time_s: float | None = None
+        self.scored: tuple | None = None
+
+    # ---- construction -----------------------------------------------------------------------
+    def _default_detector(self):
+        from perception.detector import GrapeDetector
+
+        return GrapeDetector(self.scenario.perception.to_detector_config())
+
+    def _crate_calibration(self) -> dict[str, Any]:
+        """Where the crate sits on the robot (its calibration, measured once at the start): the
+        deck top in the base frame, the opening centre and floor height in the world [m]."""
+        import pybullet as p
+
+        box = self.world.box
+        pos, _ = p.getBasePositionAndOrientation(box.body, physicsClientId=self.client)
+        base = self.world.robot.link_pose(self.profile.base_frame)
+        deck = float((np.linalg.inv(base) @ np.append(np.asarray(pos), 1.0))[2])
+        return {"deck_height_in_base_m": deck,
+                "opening_centre": box.opening_centre_world(self.client),
+                "floor_z": float(pos[2] + box.wall),
+                "inner_half": (0.5 * box.size[0] - box.wall, 0.5 * box.size[1] - box.wall)}
+
+    def _ready_q(self, q0: np.ndarray) -> np.ndarray:
+        """The ready configuration: ``harvest.ready_pose`` joints, the rest as in ``q0``."""
+        q = np.array(q0, float)
+        unknown = [n for n in self.cfg.ready_pose if n not in self.model.q_names]
+        if unknown:
+            raise ScenarioError(f"{self.scenario.source_path}: harvest.ready_pose: unknown joints "
+                                f"{unknown} for robot {self.model.name!r}; allowed: "
+                                f"{', '.join(self.controller.joints)}")
+        for name, value in self.cfg.ready_pose.items():
+            i = self.model.q_index(name)
+            q[i] = float(np.clip(value, self.model.q_lower[i], self.model.q_upper[i]))
+        return q
+
+    def _control(self, q_d: np.ndarray, ctx) -> ControlStep:
+        if self._skills is None:  # before the skills exist (never ticked then)
+            raise HarvestSimError("the episode ticked before it was built")
+        return self._skills.control(q_d, ctx)
+
+    def _safety_spec(self) -> SafetySpec:
+        g = self.controller.geometry
+        walls = (WallSpec("deck_wall", self.profile.base_frame, tuple(g.wall_plane[0]),
+                          (0.0, 0.0, 1.0), {p.label: p for p in g.wall_points}, g.wall_d_min),)
+        pairs = tuple(_PairSpec(f"{a.label}|{b.label}", a, b, float(d))
+                      for (a, b), d in zip(g.pairs, g.pair_d_min))
+        return SafetySpec(walls=walls, pairs=pairs)
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self.runner.t
+
+    # ---- the episode ------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Run the policy, let released bunches settle, score; returns the results."""
+        wall0 = time.perf_counter()
+        try:
+            self.policy.run()
+            self._settle()
+        finally:
+            self.wall_time_s = time.perf_counter() - wall0
+        return self.results()
+
+    def _settle(self) -> None:
+        """Hold still until every bunch has stayed slower than ``settle_speed_mps`` for
+        ``motion.settle_hold_s`` (or ``timeouts.settle_s``): the evaluator waits for the world
+        before it scores; the robot only holds its pose."""
+        s = self.skills
+        s.phase = "settle"
+        need = int(round(self.cfg.motion.settle_hold_s / self.runner.dt))
+        calm = {"ticks": 0}
+
+        def at_rest(ctx) -> bool:
+            still = float(np.max(self.evaluator.bunch_speeds(), initial=0.0)) < \
+                self.cfg.settle_speed_mps
+            calm["ticks"] = calm["ticks"] + 1 if still else 0
+            return calm["ticks"] >= need
+
+        s.hold(self.cfg.timeouts.settle_s, at_rest)
+        s.phase = "done"
+
+    def results(self) -> dict[str, Any]:
+        """Per-bunch and per-candidate rows, summary, safety and controller stats (also of a
+        partial run)."""
+        events = list(getattr(getattr(self.world, "grasping", None), "events", []))
+        bunches, candidates, summary = self.evaluator.evaluate(self.policy.candidates, events)
+        sim_t = self.t
+        wall = self.wall_time_s
+        skills = self.skills
+        summary.update({
+            "refused_detections": len(self.policy.refused),
+            "sim_time_s": sim_t,
+            "phase_times_s": dict(skills.phase_time),
+            "wall_time_s": wall,
+            "real_time_factor": sim_t / wall if wall else None,
+            "joint_space_transits": {"predicted": skills.stalls_predicted,
+                                     "after_stall": skills.stall_recoveries},
+            "head_views_limited": skills.head_views_limited,
+        })
+        ctl = self.controller
+        controller = {**self.runner.stats.summary(),
+                      "hqp_steps": ctl.steps,
+                      "hqp_best_effort_steps": ctl.best_effort_steps,
+                      "hqp_fallback_steps": ctl.fallback_steps}
+        contacts = None
+        grasping = getattr(self.world, "grasping", None)
+        if grasping is not None and hasattr(grasping, "contact_summary"):
+            contacts = grasping.contact_summary()
+        safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor, contacts)
+        detector = self.detector.stats() if hasattr(self.detector, "stats") else \
+            {"kind": type(self.detector).__name__}
+        return {"bunches": [r.as_dict() for r in bunches], "candidates": candidates,
+                "refused_detections": list(self.policy.refused), "summary": summary,
+                "safety": safety, "controller": controller, "detector": detector,
+                "mode": self.cfg.mode}
+
+    def write_outputs(self, run_dir: Path) -> list[Path]:
+        """timeseries.npz and the plots of seed Figs. 29–31 into ``run_dir``."""
+        rec = self.runner.recorder
+        out = [rec.write(Path(run_dir))]
+        out += write_plots(Path(run_dir), rec.arrays(), self.model)
+        return out

@@ -1,0 +1,93 @@
+"""Observers of the harvest's tick: the task-target time series, the video, and the plots.
+
+Each observer is called as ``observer(skills, ctx)`` after every tick; none of them changes what
+the robot does.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from control.spatial import matrix_to_quat, quat_error
+from harvest_sim.harvest.controller import SIDES
+
+
+class TargetSeries:
+    """Records each active tool's desired and measured pose and their errors.
+
+    The errors are NaN while no Cartesian target is active (joint-space moves), so the plots show
+    tracking errors only where a tool pose is commanded."""
+
+    def __init__(self, recorder, sides) -> None:
+        self.rec, self.sides = recorder, tuple(sides)
+
+    def __call__(self, skills, ctx) -> None:
+        rec, u = self.rec, skills.u
+        cartesian = u.joint_target is None
+        for side in self.sides:
+            target, pose = u.poses[side], skills.tool_pose(side)
+            qd, qa = matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3])
+            e_p = target[:3, 3] - pose[:3, 3] if cartesian else np.full(3, np.nan)
+            e_o = quat_error(qd, qa) if cartesian else np.full(3, np.nan)
+            rec.series(f"tcp_{side}_desired_position", ["x", "y", "z"], target[:3, 3])
+            rec.series(f"tcp_{side}_desired_quaternion", ["x", "y", "z", "w"], qd)
+            rec.series(f"tcp_{side}_position", ["x", "y", "z"], pose[:3, 3])
+            rec.series(f"tcp_{side}_position_error", ["x", "y", "z"], e_p)
+            rec.series(f"tcp_{side}_orientation_error", ["x", "y", "z"], e_o)
+        rec.series("coordinated", ["on"], [1.0 if u.coordinated and cartesian else 0.0])
+
+
+class VideoObserver:
+    """Feeds harvest_sim.video.EpisodeVideo: a frame when due, with the phase and the time."""
+
+    def __init__(self, video, model, dual: bool, released) -> None:
+        self.video, self.model, self.dual, self.released = video, model, dual, released
+        self._yaw = model.q_index("base_yaw")
+
+    def __call__(self, skills, ctx) -> None:
+        mode = (f"mode: dual arm, {'coordinated' if skills.u.coordinated else 'uncoordinated'}"
+                if self.dual else "mode: single arm (right tool, left still)")
+        caption = [f"phase: {skills.phase.replace('_', ' ')}",
+                   f"candidate: {skills.label}   released: {self.released()}", mode]
+        status = [f"t = {ctx.t:6.2f} s", f"x{self.video.speedup:.1f} speed"]
+        self.video.tick(ctx.t, skills.tool_pose("right")[:3, 3], float(ctx.q[self._yaw]),
+                        caption, status)
+
+
+def write_plots(run_dir: Path, arrays: dict, model, sides=SIDES) -> list[Path]:
+    """The seed's Figs. 29–31 redrawn from the time series into ``run_dir/plots``."""
+    from harvest_sim import plots
+
+    t = arrays["t"]
+    if t.size < 2:
+        return []
+    pdir = Path(run_dir) / "plots"
+    out = [plots.component_panels(
+        pdir / "desired_pose.png", t,
+        [("right TCP desired position (Fig. 29a)", ["x", "y", "z"],
+          arrays["tcp_right_desired_position"], "m"),
+         ("right TCP desired quaternion (Fig. 29b)", ["x", "y", "z", "w"],
+          arrays["tcp_right_desired_quaternion"], "-")],
+        title="Harvest: desired right-tool pose", cols=2)]
+    out.append(plots.component_panels(
+        pdir / "pose_errors.png", t,
+        [("position error (Fig. 29c)", ["x", "y", "z"], arrays["tcp_right_position_error"], "m"),
+         ("orientation error (Fig. 29c)", ["x", "y", "z"],
+          arrays["tcp_right_orientation_error"], "-")],
+        title="Harvest: right-tool errors (gaps: joint-space moves, no Cartesian target)", cols=2))
+    arm = model.groups["arm_right"]
+    idx = [model.q_index(n) for n in arm]
+    out.append(plots.joint_panels(
+        pdir / "joints_right.png", t, arrays["q"][:, idx], arm, model.q_lower[idx],
+        model.q_upper[idx], title="Right-arm joints (measured) and limits (Fig. 30)", unit="rad",
+        reference=arrays["q_d"][:, idx]))
+    out.append(plots.component_panels(
+        pdir / "intermediate_error.png", t,
+        [("q_d − q, joints 1–3 (Fig. 31a)", [n.split("_")[2] for n in arm[:3]],
+          (arrays["q_d"] - arrays["q"])[:, idx[:3]], "rad"),
+         ("q_d − q, joints 4–7 (Fig. 31b)", [n.split("_")[2] for n in arm[3:]],
+          (arrays["q_d"] - arrays["q"])[:, idx[3:]], "rad")],
+        title="Intermediate controller error (right arm)", cols=2))
+    return out

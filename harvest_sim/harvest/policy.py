@@ -1,0 +1,297 @@
+"""The harvest policy: detections in, skills out.
+
+scan (every scan view, detect, fuse) → candidates (every fused detection with a finite estimate in
+the camera's range; estimates closer than ``sensing.dedupe_radius_m`` are one) → order (in reach
+first, nearest first, from the estimates alone) → for each candidate: plan (IK) → pre-grasp →
+look again and refine → grasp (close under the force limit; "holding" is sensed from the finger
+gap and touch) → on a sensed miss: back to the pre-grasp, look again, a new estimate, try again
+(or give up: nothing there) → cut (the wrist load says whether the bunch now hangs from the hand)
+→ post-grasp → transport → pre-release → release (open), watching the hand all the way (a bunch
+lost in transport is sensed).
+
+The policy knows the robot's own senses and plans only (:mod:`harvest_sim.sim.robot_io`); which
+bunch it held, and whether it landed in the crate, is the evaluator's business afterwards.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from harvest_sim.harvest.planning import PlanCache, Unreachable
+from harvest_sim.harvest.skills import Abandon
+from harvest_sim.planner import BoxTarget
+from harvest_sim.sensing import is_holding
+
+log = logging.getLogger(__name__)
+
+#: Phases at the vine: a failure there backs the tools out of the canopy first.
+VINE_PHASES = ("pre_grasp", "pre_grasp_joint_space", "pre_grasp_recovery", "look_again", "grasp",
+               "cut", "post_grasp")
+#: Ticks in a row that the hand must read empty before the bunch counts as lost [-] (project's
+#: choice: 0.05 s at 100 Hz; a swinging bunch unloads the wrist for a tick or two).
+LOST_TICKS = 5
+
+
+@dataclass
+class Candidate:
+    """One fused detection the robot tries to harvest, and what became of it.
+
+    ``estimate``: the scan's cut point (world) [m]; ``final_estimate``: the last one used (after
+    the looks again). ``outcome``: ``released`` (let go over the crate), ``unreachable``,
+    ``grasp_missed`` (sensed misses), ``not_confirmed`` (a look again saw nothing there),
+    ``cut_failed``, ``lost_in_transport``, ``timeout``, ``solver_failure``, ``episode_timeout``.
+    """
+
+    index: int
+    estimate: np.ndarray
+    confidence: float
+    length_m: float | None
+    n_views: int = 1
+    final_estimate: np.ndarray | None = None
+    outcome: str = "pending"
+    reason: str | None = None
+    grasp_attempts: int = 0
+    refined: int = 0
+    t_start_s: float | None = None
+    t_end_s: float | None = None
+    phase_times_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def time_s(self) -> float | None:
+        """Time spent on the candidate [s]."""
+        if self.t_start_s is None or self.t_end_s is None:
+            return None
+        return self.t_end_s - self.t_start_s
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"index": self.index, "estimate": self.estimate.tolist(),
+                "final_estimate": None if self.final_estimate is None
+                else self.final_estimate.tolist(),
+                "confidence": self.confidence, "n_views": self.n_views, "length_m": self.length_m,
+                "outcome": self.outcome, "reason": self.reason,
+                "grasp_attempts": self.grasp_attempts, "refined": self.refined,
+                "t_start_s": self.t_start_s, "t_end_s": self.t_end_s, "time_s": self.time_s,
+                "phase_times_s": dict(self.phase_times_s)}
+
+
+class HarvestPolicy:
+    """Run the harvest on the robot's senses (see the module docstring).
+
+    Args:
+        skills: harvest_sim.harvest.skills.Skills.
+        planning: HarvestPlanning.
+        planner: the waypoint geometry (order, directions).
+        harvest: the scenario's HarvestConfig.
+        fusion_radius_m: perception's multi-view merge radius [m].
+        scan_targets: the look-at points of the scan (world) [m].
+        crate: ``f(spot) -> BoxTarget``: where the robot's crate is (its own calibration).
+        on_progress: called with (event, info) at phase changes.
+    """
+
+    def __init__(self, skills, planning, planner, harvest, fusion_radius_m: float,
+                 scan_targets, crate, on_progress=None) -> None:
+        self.s, self.planning, self.planner, self.cfg = skills, planning, planner, harvest
+        self.fusion_radius_m = float(fusion_radius_m)
+        self.scan_targets = [np.asarray(t, float) for t in scan_targets]
+        self.crate = crate
+        self.on_progress = on_progress or (lambda event, info: None)
+        self.cache = PlanCache()
+        self.candidates: list[Candidate] = []
+        self.refused: list[dict[str, Any]] = []
+        self.releases = 0
+        self.side = "right"  # the harvesting hand
+
+    # ---- perception -------------------------------------------------------------------------
+    def scan(self) -> list:
+        from perception.fusion import fuse_detections
+
+        self.s.phase = "look"
+        views = [self.s.look(target) for target in self.scan_targets]
+        return fuse_detections(views, merge_radius_m=self.fusion_radius_m)
+
+    def make_candidates(self, fused: list) -> list[Candidate]:
+        """Every fused detection with a finite estimate inside the camera's range, the most
+        confident first, estimates within ``sensing.dedupe_radius_m`` merged into one."""
+        sensing = self.cfg.sensing
+        cam = self.s.model.frame_pose(self.s.model.camera_frame, self.s.robot.joint_state())
+        kept: list[Any] = []
+        for fb in sorted(fused, key=lambda f: -float(f.confidence)):
+            p = np.asarray(fb.peduncle_world, float)
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                self._refuse(fb, "non-finite cut point")
+                continue
+            rng = float(np.linalg.norm(p - cam[:3, 3]))
+            if rng > sensing.max_range_m:
+                self._refuse(fb, f"{rng:.2f} m from the camera; allowed: ≤ {sensing.max_range_m} m")
+                continue
+            if any(np.linalg.norm(p - np.asarray(k.peduncle_world)) < sensing.dedupe_radius_m
+                   for k in kept):
+                self._refuse(fb, "duplicate of a more confident candidate")
+                continue
+            kept.append(fb)
+        out = []
+        for i, fb in enumerate(kept):
+            length = float(fb.size_m[1]) if np.isfinite(fb.size_m[1]) else None
+            out.append(Candidate(i, np.asarray(fb.peduncle_world, float).copy(),
+                                 float(fb.confidence), length, int(fb.n_views)))
+        return out
+
+    def _refuse(self, fb, reason: str) -> None:
+        log.info("detection refused: %s", reason)
+        self.refused.append({"estimate": np.asarray(fb.peduncle_world, float).tolist(),
+                             "reason": reason})
+
+    def look_again(self, estimate: np.ndarray) -> tuple[np.ndarray, float | None] | None:
+        """From where the arm is, look at ``estimate`` again (up to 1 + recovery.look_again
+        views); the detection nearest to it within ``recovery.refine_radius_m`` refines it (the
+        mean of the two estimates: a partly hidden view moves the cut point by half its error).
+        None when nothing is seen there."""
+        self.s.phase = "look_again"
+        rec = self.cfg.recovery
+        for _ in range(1 + rec.look_again):
+            dets = [d for d in self.s.look(estimate)
+                    if np.all(np.isfinite(d.peduncle_world))]
+            near = [d for d in dets
+                    if np.linalg.norm(d.peduncle_world - estimate) < rec.refine_radius_m]
+            if near:
+                best = min(near, key=lambda d: np.linalg.norm(d.peduncle_world - estimate))
+                return 0.5 * (estimate + np.asarray(best.peduncle_world, float)), \
+                    float(best.size_m[1])
+        return None
+
+    # ---- the episode ------------------------------------------------------------------------
+    def run(self) -> list[Candidate]:
+        s = self.s
+        for side in ("left", "right"):
+            s.open_fingers(side, wait=False)
+        fused = self.scan()
+        self.candidates = self.make_candidates(fused)
+        self.on_progress("scanned", {"detections": len(self.candidates)})
+        start = s.tool_pose(self.side)[:3, 3]
+        order = self.planner.order({str(c.index): c.estimate for c in self.candidates}, start)
+        for k, (key, reach) in enumerate(order):
+            cand = self.candidates[int(key)]
+            if not reach.reachable:
+                cand.outcome, cand.reason = "unreachable", reach.reason
+                continue
+            if s.t > self.cfg.timeouts.episode_s:
+                cand.outcome, cand.reason = "episode_timeout", "episode time limit reached"
+                continue
+            s.label = f"{k + 1}/{len(order)}"
+            self.on_progress("candidate", {"index": cand.index, "k": k})
+            self._attempt(cand)
+            self.on_progress("candidate_done", {"index": cand.index, "outcome": cand.outcome})
+        s.move_ready()
+        return self.candidates
+
+    def _attempt(self, cand: Candidate) -> None:
+        s = self.s
+        cand.t_start_s = s.t
+        before = dict(s.phase_time)
+        try:
+            self._harvest(cand)
+            cand.outcome = "released"
+        except (Abandon, Unreachable) as exc:
+            cand.outcome = exc.outcome if isinstance(exc, Abandon) else "unreachable"
+            cand.reason = exc.reason
+            log.info("candidate %d: %s (%s)", cand.index, cand.outcome, cand.reason)
+            self._clean_up(at_vine=s.phase in VINE_PHASES)
+        cand.t_end_s = s.t
+        cand.phase_times_s = {ph: v - before.get(ph, 0.0) for ph, v in s.phase_time.items()
+                              if v - before.get(ph, 0.0) > 0}
+
+    def _plan(self, estimate, length, approach_deg=None, hints=None):
+        return self.planning.plan(estimate, self.crate(self.releases), length,
+                                  np.asarray(self.s.robot.q_d, float), self.cache,
+                                  approach_deg=approach_deg, hints=hints)
+
+    def _harvest(self, cand: Candidate) -> None:
+        s, cfg, side = self.s, self.cfg, self.side
+        estimate, length = cand.estimate, cand.length_m
+        plan = self._plan(estimate, length)
+        s.move_or_recover(plan.waypoints[0], plan.postures[0])
+        seen = self.look_again(estimate)
+        if seen is not None:
+            estimate, length = seen
+            cand.refined += 1
+            plan = self._plan(estimate, length, plan.approach_deg, plan.solutions)
+            s.move_or_recover(plan.waypoints[0], plan.postures[0])
+        cand.final_estimate = estimate
+        while True:
+            cand.grasp_attempts += 1
+            s.move(plan.waypoints[1], plan.postures[1])
+            state = s.close_and_sense(side)
+            if is_holding(state, cfg.sensing):
+                break
+            log.info("candidate %d: sensed miss (gap %.1f mm, touch %s)", cand.index,
+                     1e3 * state.gap_m, state.touch)
+            s.open_fingers(side)
+            s.move_or_recover(plan.waypoints[0], plan.postures[0])
+            if cand.grasp_attempts > cfg.recovery.grasp_retries:
+                raise Abandon("grasp_missed", f"the fingers closed on no stem "
+                              f"{cand.grasp_attempts} times (last gap {1e3 * state.gap_m:.1f} mm)")
+            seen = self.look_again(estimate)
+            if seen is None:
+                raise Abandon("not_confirmed", "after a sensed miss the look again saw nothing "
+                              "near the estimate")
+            estimate, length = seen
+            cand.refined += 1
+            cand.final_estimate = estimate
+            plan = self._plan(estimate, length, plan.approach_deg, plan.solutions)
+            s.move_or_recover(plan.waypoints[0], plan.postures[0])
+        state = s.cut(side)
+        if state.wrist_load_n < cfg.sensing.min_load_n:
+            raise Abandon("cut_failed", f"no load on the wrist after the cut "
+                          f"({state.wrist_load_n:.2f} N < {cfg.sensing.min_load_n} N)")
+        watch = self._lost_watch()
+        for wp, ref in zip(plan.waypoints[2:], plan.postures[2:]):
+            s.move_or_recover(wp, ref, watch=watch)
+            if wp.action == "release":
+                s.phase = "release"
+                s.open_fingers(side)
+                self.releases += 1
+                s.hold(cfg.motion.release_settle_s)
+
+    def _lost_watch(self):
+        """``f() -> reason | None``: the hand reads empty (gap below a stem's, or no wrist load)
+        for LOST_TICKS ticks in a row."""
+        sensing, robot, side = self.cfg.sensing, self.s.robot, self.side
+        count = {"n": 0}
+
+        def watch() -> str | None:
+            st = robot.gripper(side)
+            empty = st.gap_m < sensing.stem_gap_m[0] or st.wrist_load_n < sensing.min_load_n
+            count["n"] = count["n"] + 1 if empty else 0
+            if count["n"] >= LOST_TICKS:
+                return (f"the hand reads empty (gap {1e3 * st.gap_m:.1f} mm, wrist load "
+                        f"{st.wrist_load_n:.2f} N)")
+            return None
+
+        return watch
+
+    def _clean_up(self, at_vine: bool) -> None:
+        """After a failure: open the fingers, hold, back out of the canopy when at the vine,
+        then the ready posture."""
+        s = self.s
+        s.open_fingers(self.side, wait=False)
+        s.hold_here()
+        try:
+            s.hold(0.5)
+            if at_vine:
+                away = -self.planner.horizontal_towards(s.u.poses["right"][:3, 3], "shoulder")
+                s.back_off(self.cfg.motion.back_off_m, away)
+            s.move_ready()
+        except Abandon as exc:
+            log.info("clean-up after a failure: %s", exc.reason)
+
+
+def crate_target(opening_centre: np.ndarray, floor_z: float, inner_half: tuple[float, float]):
+    """``f(spot) -> BoxTarget`` for a crate fixed on the robot (its calibration)."""
+    def target(spot: int) -> BoxTarget:
+        return BoxTarget(np.asarray(opening_centre, float), float(floor_z), inner_half, spot=spot)
+
+    return target

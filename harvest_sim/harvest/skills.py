@@ -1,0 +1,508 @@
+"""The harvest's skills: small motions and actions over the robot and its controller.
+
+move (a Ruckig segment per tool to a waypoint, HQP targets with feed-forward each tick, done when
+the MEASURED tools are within the waypoint's thresholds), move_or_recover (a transit: rolled out
+first, made in joint space when the rollout stalls), move_joints (a joint-space move), hold, look
+(turn the head where its self-collision distances stay safe, render, detect), close_and_sense,
+open_fingers, cut.
+
+A skill sees only what the robot has (harvest_sim.sim.robot_io.RobotIO: joint states, finger gap,
+touch, wrist load, head camera frames) and its own plans; it never sees the world.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from control.solution import HqpResult
+from control.spatial import matrix_to_quat, quat_error
+from control.trajectory import CartesianTrajectory
+from harvest_sim.harvest.controller import SIDES, ControlInput, wrap_angle
+from harvest_sim.planner import Pose, Waypoint
+from harvest_sim.runner import ControlStep, TickContext
+from harvest_sim.sensing import GripperState
+
+log = logging.getLogger(__name__)
+
+#: The waypoints finished in joint space when they stall (the grasp needs the Cartesian
+#: millimetres, the lift after it is 4 cm).
+RECOVERABLE_WAYPOINTS = ("pre_grasp", "transport", "pre_release", "release")
+#: Samples of the head's path checked against its self-collision distances [-].
+HEAD_PATH_SAMPLES = 12
+
+
+class Abandon(Exception):  # noqa: N818 (control flow inside one candidate, not an error for users)
+    """The current candidate is given up: ``outcome`` (a report label) and ``reason``."""
+
+    def __init__(self, outcome: str, reason: str) -> None:
+        super().__init__(reason)
+        self.outcome, self.reason = outcome, reason
+
+
+@dataclass
+class Segment:
+    """The Ruckig segments of one waypoint (side → trajectory), the reference blend and the
+    longest segment's duration [s]."""
+
+    trajs: dict[str, CartesianTrajectory]
+    follow: Callable[[ControlInput, float, float], None] | None
+    duration: float
+
+    def apply(self, u: ControlInput, tau: float) -> None:
+        """Set ``u``'s tool targets and reference blend at ``tau`` [s] into the segment."""
+        for side, tr in self.trajs.items():
+            p, rot, v, w = tr.sample(tau)
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = rot, p
+            u.poses[side] = pose
+            u.twists[side] = np.concatenate((v, w)) if tau < tr.duration else np.zeros(6)
+        if self.follow is not None:
+            self.follow(u, tau, self.duration)
+
+
+@dataclass
+class Rollout:
+    """The controller's steps over one segment, computed before the robot moves."""
+
+    q_d: list[np.ndarray] = field(default_factory=list)
+    results: list[HqpResult] = field(default_factory=list)
+    arrives: bool = False
+    used: int = 0
+
+
+class Skills:
+    """The skills of one episode (see the module docstring).
+
+    Args:
+        robot: the robot's senses and commands (RobotIO).
+        controller: HarvestController.
+        planning: HarvestPlanning (stall recoveries solve IK from where the arm stopped).
+        harvest: the scenario's HarvestConfig.
+        detector: ``detect(RgbdFrame) -> list[BunchDetection]``.
+        ready_q: the ready posture (whole q).
+    """
+
+    def __init__(self, robot, controller, planning, harvest, detector, ready_q: np.ndarray) -> None:
+        self.robot, self.ctl, self.planning, self.cfg = robot, controller, planning, harvest
+        self.model = controller.model
+        self.detector = detector
+        self.ready_q = np.asarray(ready_q, float)
+        self.u = controller.holding_input(self.ready_q)
+        self.phase = "start"
+        self.label = "-"
+        self.phase_time: dict[str, float] = {}
+        self.solver_failures_in_row = 0
+        self.stalls_predicted = 0
+        self.stall_recoveries = 0
+        self.head_views_limited = 0
+        self.views: list[dict] = []
+        self._rollout: Rollout | None = None
+        self._tool_poses: dict[str, np.ndarray] | None = None
+        #: called after every tick with (skills, ctx): recording, video, observers
+        self.observers: list[Callable[[Skills, TickContext], None]] = []
+        #: called with (rgb, detections) after every head view (video inset, recordings)
+        self.view_observers: list[Callable[[np.ndarray, list], None]] = []
+
+    # ---- the loop ---------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.robot.dt
+
+    @property
+    def t(self) -> float:
+        return self.robot.t
+
+    def control(self, q_d: np.ndarray, ctx: TickContext) -> ControlStep:
+        """The runner's controller callback: the rollout's step when it was computed from this
+        q_d, else a live step with the current input."""
+        res = self._replayed(q_d)
+        if res is None:
+            res = self.ctl.step(q_d, self.u)
+        self.ctl.count(res)
+        self.ctl.next_input(self.u, res)
+        return ControlStep(zeta=np.asarray(res.zeta), ok=bool(res.ok), status=str(res.status),
+                           solve_time_s=float(res.solve_time_s),
+                           level_slack_norms=list(res.level_slack_norms))
+
+    def _replayed(self, q_d: np.ndarray) -> HqpResult | None:
+        rollout = self._rollout
+        if rollout is None:
+            return None
+        k = rollout.used
+        if k >= len(rollout.results) or not np.array_equal(rollout.q_d[k], q_d):
+            self._rollout = None
+            return None
+        rollout.used += 1
+        return rollout.results[k]
+
+    def tick(self) -> TickContext:
+        ctx = self.robot.tick(self.phase)
+        step = ctx.step
+        self.solver_failures_in_row = self.solver_failures_in_row + 1 \
+            if step is not None and not step.ok else 0
+        self.phase_time[self.phase] = self.phase_time.get(self.phase, 0.0) + self.dt
+        self._tool_poses = dict(zip(SIDES, self.model.frame_poses(
+            [self.ctl.tcp[s] for s in SIDES], ctx.q)))
+        for observe in self.observers:
+            observe(self, ctx)
+        if self.solver_failures_in_row >= self.cfg.controller.solver_failure_ticks:
+            self.solver_failures_in_row = 0
+            raise Abandon("solver_failure", f"QP failed for "
+                          f"{self.cfg.controller.solver_failure_ticks} ticks in phase {self.phase}")
+        return ctx
+
+    def tool_pose(self, side: str) -> np.ndarray:
+        """Measured tool pose of ``side`` (world 4×4) at the last tick."""
+        if self._tool_poses is None:
+            return self.model.frame_pose(self.ctl.tcp[side], self.robot.joint_state())
+        return self._tool_poses[side]
+
+    def errors(self, side: str) -> tuple[float, float]:
+        """(‖e_P‖ [m], ‖e_O‖ [-]) of one measured tool against its target."""
+        return pose_errors(self.u.poses[side], self.tool_pose(side))
+
+    # ---- Cartesian motions ------------------------------------------------------------------
+    def _trajectory(self, start: np.ndarray, goal: Pose, angle_scale: float = 1.0):
+        lim = self.cfg.limits
+        goal_t = np.eye(4)
+        goal_t[:3, :3], goal_t[:3, 3] = goal.rotation, goal.position
+        return CartesianTrajectory(start, goal_t, lim.v_max_position, lim.a_max_position,
+                                   angle_scale * lim.v_max_angle, angle_scale * lim.a_max_angle)
+
+    def segment(self, wp: Waypoint, reference: np.ndarray | None) -> Segment:
+        """The Ruckig segments from the current targets to ``wp`` and the blend of the rest
+        posture and swivel targets towards ``reference`` (an IK posture at ``wp``)."""
+        trajs = {}
+        if wp.right is not None:
+            trajs["right"] = self._trajectory(self.u.poses["right"], wp.right)
+        if wp.left is not None:
+            # the supporting tool carries nothing while it takes up its place or leaves
+            scale = self.cfg.motion.support_angle_limit_factor \
+                if wp.name in ("pre_grasp", "release") else 1.0
+            trajs["left"] = self._trajectory(self.u.poses["left"], wp.left, scale)
+        follow = None if reference is None else self._reference_blend(np.asarray(reference))
+        return Segment(trajs, follow, max((tr.duration for tr in trajs.values()), default=0.0))
+
+    def _reference_blend(self, reference: np.ndarray) -> Callable[[ControlInput, float, float],
+                                                                  None]:
+        """Quintic blend of the rest posture and swivel targets from the current q_d to
+        ``reference`` over the segment (then held)."""
+        idx = self.ctl.joint_idx
+        q_d = np.asarray(self.robot.q_d, float)
+        start = q_d[idx].copy()
+        delta = reference[idx] - start
+        psi0 = {s: self.ctl.swivel(s, q_d) for s in SIDES}
+        dpsi = {s: wrap_angle(self.ctl.swivel(s, reference) - psi0[s]) for s in SIDES}
+
+        def follow(u: ControlInput, tau: float, duration: float) -> None:
+            span = max(duration, 0.5)
+            pos, rate = quintic(tau / span)
+            u.rest_target = start + pos * delta
+            u.rest_velocity = (rate / span if tau < span else 0.0) * delta
+            u.swivel = {s: psi0[s] + pos * dpsi[s] for s in SIDES}
+
+        return follow
+
+    def move(self, wp: Waypoint, reference: np.ndarray | None = None,
+             timeout_s: float | None = None, watch: Callable[[], str | None] | None = None) -> None:
+        """Follow the segments to ``wp`` until the measured tools are within its thresholds.
+
+        ``watch``: called every tick; a returned reason abandons the candidate as ``lost``."""
+        self.phase = wp.name
+        self.u.coordinated = wp.coordinated
+        seg = self.segment(wp, reference)
+        t0 = self.t
+        deadline = seg.duration + (self.cfg.timeouts.segment_s if timeout_s is None else timeout_s)
+        while True:
+            tau = self.t - t0
+            seg.apply(self.u, tau)
+            self.tick()
+            if watch is not None:
+                lost = watch()
+                if lost is not None:
+                    raise Abandon("lost_in_transport", f"{wp.name}: {lost}")
+            if tau >= seg.duration and all(wp.within(*self.errors(s)) for s in seg.trajs):
+                return
+            if tau > deadline:
+                e_p, e_o = self.errors("right")
+                raise Abandon("timeout", f"{wp.name} not reached within {deadline:.1f} s "
+                              f"(|e_P| = {e_p:.3f} m, |e_O| = {e_o:.3f})")
+
+    def roll_out(self, wp: Waypoint, reference: np.ndarray) -> Rollout:
+        """The controller's steps over the segment to ``wp``, before the robot moves.
+
+        The controller integrates its own state q_d and never reads the measured q, so stepping
+        it on a copy of the input with the targets :meth:`move` will set is exactly the motion
+        the robot is about to command (bit for bit; the segment then replays the steps). It stops
+        when the tools arrive after the segment's end, or ``motion.transit_stall_s`` after it."""
+        seg = self.segment(wp, reference)
+        m, dt, k0 = self.model, self.dt, self.robot.k
+        q = np.asarray(self.robot.q_d, float).copy()
+        u = self.u.copy()
+        u.coordinated = wp.coordinated
+        end = u.copy()
+        seg.apply(end, seg.duration)
+        goals = [end.poses[s] for s in seg.trajs]
+        frames = [self.ctl.tcp[s] for s in seg.trajs]
+        out = Rollout()
+        n_steps = int(math.ceil((seg.duration + self.cfg.motion.transit_stall_s) / dt))
+        for k in range(n_steps + 1):
+            tau = (k0 + k) * dt - k0 * dt  # as move() computes it from the runner's clock
+            if tau >= seg.duration and all(wp.within(*pose_errors(goal, pose))
+                                           for goal, pose in zip(goals, m.frame_poses(frames, q))):
+                out.arrives = True
+                break
+            if k == n_steps:
+                break
+            seg.apply(u, tau)
+            res = self.ctl.step(q, u)
+            out.q_d.append(q)
+            out.results.append(res)
+            self.ctl.next_input(u, res)
+            q = m.integrate(q, res.zeta, dt)  # as the runner does (head, fingers held)
+        return out
+
+    def move_or_recover(self, wp: Waypoint, ref: np.ndarray,
+                        watch: Callable[[], str | None] | None = None) -> None:
+        """A transit waypoint: the Cartesian segment, or in joint space to ``ref`` when the
+        rollout stalls (a joint limit or the safety level blocks the straight line), and the
+        rest of the way in joint space after a real stall."""
+        if wp.name not in RECOVERABLE_WAYPOINTS:
+            self.move(wp, ref, watch=watch)
+            return
+        motion = self.cfg.motion
+        rollout = self.roll_out(wp, ref)
+        if not rollout.arrives:
+            self.stalls_predicted += 1
+            log.info("%s: the controller's rollout stalls; joint-space motion to its IK posture "
+                     "%.1f s away", wp.name, self.ctl.joint_time(self.robot.q_d, ref))
+            self.move_joints(ref, f"{wp.name}_joint_space", motion.recovery_timeout_s,
+                             motion.recovery_speed_fraction, trapezoid=True, watch=watch)
+            return
+        self._rollout = rollout
+        try:
+            self.move(wp, ref, timeout_s=motion.transit_stall_s, watch=watch)
+            return
+        except Abandon as exc:
+            if exc.outcome != "timeout":
+                raise
+            reason = exc.reason
+        finally:
+            self._rollout = None
+        self.stall_recoveries += 1
+        q_now = np.asarray(self.robot.q_d, float)
+        goal = self.planning.recovery_posture(wp, ref, q_now)
+        log.info("%s stalled (%s); joint-space recovery to a posture %.1f s away", wp.name,
+                 reason, self.ctl.joint_time(q_now, goal))
+        self.move_joints(goal, f"{wp.name}_recovery", motion.recovery_timeout_s,
+                         motion.recovery_speed_fraction, trapezoid=True, watch=watch)
+
+    # ---- joint space ------------------------------------------------------------------------
+    def move_joints(self, q_goal: np.ndarray, phase: str, timeout_s: float = 10.0,
+                    speed_fraction: float = 0.5, trapezoid: bool = False,
+                    watch: Callable[[], str | None] | None = None) -> None:
+        """Torso and arms to ``q_goal`` in joint space (feed-forward + gain in the operational
+        level), then Cartesian holding there. Every joint follows one time scaling: a quintic,
+        or with ``trapezoid`` the shortest trapezoid with acceleration ≤ joint_accel_per_s ×
+        each speed limit; ``speed_fraction``: the peak speed as a fraction of each limit."""
+        self.phase = phase
+        idx = self.ctl.joint_idx
+        start = np.asarray(self.robot.q_d, float)[idx].copy()
+        goal = np.asarray(q_goal, float)[idx]
+        delta = goal - start
+        reach = float(np.max(np.abs(delta) / self.model.qdot_max[idx]))
+        if trapezoid:
+            reach = max(reach, 1e-9)
+            duration, scaling = trapezoid_scaling(speed_fraction / reach,
+                                                  self.cfg.motion.joint_accel_per_s / reach)
+        else:
+            duration = max(0.5, 1.875 * reach / speed_fraction)  # quintic peak = 1.875 × mean
+
+            def scaling(x: float) -> tuple[float, float]:
+                pos, slope = quintic(x / duration)
+                return pos, slope / duration
+        t0 = self.t
+        tol = self.cfg.motion.ready_tolerance
+        try:
+            n = int(round((duration + timeout_s) / self.dt))
+            for k in range(n):
+                pos, rate = scaling(self.t - t0)
+                self.u.joint_target, self.u.joint_velocity = start + pos * delta, rate * delta
+                ctx = self.tick()
+                if watch is not None:
+                    lost = watch()
+                    if lost is not None:
+                        raise Abandon("lost_in_transport", f"{phase}: {lost}")
+                if self.t - t0 >= duration and np.max(np.abs(ctx.q[idx] - goal)) < tol:
+                    break
+                if k == n - 1:
+                    log.info("%s: joint goal not reached within %.1f s", phase, duration + timeout_s)
+        finally:
+            self.u.joint_target = self.u.joint_velocity = None
+        q = self.robot.joint_state()
+        held = self.ctl.holding_input(q)
+        self.u.poses, self.u.twists, self.u.swivel = held.poses, held.twists, held.swivel
+        self.u.rest_target = np.asarray(q_goal, float)[idx].copy()
+        self.u.rest_velocity = None
+
+    def move_ready(self) -> None:
+        """Joint-space motion to the ready posture (the start, and after every candidate)."""
+        self.move_joints(self.ready_q, "ready")
+
+    def hold(self, duration_s: float, until: Callable[[TickContext], bool] | None = None) -> bool:
+        """Tick with the targets held for ``duration_s`` [s] (or until ``until(ctx)``)."""
+        self.u.twists = {s: np.zeros(6) for s in SIDES}
+        for _ in range(max(1, int(round(duration_s / self.dt)))):
+            ctx = self.tick()
+            if until is not None and until(ctx):
+                return True
+        return False
+
+    def back_off(self, distance_m: float, away: np.ndarray) -> None:
+        """Both tools ``distance_m`` [m] along the horizontal unit vector ``away`` (loose
+        thresholds; a stall ends it)."""
+        poses = [Pose.from_matrix(self.u.poses[s][:3, :3], self.u.poses[s][:3, 3] +
+                                  distance_m * away) for s in ("right", "left")]
+        th = self.cfg.thresholds
+        wp = Waypoint("back_off", poses[0], poses[1] if self.ctl.dual else None, False,
+                      3 * th.transit_position_m, th.transit_orientation)
+        try:
+            self.move(wp, timeout_s=self.cfg.motion.transit_stall_s)
+        except Abandon as exc:
+            if exc.outcome != "timeout":
+                raise
+
+    def hold_here(self) -> None:
+        """Targets where the tools are now (after a failure)."""
+        held = self.ctl.holding_input(self.robot.joint_state())
+        self.u.poses, self.u.twists = held.poses, held.twists
+        self.u.coordinated = False
+
+    # ---- hands ------------------------------------------------------------------------------
+    def close_and_sense(self, side: str) -> GripperState:
+        """Close the fingers under their force limit and read what they hold."""
+        self.phase = "grasp"
+        self.robot.set_fingers(side, self.cfg.gripper.closed_m)
+        self.hold(self.cfg.gripper.actuation_s)
+        return self.robot.gripper(side)
+
+    def open_fingers(self, side: str, wait: bool = True) -> None:
+        self.robot.set_fingers(side, self.cfg.gripper.open_m)
+        if wait:
+            self.hold(self.cfg.gripper.actuation_s)
+
+    def cut(self, side: str) -> GripperState:
+        """Close the blade across what the fingers hold, let the load settle, read the hand."""
+        self.phase = "cut"
+        self.robot.actuate_blade(side)
+        self.hold(self.cfg.gripper.actuation_s)
+        return self.robot.gripper(side)
+
+    # ---- the head ---------------------------------------------------------------------------
+    def head_angles_for(self, target: np.ndarray, q: np.ndarray) -> tuple[float, float]:
+        """Pan/tilt that put ``target`` (world) on the optical axis (Gauss-Newton) [rad]."""
+        m, prof = self.model, self.ctl.profile
+        i_pan, i_tilt = m.q_index(prof.head_pan), m.q_index(prof.head_tilt)
+        lo = np.array([m.q_lower[i_pan], m.q_lower[i_tilt]])
+        hi = np.array([m.q_upper[i_pan], m.q_upper[i_tilt]])
+        x = np.array([q[i_pan], q[i_tilt]], float)
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            qq = q.copy()
+            qq[i_pan], qq[i_tilt] = x
+            cam = m.frame_pose(m.camera_frame, qq)
+            pc = cam[:3, :3].T @ (target - cam[:3, 3])
+            return np.array([pc[0], pc[1]]) / max(pc[2], 1e-3)
+
+        for _ in range(15):
+            r = residual(x)
+            if np.linalg.norm(r) < 1e-4:
+                break
+            jac = np.column_stack([(residual(x + h) - r) / 1e-5 for h in np.eye(2) * 1e-5])
+            x = np.clip(x + np.clip(np.linalg.lstsq(jac, -r, rcond=None)[0], -0.5, 0.5), lo, hi)
+        return float(x[0]), float(x[1])
+
+    def safe_head_angles(self, pan: float, tilt: float, q: np.ndarray) -> tuple[float, float,
+                                                                                   float]:
+        """The head move towards (pan, tilt) [rad] that keeps every self-collision distance of
+        the head ``safety.head_clearance_m`` above its minimum along the whole path, checked on
+        the robot's own model at the measured arm posture: the full move when it is safe, else
+        the safe part of it. Returns (pan, tilt, fraction of the move kept)."""
+        m, prof = self.model, self.ctl.profile
+        i_pan, i_tilt = m.q_index(prof.head_pan), m.q_index(prof.head_tilt)
+        start = np.array([q[i_pan], q[i_tilt]], float)
+        delta = np.array([pan, tilt]) - start
+        clearance = self.cfg.safety.head_clearance_m
+        kept = 0.0
+        for s in np.linspace(0.0, 1.0, HEAD_PATH_SAMPLES + 1)[1:]:
+            qq = np.array(q, float)
+            qq[i_pan], qq[i_tilt] = start + s * delta
+            margins = self.ctl.self_collision_margins(qq)
+            if min((v for k, v in margins.items() if "head" in k), default=math.inf) < clearance:
+                break
+            kept = float(s)
+        pan_k, tilt_k = start + kept * delta
+        return float(pan_k), float(tilt_k), kept
+
+    def look(self, target: np.ndarray) -> list:
+        """Turn the head towards ``target`` (world) as far as its safety distances allow, wait,
+        render and detect. A view the camera cannot give yields no detections."""
+        q = self.robot.joint_state()
+        pan, tilt = self.head_angles_for(np.asarray(target, float), q)
+        pan, tilt, kept = self.safe_head_angles(pan, tilt, q)
+        if kept < 1.0:
+            self.head_views_limited += 1
+            log.info("t = %.2f s: head turned %.0f %% of the way to its view (self-collision "
+                     "distance)", self.t, 100 * kept)
+        self.robot.point_head(pan, tilt)
+        tol = self.cfg.motion.head_tolerance_rad
+        self.hold(3.0, lambda ctx: self.robot.head_error(ctx.q, pan, tilt) < tol)
+        self.hold(self.cfg.look_time_s)
+        frame = self.robot.head_frame()
+        if frame is None:
+            return []
+        detections = self.detector.detect(frame)
+        self.views.append({"t": self.t, "phase": self.phase, "detections": len(detections),
+                           "head_fraction": kept})
+        for observe in self.view_observers:
+            observe(frame.rgb, detections)
+        return detections
+
+
+def pose_errors(target: np.ndarray, pose: np.ndarray) -> tuple[float, float]:
+    """(‖e_P‖ [m], ‖e_O‖ [-]) of a tool ``pose`` against its ``target`` (world 4×4 each)."""
+    e_o = quat_error(matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3]))
+    return float(np.linalg.norm(target[:3, 3] - pose[:3, 3])), float(np.linalg.norm(e_o))
+
+
+def trapezoid_scaling(rate_max: float, accel_max: float) -> tuple[float, Callable]:
+    """The shortest s(t) from 0 to 1 at rest to rest with |ṡ| ≤ ``rate_max`` [1/s] and
+    |s̈| ≤ ``accel_max`` [1/s²]: its duration [s] and ``t -> (s, ṡ)`` (t clipped to it)."""
+    t_acc = rate_max / accel_max
+    if rate_max * t_acc >= 1.0:  # never cruises: a triangle
+        t_acc = math.sqrt(1.0 / accel_max)
+        rate_max = accel_max * t_acc
+    duration = 1.0 / rate_max + t_acc
+    s_acc = 0.5 * accel_max * t_acc ** 2
+
+    def scaling(t: float) -> tuple[float, float]:
+        t = min(max(t, 0.0), duration)
+        if t < t_acc:
+            return 0.5 * accel_max * t * t, accel_max * t
+        if t > duration - t_acc:
+            left = duration - t
+            return 1.0 - 0.5 * accel_max * left * left, accel_max * left
+        return s_acc + rate_max * (t - t_acc), rate_max
+
+    return duration, scaling
+
+
+def quintic(x: float) -> tuple[float, float]:
+    """Smooth step s(x) = 10x³ − 15x⁴ + 6x⁵ on x clipped to [0, 1] and its slope ds/dx."""
+    x = float(np.clip(x, 0.0, 1.0))
+    return 10 * x**3 - 15 * x**4 + 6 * x**5, 30 * x**2 - 60 * x**3 + 30 * x**4

@@ -1,0 +1,115 @@
+"""The robot as its own software sees it: senses in, commands out, over the simulated world.
+
+:class:`RobotIO` is the one object the harvest policy and its skills get. It reads the simulated
+robot's encoders (joint states, finger gap), its touch sensors (contacts on the finger pads), its
+wrist load and its head camera (RGB-D frames with K and the camera pose), and it commands the
+head, the fingers and the blade; the whole-body controller reaches the joints through the runner.
+It holds the world privately and gives none of it out: no body ids, no true poses.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from harvest_sim.exceptions import SimulationError
+from harvest_sim.runner import Runner, TickContext
+from harvest_sim.sensing import GripperState
+
+log = logging.getLogger(__name__)
+
+
+class RobotIO:
+    """Senses and commands of the simulated robot (see the module docstring).
+
+    Args:
+        world: the built harvest_sim.world.World (kept private).
+        runner: the closed loop (harvest_sim.runner.Runner) that steps the robot.
+        profile: harvest_sim.robot_profile.RobotProfile.
+        gripper: the scenario's harvest.gripper section (finger force limit).
+    """
+
+    def __init__(self, world, runner: Runner, profile, gripper) -> None:
+        self._world = world
+        self._runner = runner
+        self.profile = profile
+        self.model = runner.model
+        self._i_pan = self.model.q_index(profile.head_pan)
+        self._i_tilt = self.model.q_index(profile.head_tilt)
+        for hand in profile.hands.values():
+            for name in hand.fingers:
+                runner.set_motor_force(name, gripper.force_n)
+        #: called after each tick's physics, world side (grasp physics, contact monitors)
+        self._after_physics = []
+
+    def after_physics(self, fn) -> None:
+        """Register a world-side update run after every tick's physics (sim only)."""
+        self._after_physics.append(fn)
+
+    # ---- the loop ---------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+        return self._runner.dt
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self._runner.t
+
+    @property
+    def k(self) -> int:
+        """Tick counter."""
+        return self._runner.k
+
+    @property
+    def q_d(self) -> np.ndarray:
+        """The controller's own state q_d (what it commands; not a measurement)."""
+        return self._runner.q_d
+
+    def tick(self, phase: str) -> TickContext:
+        """One control tick labelled ``phase``."""
+        self._runner.phase = phase
+        ctx = self._runner.tick()
+        for fn in self._after_physics:
+            fn()
+        return ctx
+
+    # ---- senses -----------------------------------------------------------------------------
+    def joint_state(self) -> np.ndarray:
+        """Measured configuration (model order) [m, rad] from the encoders."""
+        return self._runner.plant.read_q(self.model.q_names)
+
+    def gripper(self, side: str) -> GripperState:
+        """Finger gap, touch and wrist load of one hand (simulated sensors)."""
+        return self._world.grasping.gripper_state(side)
+
+    def head_frame(self):
+        """An RGB-D frame of the head camera (perception.RgbdFrame), or None when the view is
+        unusable (e.g. the arm right in front of the lens)."""
+        try:
+            frame = self._world.camera.render()
+        except SimulationError as exc:
+            log.warning("t = %.2f s: head camera view unusable (%s); no detections", self.t, exc)
+            return None
+        return frame.to_rgbd(self.t)
+
+    def head_error(self, q: np.ndarray, pan: float, tilt: float) -> float:
+        """Largest head joint error of the measured ``q`` from (pan, tilt) [rad]."""
+        return max(abs(q[self._i_pan] - pan), abs(q[self._i_tilt] - tilt))
+
+    # ---- commands ---------------------------------------------------------------------------
+    def point_head(self, pan: float, tilt: float) -> None:
+        """Move the head to (pan, tilt) [rad] at its speed limit."""
+        self._runner.set_app_joint_target(self.profile.head_pan, pan)
+        self._runner.set_app_joint_target(self.profile.head_tilt, tilt)
+
+    def set_fingers(self, side: str, opening_m: float) -> None:
+        """Drive one hand's fingers to ``opening_m`` [m] (0 = closed) under their force limit."""
+        for name in self.profile.hands[side].fingers:
+            self._runner.set_app_joint_target(name, opening_m)
+
+    def actuate_blade(self, side: str) -> None:
+        """Close the blade of one hand (it cuts whatever stem it crosses)."""
+        self._world.grasping.cut(side)
