@@ -115,10 +115,12 @@ class HarvestPolicy:
 
     def make_candidates(self, fused: list) -> list[Candidate]:
         """Every fused detection with a finite estimate inside the camera's range, the most
-        confident first, estimates within ``sensing.dedupe_radius_m`` merged into one."""
+        confident first; an estimate within ``sensing.dedupe_radius_m`` of a kept one, or inside
+        the estimated body of a kept bunch (a stem cannot hang inside another bunch's berries:
+        a part of that bunch seen apart), is the same bunch."""
         sensing = self.cfg.sensing
         cam = self.s.model.frame_pose(self.s.model.camera_frame, self.s.robot.joint_state())
-        kept: list[Any] = []
+        near: list[Any] = []
         for fb in sorted(fused, key=lambda f: -float(f.confidence)):
             p = np.asarray(fb.peduncle_world, float)
             if p.shape != (3,) or not np.all(np.isfinite(p)):
@@ -129,10 +131,18 @@ class HarvestPolicy:
                 self._refuse(fb, f"{rng:.2f} m from the camera; allowed: ≤ {sensing.max_range_m} m")
                 continue
             if any(np.linalg.norm(p - np.asarray(k.peduncle_world)) < sensing.dedupe_radius_m
-                   for k in kept):
+                   for k in near):
                 self._refuse(fb, "duplicate of a more confident candidate")
                 continue
+            near.append(fb)
+        kept: list[Any] = []
+        # of two estimates one inside the other's bunch, the higher one is the stem
+        for fb in sorted(near, key=lambda f: -float(f.peduncle_world[2])):
+            if any(in_bunch_body(np.asarray(fb.peduncle_world, float), k) for k in kept):
+                self._refuse(fb, "inside the estimated body of another candidate's bunch")
+                continue
             kept.append(fb)
+        kept.sort(key=lambda f: -float(f.confidence))
         out = []
         for i, fb in enumerate(kept):
             length = float(fb.size_m[1]) if np.isfinite(fb.size_m[1]) else None
@@ -287,6 +297,15 @@ class HarvestPolicy:
             s.move_ready()
         except Abandon as exc:
             log.info("clean-up after a failure: %s", exc.reason)
+
+
+def in_bunch_body(point: np.ndarray, fb) -> bool:
+    """``point`` (world) [m] lies inside the estimated body of the bunch ``fb`` hangs (a
+    vertical cylinder of its estimated width below its cut point, its estimated length long)."""
+    top = np.asarray(fb.peduncle_world, float)
+    width, length = (float(x) for x in fb.size_m)
+    below = top[2] - point[2]
+    return bool(0.0 < below < length and np.hypot(*(point[:2] - top[:2])) < 0.5 * width)
 
 
 def crate_target(opening_centre: np.ndarray, floor_z: float, inner_half: tuple[float, float]):

@@ -110,12 +110,15 @@ def test_non_finite_and_far_detections_are_refused_before_planning(tmp_path: Pat
         good = episode.world.ground_truth()[0].cut_point + 0.002
         cands = policy.make_candidates([fused([np.nan, 0.0, 1.5]), fused([np.inf, 1.0, 1.0]),
                                         fused(good + [0.0, 0.0, 50.0]), fused(good),
-                                        fused(good + 0.01, 0.5)])
+                                        fused(good + 0.01, 0.5),
+                                        # 8 cm under the stem, inside its bunch: a part of it
+                                        fused(good + [0.01, 0.0, -0.08], 0.95)])
         assert len(cands) == 1
         np.testing.assert_allclose(cands[0].estimate, good)
         reasons = [r["reason"] for r in policy.refused]
         assert sum("non-finite" in r for r in reasons) == 2
         assert any("from the camera" in r for r in reasons)
         assert any("duplicate" in r for r in reasons)
+        assert any("inside the estimated body" in r for r in reasons)
     finally:
         p.disconnect(client)
