@@ -33,6 +33,10 @@ BASE_MOTOR_FORCE = 1.0e5  # N or N m
 # project's choice: links this many movable joints apart along one chain never collide with each
 # other (their primitives overlap by construction around shared joints, e.g. the spherical wrist)
 COLLISION_EXCLUDE_JOINTS = 2
+# project's choice: force limit of each finger motor [N] (a small electric gripper's grip; the
+# URDF effort, 40 N, is the actuator's ceiling): the fingers stop on what is between them and
+# squeeze it with this force (harvest_sim/world/grasping.py models the grip from it)
+FINGER_FORCE_N = 20.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,9 @@ class SimRobot:
             parent exclusion plus explicit filter pairs). If False, no self-collision at all.
         exact_solver: call :func:`configure_solver` on ``client`` (a client-wide setting) so the
             velocity motors hold their joints without creep.
+        finger_force_n: force limit of every finger motor [N] (default :data:`FINGER_FORCE_N`),
+            used by :meth:`set_fingers` and returned by :meth:`motor_force` for finger joints
+            (so the closed loop's velocity motors squeeze with it too).
     """
 
     def __init__(
@@ -154,10 +161,15 @@ class SimRobot:
         client: int,
         self_collision: bool = True,
         exact_solver: bool = True,
+        finger_force_n: float = FINGER_FORCE_N,
     ) -> None:
         path = Path(urdf_path)
         if not path.is_file():
             raise AssetNotFound(f"robot URDF {str(path)!r} does not exist")
+        if not (np.isfinite(finger_force_n) and finger_force_n > 0.0):
+            raise HarvestSimError(
+                f"finger_force_n = {finger_force_n}; allowed: a finite force > 0 N")
+        self.finger_force_n = float(finger_force_n)
         self.client = int(client)
         self.urdf_path = path
         if exact_solver:
@@ -203,6 +215,7 @@ class SimRobot:
             self.joint_effort[jname] = float(info[10])
             self.joint_velocity_limit[jname] = float(info[11])
         self.movable_joints = [j for j, t in self.joint_types.items() if t != "fixed"]
+        self._finger_set = frozenset(self.finger_joints)
         # checked PyBullet indices per tuple of joint names: the loop asks for the same names
         # every tick
         self._index_cache: dict[tuple[str, ...], list[int]] = {}
@@ -312,6 +325,8 @@ class SimRobot:
         """Force/torque bound of the velocity motor of ``name`` [N or N m]."""
         if name in BASE_JOINTS:
             return BASE_MOTOR_FORCE
+        if name in self._finger_set:
+            return min(self.finger_force_n, self.joint_effort[name])
         return self.joint_effort[name]
 
     def command_velocities(
@@ -363,9 +378,10 @@ class SimRobot:
     ) -> None:
         """Drive the fingers towards ``opening_m`` per finger (0 closed ... URDF upper, open).
 
-        A position-controlled motor (bounded by the URDF effort and velocity) holds the fingers
-        there; the application calls this once per grasp phase. ``side`` in {"left", "right"} or
-        None for both hands.
+        A position-controlled motor holds the fingers there, bounded by the URDF velocity and by
+        the finger force limit (:meth:`motor_force`): closing on something, the fingers stop on it
+        and squeeze it with that force. The application calls this once per grasp phase.
+        ``side`` in {"left", "right"} or None for both hands.
         """
         joints = [j for j in self.finger_joints if side is None or j.startswith(f"gripper_{side}_")]
         if not joints:
@@ -381,7 +397,7 @@ class SimRobot:
                 self.joint_index(j),
                 p.POSITION_CONTROL,
                 targetPosition=opening_m,
-                force=self.joint_effort[j],
+                force=self.motor_force(j),
                 maxVelocity=speed if speed is not None else self.joint_velocity_limit[j],
                 physicsClientId=self.client,
             )

@@ -41,8 +41,9 @@ BERRY_SUBDIVISIONS = 1
 #: Smallest distance between berry centres as a multiple of the berry radius (berries press
 #: into each other a little; project's choice).
 BERRY_MIN_GAP = 1.7
-#: Number of collision spheres along the bunch axis (project's choice).
-COLLISION_SPHERES = 3
+#: Icosphere subdivisions of each berry's points for the collision hull (project's choice:
+#: 12 points a berry; the hull's facets cut into a berry by at most 0.2 of its radius).
+HULL_SUBDIVISIONS = 0
 
 
 @dataclass(frozen=True)
@@ -158,6 +159,14 @@ def berries_mesh(geometry: BunchGeometry, palette: Palette) -> MeshBuilder:
     return builder
 
 
+def berries_hull_vertices(geometry: BunchGeometry) -> np.ndarray:
+    """Vertices (n, 3) of the convex hull of the berries in the bunch frame [m]."""
+    dirs = trimesh.creation.icosphere(subdivisions=HULL_SUBDIVISIONS, radius=1.0).vertices
+    points = (geometry.centres[:, None, :] + geometry.radii[:, None, None] * dirs[None]).reshape(
+        -1, 3)
+    return np.asarray(trimesh.convex.convex_hull(points).vertices, dtype=float)
+
+
 #: Rolling and spinning friction of a bunch's collision shapes [m] (project's choice).
 BUNCH_ROLLING_FRICTION = 0.02
 #: Angular damping of a bunch body [-] (project's choice; PyBullet's default is 0.04).
@@ -182,22 +191,22 @@ def create_bunch_body(
     ``top_position`` is the top of the berries; the peduncle link frame is ``peduncle_length``
     above it. ``yaw`` [rad] turns the bunch about the vertical. Returns the body uid.
     """
-    # Collision: spheres along the axis, sized to the envelope (a cheap stand-in for the berries).
-    s = (np.arange(COLLISION_SPHERES) + 0.5) / COLLISION_SPHERES
-    z = -s * geometry.length
-    radii = np.maximum(envelope_radius(s, geometry.width) * 0.9, 0.01)
-    collision = p.createCollisionShapeArray(
-        [p.GEOM_SPHERE] * COLLISION_SPHERES,
-        radii=radii.tolist(),
-        collisionFramePositions=[[0.0, 0.0, float(zi)] for zi in z],
-        physicsClientId=client,
-    )
+    # Collision: the convex hull of the berries (it ends where the berries end: at the top, so
+    # fingers on the stem's cut point clear it, and at the bottom, where a supporting hand meets it)
+    collision = p.createCollisionShape(
+        p.GEOM_MESH, vertices=berries_hull_vertices(geometry).tolist(), physicsClientId=client)
     visual = mesh_visual(client, builder)
     ped_len, ped_r = geometry.peduncle_length, geometry.peduncle_radius
     ped_visual = p.createVisualShape(
         p.GEOM_CYLINDER, radius=ped_r, length=ped_len + 0.01,
         visualFramePosition=[0.0, 0.0, -0.5 * ped_len + 0.005],
         rgbaColor=[*PEDUNCLE_RGB, 1.0], physicsClientId=client,
+    )
+    # the peduncle collides as a capsule of its radius along its axis (top of the stem to the
+    # berries): the fingers close on it and stop (harvest_sim/world/grasping.py)
+    ped_collision = p.createCollisionShape(
+        p.GEOM_CAPSULE, radius=ped_r, height=ped_len,
+        collisionFramePosition=[0.0, 0.0, -0.5 * ped_len], physicsClientId=client,
     )
     centroid = geometry.centroid
     ped_mass = 0.005  # kg; a light stem (project's choice)
@@ -209,7 +218,7 @@ def create_bunch_body(
         baseOrientation=p.getQuaternionFromEuler([0.0, 0.0, float(yaw)]),
         baseInertialFramePosition=centroid.tolist(),
         linkMasses=[ped_mass],
-        linkCollisionShapeIndices=[-1],
+        linkCollisionShapeIndices=[ped_collision],
         linkVisualShapeIndices=[ped_visual],
         linkPositions=[[0.0, 0.0, ped_len]],
         linkOrientations=[[0.0, 0.0, 0.0, 1.0]],

@@ -6,8 +6,13 @@ same seed gives the same bunches and the same images. The world owns no PyBullet
 caller connects (``p.connect(p.DIRECT)``) and passes the client id.
 
 Bunch handling: each bunch hangs from its cane by a point-to-point constraint at the top of its
-peduncle; :meth:`World.cut` removes it (the bunch falls under gravity unless held),
-:meth:`World.attach` fixes the bunch's cut point to a robot link, :meth:`World.release` lets go.
+peduncle. The robot acts on bunches by hand side through ``world.grasping``
+(:class:`harvest_sim.world.grasping.Grasping`: force-limited fingers on physical stems, a grip
+found from the pads' contacts, a blade that cuts the stem it crosses) and ``world.contacts``
+(:class:`harvest_sim.world.grasping.ContactMonitor`) tallies its contacts with the vine and with
+bunches it does not hold. By bunch id, for the evaluator and tests only: :meth:`World.cut`
+removes the hanging constraint, :meth:`World.attach` fixes the bunch's cut point to a robot
+link, :meth:`World.release` lets go.
 """
 
 from __future__ import annotations
@@ -33,6 +38,12 @@ from harvest_sim.world.grapes import (
     berries_mesh,
     create_bunch_body,
     sample_bunch,
+)
+from harvest_sim.world.grasping import (
+    ContactMonitor,
+    Grasping,
+    GraspSettings,
+    apply_collision_table,
 )
 from harvest_sim.world.ground_truth import BunchTruth
 from harvest_sim.world.meshes import Palette
@@ -97,29 +108,37 @@ class World:
         self.robot = None
         self.box: HarvestBox | None = None
         self.camera: HeadCamera | None = None
+        self.grasping: Grasping | None = None
+        self.contacts: ContactMonitor | None = None
+        self.vine: dict[int, str] = {}
+        self.vine_pieces: list[vineyard.SolidPiece] = []
         self.build_time_s = 0.0
 
     # ---- construction -----------------------------------------------------------------------
     @classmethod
     def build(cls, client: int, cfg: WorldConfig, camera_cfg: CameraConfig | None = None, *,
-              seed: int = 0, robot: str | None = None) -> World:
+              seed: int = 0, robot: str | None = None, finger_force_n: float | None = None,
+              grasp: GraspSettings | None = None) -> World:
         """Build the scene; with ``robot`` (a folder name under assets/robots/) load it too.
 
         The robot is placed by ``cfg.placement`` at its home configuration (robot.yaml); without
         a robot, the camera is a free camera at the base position and ``free_camera_height_m``.
+        ``finger_force_n``: the finger motors' force limit [N] (default
+        :data:`harvest_sim.sim_robot.FINGER_FORCE_N`); ``grasp``: the grasp model's numbers.
         """
         world = cls(client, cfg, camera_cfg or CameraConfig(), seed)
         t0 = time.perf_counter()
         p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0, physicsClientId=client)
         try:
-            world._build(robot)
+            world._build(robot, finger_force_n, grasp)
         finally:
             p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1, physicsClientId=client)
         world.build_time_s = time.perf_counter() - t0
         logger.info("world built in %.2f s: %d bunches", world.build_time_s, len(world.bunches))
         return world
 
-    def _build(self, robot_name: str | None) -> None:
+    def _build(self, robot_name: str | None, finger_force_n: float | None = None,
+               grasp: GraspSettings | None = None) -> None:
         cfg, rng, client = self.cfg, self.rng, self.client
         p.setGravity(0.0, 0.0, -cfg.gravity_m_s2, physicsClientId=client)
         place = cfg.placement
@@ -151,14 +170,16 @@ class World:
 
         shoots = [(np.array([hang[0], hang[1], h + 0.005]), hang + [0.0, 0.0, -0.004])
                   for _, hang, *_ in specs]
-        trellis_mesh = vineyard.build_trellis_mesh(cfg, self.layout, rng, palette, shoots)
+        solid: list[vineyard.SolidPiece] = []
+        trellis_mesh = vineyard.build_trellis_mesh(cfg, self.layout, rng, palette, shoots, solid)
         leaves_mesh = vineyard.build_leaves_mesh(
             cfg, self.layout, rng, palette, [s[2] for s in specs], [s[0].length for s in specs])
         self.lighting = Lighting.sample(cfg.lighting, rng)
         palette.load(client)
 
         self.ground = vineyard.create_ground(client)
-        self.trellis = vineyard.create_trellis(client, cfg, self.layout, trellis_mesh, palette)
+        self.trellis = vineyard.create_trellis(client, cfg, self.layout, trellis_mesh, palette,
+                                               collision=False)
         self.leaves = vineyard.create_leaves(client, leaves_mesh, palette)
         for index, (geometry, hang, top, mass, yaw, mesh) in enumerate(specs):
             body = create_bunch_body(client, geometry, palette, mesh, top, mass, yaw)
@@ -170,8 +191,17 @@ class World:
                                       cut_fraction=bc.cut_fraction, hang_point=hang,
                                       hang_constraint=int(constraint)))
         if robot_name is not None:
-            self._load_robot(robot_name)
+            self._load_robot(robot_name, finger_force_n)
         self._create_box()
+        # the vine's collision bodies come last, so the visual bodies keep their ids
+        self.vine = vineyard.create_vine_collision(client, solid)
+        self.vine_pieces = solid
+        if self.robot is not None:
+            self.grasping = Grasping(client, self.robot, self.bunches, grasp)
+            self.contacts = ContactMonitor(client, self.robot, self.vine, self.bunches,
+                                           self.grasping)
+        else:
+            apply_collision_table(client, None, [], [b.body for b in self.bunches])
         self.camera = HeadCamera(client, self.camera_cfg, self.robot, lighting=self.lighting,
                                  noise=cfg.depth_noise, rng=rng)
         if self.robot is None:
@@ -189,15 +219,16 @@ class World:
         return (place.along_row_m, -place.distance_from_row_m,
                 0.5 * math.pi + math.radians(place.yaw_deg))
 
-    def _load_robot(self, robot_name: str) -> None:
+    def _load_robot(self, robot_name: str, finger_force_n: float | None = None) -> None:
         from control.resources import robot_urdf
-        from harvest_sim.sim_robot import SimRobot
+        from harvest_sim.sim_robot import FINGER_FORCE_N, SimRobot
 
         try:
             urdf = robot_urdf(robot_name)
         except Exception as exc:  # ControlError from control.resources
             raise HarvestSimError(str(exc)) from exc
-        self.robot = SimRobot(urdf, self.client)
+        self.robot = SimRobot(urdf, self.client, finger_force_n=FINGER_FORCE_N
+                              if finger_force_n is None else finger_force_n)
         q = _robot_home(robot_name)
         x, y, yaw = self.base_pose()
         q.update({"base_x": x, "base_y": y, "base_yaw": yaw})
@@ -312,11 +343,15 @@ class World:
 
     def _set_collisions(self, bunch: Bunch, other: int, enable: bool,
                         links: list[int] | None = None) -> None:
+        # enabling restores the collision table (a stem touches the finger pads only)
+        pads = self.grasping.pad_links() if self.grasping is not None and \
+            other == self.robot.body_id else set()
         if links is None:
             links = [-1] + list(range(p.getNumJoints(other, physicsClientId=self.client)))
         for link in links:
             for own in (-1, PEDUNCLE_LINK):
-                p.setCollisionFilterPair(other, bunch.body, link, own, int(enable),
+                on = enable and (own != PEDUNCLE_LINK or link in pads)
+                p.setCollisionFilterPair(other, bunch.body, link, own, int(on),
                                          physicsClientId=self.client)
 
     def _link_world(self, body: int, link: int) -> tuple[tuple, tuple]:

@@ -5,9 +5,11 @@ Layout (world frame): the row runs along x, its trunk-and-post line is ``y = 0``
 into three bodies so a scene stays cheap to build and render:
 
 - ``ground``: a large brown box with its top at z = 0 (collision);
-- ``trellis``: one visual mesh for posts, trunks, wires, canes and shoots (palette colours), and
-  cylinders for the posts and trunks as collision (wires, canes and shoots have no collision:
-  project's choice, the arms may brush through them);
+- ``trellis``: one visual mesh for posts, trunks, wires, canes and shoots (palette colours);
+- the vine's collision (:func:`create_vine_collision`): static bodies of primitives matching the
+  visual pieces, a cylinder per post and a capsule per straight piece of trunk, wire and cane
+  (Bullet keeps 16 shapes of a compound, so each body holds at most 16); the green shoots that
+  carry the bunches have no collision (soft, like the leaves);
 - ``leaves``: one visual mesh of lobed discs, no collision (foliage is soft).
 """
 
@@ -84,14 +86,21 @@ def build_trellis_mesh(
     rng: np.random.Generator,
     palette: Palette,
     shoot_segments: list[tuple[np.ndarray, np.ndarray]],
+    solid: list[SolidPiece] | None = None,
 ) -> MeshBuilder:
-    """Posts, trunks, wires, canes and the shoots that carry the bunches, as one mesh."""
+    """Posts, trunks, wires, canes and the shoots that carry the bunches, as one mesh.
+
+    ``solid``, when given, receives the collision piece of every post, trunk, wire and cane
+    segment (the same end points and radii as the visual pieces).
+    """
+    solid = [] if solid is None else solid
     row = cfg.row
     h = layout.canopy_height
     builder = MeshBuilder(palette)
     for x in layout.post_x:
         builder.add_trimesh(segment_cylinder([x, 0.0, 0.0], [x, 0.0, h + 0.06], row.post_radius_m,
                                              10), _jitter(POST_RGB, rng))
+        solid.append(SolidPiece("post", [x, 0.0, 0.0], [x, 0.0, h + 0.06], row.post_radius_m))
     for x in layout.trunk_x:
         # A trunk bends a little on its way up, then splits into arms along the wires.
         z = np.linspace(0.0, h, 6)
@@ -100,11 +109,13 @@ def build_trellis_mesh(
         pts = np.column_stack([x + wobble[:, 0], wobble[:, 1], z])
         for mesh in polyline_tube(pts, row.trunk_radius_m, 8):
             builder.add_trimesh(mesh, _jitter(WOOD_RGB, rng))
+        solid.extend(polyline_pieces("trunk", pts, row.trunk_radius_m))
     half_w = 0.5 * row.canopy_width_m
     wire_y = np.linspace(-half_w, half_w, row.wires_across) if row.wires_across > 1 else [0.0]
     for y in wire_y:
         builder.add_trimesh(segment_cylinder([layout.x_min, y, h], [layout.x_max, y, h],
                                              WIRE_RADIUS, 6), WIRE_RGB)
+        solid.append(SolidPiece("wire", [layout.x_min, y, h], [layout.x_max, y, h], WIRE_RADIUS))
     for x in layout.trunk_x:
         for _ in range(row.canes_per_vine):
             # A cane runs from the trunk head along a wire, waving slightly (project's choice).
@@ -117,14 +128,17 @@ def build_trellis_mesh(
             zs = h + 0.01 + rng.normal(0.0, 0.008, 7)
             for mesh in polyline_tube(np.column_stack([xs, ys, zs]), CANE_RADIUS, 6):
                 builder.add_trimesh(mesh, _jitter(WOOD_RGB, rng))
+            solid.extend(polyline_pieces("cane", np.column_stack([xs, ys, zs]), CANE_RADIUS))
     for top, bottom in shoot_segments:
         builder.add_trimesh(segment_cylinder(top, bottom, SHOOT_RADIUS, 6), _jitter(SHOOT_RGB, rng))
     return builder
 
 
 def create_trellis(client: int, cfg: WorldConfig, layout: RowLayout, builder: MeshBuilder,
-                   palette: Palette) -> int:
-    """The static trellis body: merged visual mesh, posts and trunks as collision cylinders."""
+                   palette: Palette, collision: bool = True) -> int:
+    """The static trellis body: merged visual mesh, and (``collision``) posts and trunks as
+    straight collision cylinders; the world builds the vine's full collision apart
+    (:func:`create_vine_collision`) and passes ``collision=False``."""
     h = layout.canopy_height
     radii, lengths, positions = [], [], []
     for x in layout.post_x:
@@ -136,7 +150,7 @@ def create_trellis(client: int, cfg: WorldConfig, layout: RowLayout, builder: Me
         lengths.append(h)
         positions.append([float(x), 0.0, 0.5 * h])
     col = -1
-    if radii:
+    if radii and collision:
         col = p.createCollisionShapeArray(
             [p.GEOM_CYLINDER] * len(radii), radii=radii, lengths=lengths,
             collisionFramePositions=positions, physicsClientId=client,
@@ -145,6 +159,75 @@ def create_trellis(client: int, cfg: WorldConfig, layout: RowLayout, builder: Me
     body = int(p.createMultiBody(0.0, col, vis, [0.0, 0.0, 0.0], physicsClientId=client))
     apply_palette(client, body, -1, palette)
     return body
+
+
+@dataclass(frozen=True, eq=False)
+class SolidPiece:
+    """One collision piece of the vine: a post, or a straight piece of trunk, wire or cane.
+
+    Attributes:
+        kind: "post", "trunk", "wire" or "cane".
+        start, end: the piece's axis end points (world, array-like of 3) [m].
+        radius: [m].
+    """
+
+    kind: str
+    start: np.ndarray
+    end: np.ndarray
+    radius: float
+
+
+def polyline_pieces(kind: str, points: np.ndarray, radius: float) -> list[SolidPiece]:
+    """The straight pieces of a polyline (the segments :func:`polyline_tube` draws)."""
+    pts = np.asarray(points, dtype=float)
+    return [SolidPiece(kind, pts[i], pts[i + 1], radius) for i in range(len(pts) - 1)
+            if np.linalg.norm(pts[i + 1] - pts[i]) > 1e-6]
+
+
+#: Bullet keeps at most 16 child shapes of a compound made by createCollisionShapeArray (a 17th
+#: is dropped without a word; measured), so the vine is split into bodies of 16 pieces.
+MAX_COMPOUND_SHAPES = 16
+
+
+def _z_to(direction: np.ndarray) -> list[float]:
+    """Quaternion [x, y, z, w] turning the z axis onto ``direction``."""
+    d = direction / np.linalg.norm(direction)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return [0.0, 0.0, 0.0, 1.0] if d[2] > 0 else [1.0, 0.0, 0.0, 0.0]
+    angle = np.arctan2(s, d[2])
+    return [*(axis / s * np.sin(0.5 * angle)), float(np.cos(0.5 * angle))]
+
+
+def create_vine_collision(client: int, pieces: list[SolidPiece]) -> dict[int, str]:
+    """Static, invisible collision bodies of the vine's pieces; returns body id -> kind.
+
+    A post is a cylinder (its flat top as drawn); trunk, wire and cane pieces are capsules
+    (round joints between the pieces of a bent cane). Each body holds pieces of one kind.
+    """
+    bodies: dict[int, str] = {}
+    # PyBullet draws a body without a visual shape from its collision shapes (TinyRenderer
+    # included, measured): give each one a speck of a visual, transparent and under the ground
+    hidden = p.createVisualShape(p.GEOM_SPHERE, radius=1e-4, rgbaColor=[0.0, 0.0, 0.0, 0.0],
+                                 visualFramePosition=[0.0, 0.0, -1.0], physicsClientId=client)
+    for kind in ("post", "trunk", "wire", "cane"):
+        group = [piece for piece in pieces if piece.kind == kind]
+        for k in range(0, len(group), MAX_COMPOUND_SHAPES):
+            chunk = group[k:k + MAX_COMPOUND_SHAPES]
+            starts = np.array([piece.start for piece in chunk], dtype=float)
+            ends = np.array([piece.end for piece in chunk], dtype=float)
+            shape = p.GEOM_CYLINDER if kind == "post" else p.GEOM_CAPSULE
+            col = p.createCollisionShapeArray(
+                [shape] * len(chunk), radii=[float(piece.radius) for piece in chunk],
+                lengths=np.linalg.norm(ends - starts, axis=1).tolist(),
+                collisionFramePositions=(0.5 * (starts + ends)).tolist(),
+                collisionFrameOrientations=[_z_to(e - s) for s, e in zip(starts, ends)],
+                physicsClientId=client)
+            body = int(p.createMultiBody(0.0, col, hidden, [0.0, 0.0, 0.0],
+                                         physicsClientId=client))
+            bodies[body] = kind
+    return bodies
 
 
 def _leaf_mesh(builder: MeshBuilder, centre: np.ndarray, normal_euler: np.ndarray, size: float,

@@ -1,0 +1,481 @@
+"""Grasping physics of the world: finger pads on physical stems, the grip, the blade, contacts.
+
+World side: this module knows bodies and links; what it gives the robot is only the sensed
+:class:`harvest_sim.sensing.GripperState` (finger gap, touch, touch force, wrist load).
+
+API (``world.grasping`` is built by :meth:`harvest_sim.world.World.build` with the robot; the
+episode calls it by hand side, "left" or "right", never by a bunch id):
+
+- ``close(side)`` / ``open(side)``: drive the fingers through :meth:`SimRobot.set_fingers` (a
+  force-limited position motor). Under :class:`harvest_sim.runner.Runner` the fingers are the
+  runner's application joints instead (their velocity motors get the same force limit from
+  :meth:`SimRobot.motor_force`); the hold below follows the physics whoever drives the fingers,
+  and ``open(side)`` (or the fingers opening) releases.
+- ``update()``: once per control tick, after physics: makes, keeps and removes holds.
+- ``cut(side) -> bool``: the blade cuts the stems its edge crosses (True when one was cut).
+- ``gripper_state(side) -> GripperState``: what the hand senses.
+- ``held_bunch(side) -> int | None``: the bunch a hand holds (for the evaluator and tests only).
+- :class:`ContactMonitor`: contacts of the robot with the vine and with bunches it does not hold,
+  with peak normal forces (``update()`` per tick, ``summary()``), and ``bunch_displacements()``.
+
+The grip (project's choices, :class:`GraspSettings`): a stem's contacts carry normal force only
+(its friction is zero); the tangential grip is a point-to-point constraint from the palm (the
+fingers' parent link) to the stem at the pads' contact point. It is made when both pads of a hand
+press on the same stem (found from the contacts, whichever bunch it belongs to) with at least
+``min_pad_force_fraction`` of the finger force and the fingers have stopped. Its force cap models
+friction: ``grip_friction × 2 × finger force`` per constraint axis (two pads; 0.5 × 2 × 20 N =
+20 N, twice the weight of the heaviest 1 kg bunch). A bunch the cap cannot hold pulls the stem
+away from the fingers; each :meth:`Grasping.update` removes a hold whose stem has moved more than
+``slip_distance_m`` from its anchor on the hand (the bunch slipped out), and the fingers then
+close on what is left. A hold also ends when the fingers open by ``release_opening_m``.
+
+The cut: the blade's edge is the mid-line of its plate along its longest side (in the farming
+robot's tool, the approach axis across the jaws' mouth): a stem whose axis passes within its
+radius plus ``cut_tolerance_m`` of that segment is cut (its hanging constraint removed),
+whichever bunch it belongs to.
+
+Collision table (:func:`apply_collision_table`, set once when the world is built, by kind of
+link, the same for every bunch):
+
+=================  =====================================================================
+link kind          collides with
+=================  =====================================================================
+stem (peduncle)    the finger pads only (not the palm, blade, arms, vine, box, ground or
+                   other bunches); frictionless (the grip is the hold constraint)
+berries            everything with a collision shape: both arms and hands (the holding
+                   hand's pads included: with the pads on the cut point they clear the top
+                   berries, and the supporting hand carries the bunch from below), the vine,
+                   other bunches, the box, the ground
+blade              everything but stems: its plate lies across the jaws' mouth (0.0145 m
+                   above the finger plane, up to 0.005 m past the TCP), so a colliding blade
+                   would push every stem out of the jaws; it cuts geometrically (above)
+vine               posts, trunks, wires and canes: static (harvest_sim/world/vineyard.py)
+leaves, shoots     nothing (soft foliage and green shoots: no collision shape)
+=================  =====================================================================
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as p
+
+from harvest_sim.exceptions import HarvestSimError
+from harvest_sim.sensing import GripperState
+from harvest_sim.world.contacts import ContactMonitor
+from harvest_sim.world.grapes import PEDUNCLE_LINK
+from harvest_sim.world.hands import SIDES, Hand, box_of, com_frame, find_hand, link_frame
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["ContactMonitor", "GraspSettings", "Grasping", "Hand", "apply_collision_table"]
+
+#: Collision filter bits (Bullet's DefaultFilter is 1, StaticFilter 2; bits 6 and 7 are free):
+#: pads get PAD_GROUP added to their group; a stem's mask is PAD_GROUP only.
+PAD_GROUP = 1 << 6
+STEM_GROUP = 1 << 7
+_ALL = -1
+
+
+@dataclass(frozen=True)
+class GraspSettings:
+    """Numbers of the grasp model (every one a project's choice).
+
+    Attributes:
+        grip_friction: friction coefficient of a pad on a stem [-] (rubber on a green stem);
+            the hold's force cap is ``grip_friction × 2 × finger force`` [N].
+        min_pad_force_fraction: each pad must press with at least this fraction of the finger
+            force before a hold is made [-] (the squeeze has built up).
+        settle_speed_mps: the fingers count as stopped below this joint speed [m/s].
+        slip_distance_m: a hold whose stem moved this far from its anchor on the hand is
+            removed: the bunch slipped out [m].
+        release_opening_m: a hold ends when the finger gap grows this much beyond its value
+            when the hold was made (the fingers open) [m].
+        cut_tolerance_m: the blade cuts a stem whose axis passes within its radius plus this
+            of the blade's edge [m].
+        touch_min_force_n: least normal force of a pad contact that the touch sensor feels [N].
+        pad_normal_cos: a contact is on a pad's inner face when its normal is within
+            acos(this) of the finger's closing direction [-] (45 deg).
+    """
+
+    grip_friction: float = 0.5
+    min_pad_force_fraction: float = 0.25
+    settle_speed_mps: float = 0.005
+    slip_distance_m: float = 0.01
+    release_opening_m: float = 0.002
+    cut_tolerance_m: float = 0.002
+    touch_min_force_n: float = 0.01
+    pad_normal_cos: float = math.cos(math.radians(45.0))
+
+    def __post_init__(self) -> None:
+        for name in ("grip_friction", "min_pad_force_fraction", "settle_speed_mps",
+                     "slip_distance_m", "release_opening_m", "cut_tolerance_m",
+                     "touch_min_force_n", "pad_normal_cos"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise HarvestSimError(f"GraspSettings.{name} = {value}; allowed: a number >= 0")
+
+
+@dataclass
+class Stem:
+    """A bunch's peduncle as the grasp model sees it (world side)."""
+
+    index: int
+    body: int
+    length: float
+    radius: float
+
+
+def apply_collision_table(client: int, robot, hands: Sequence[Hand],
+                          bunch_bodies: Sequence[int]) -> None:
+    """Set the collision exemptions of the module docstring's table (once, at world build;
+    ``robot`` None and no ``hands`` for a world without a robot).
+
+    Stems collide with the pads only (Bullet's group/mask test: a pair collides when each
+    one's group meets the other's mask); a stem's contacts are frictionless. The client's
+    filter mode is set to that AND test (``collisionFilterMode=0``): PyBullet's default is the
+    OR test (bullet3 issue #4148), under which a stem's narrow mask would exclude nothing. With
+    the default groups and masks (dynamic 1 / all, static 2 / all but static) both modes give
+    the same pairs, so nothing else changes.
+    """
+    p.setPhysicsEngineParameter(collisionFilterMode=0, physicsClientId=client)
+    for hand in hands:
+        if robot is None:
+            raise HarvestSimError("apply_collision_table: hands given without their robot")
+        for pad in hand.pads:
+            p.setCollisionFilterGroupMask(robot.body_id, pad.link, 1 | PAD_GROUP, _ALL,
+                                          physicsClientId=client)
+    for body in bunch_bodies:
+        p.setCollisionFilterGroupMask(body, PEDUNCLE_LINK, STEM_GROUP, PAD_GROUP,
+                                      physicsClientId=client)
+        p.changeDynamics(body, PEDUNCLE_LINK, lateralFriction=0.0, spinningFriction=0.0,
+                         rollingFriction=0.0, physicsClientId=client)
+
+
+@dataclass
+class Hold:
+    """A grip: the constraint from the palm to a stem point."""
+
+    bunch: int
+    constraint: int
+    on_palm: np.ndarray    # anchor in the palm's COM frame [m]
+    on_stem: np.ndarray    # anchor in the stem's link frame (its COM frame) [m]
+    gap_m: float           # finger gap when the hold was made [m]
+    cap_n: float
+
+
+@dataclass
+class _PadContacts:
+    """Inner-face contacts of one pad: per (body, link) the force sum and the force-weighted
+    contact point on the other body."""
+
+    force: dict[tuple[int, int], float] = field(default_factory=dict)
+    point: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    total_n: float = 0.0
+    touched: bool = False
+
+
+def _segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    """Smallest distance between segments p0-p1 and q0-q1 [m] (clamped closest points)."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    if a <= 1e-18 and e <= 1e-18:
+        return float(np.linalg.norm(r))
+    if a <= 1e-18:
+        s, t = 0.0, min(max(f / e, 0.0), 1.0)
+    else:
+        c = d1 @ r
+        if e <= 1e-18:
+            s, t = min(max(-c / a, 0.0), 1.0), 0.0
+        else:
+            b = d1 @ d2
+            denom = a * e - b * b
+            s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-18 else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                s, t = min(max(-c / a, 0.0), 1.0), 0.0
+            elif t > 1.0:
+                s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
+    return float(np.linalg.norm(p0 + d1 * s - (q0 + d2 * t)))
+
+
+class Grasping:
+    """The grasp model of one world (see the module docstring).
+
+    Args:
+        client: PyBullet client id.
+        robot: the :class:`harvest_sim.sim_robot.SimRobot`.
+        bunches: the world's bunches (objects with ``index``, ``body``, ``geometry`` and a
+            mutable ``hang_constraint``; :class:`harvest_sim.world.scene.Bunch`).
+        settings: the grasp model's numbers.
+        sides: the hands to model (default both).
+    """
+
+    def __init__(self, client: int, robot, bunches: Sequence, settings: GraspSettings | None = None,
+                 sides: Sequence[str] = SIDES) -> None:
+        self.client = int(client)
+        self.robot = robot
+        self.bunches = list(bunches)
+        self.settings = settings or GraspSettings()
+        self.hands = {side: find_hand(robot, side) for side in sides}
+        self.stems = {b.body: Stem(b.index, b.body, float(b.geometry.peduncle_length),
+                                   float(b.geometry.peduncle_radius)) for b in self.bunches}
+        self._holds: dict[str, Hold] = {}
+        #: side -> (bunch index, gap at the slip): no new hold on that stem until the fingers
+        #: open or the pads lose it (a slipping stem is still squeezed for a few ticks)
+        self._slipped: dict[str, tuple[int, float]] = {}
+        self.events: list[dict] = []
+        self.ticks = 0
+        apply_collision_table(self.client, robot, list(self.hands.values()), list(self.stems))
+
+    def pad_links(self) -> set[int]:
+        """Link indices of every finger pad of the robot."""
+        return {pad.link for hand in self.hands.values() for pad in hand.pads}
+
+    # ---- commands -------------------------------------------------------------------------
+    def _hand(self, side: str) -> Hand:
+        hand = self.hands.get(side)
+        if hand is None:
+            raise HarvestSimError(f"no hand {side!r}; allowed: {', '.join(sorted(self.hands))}")
+        return hand
+
+    def close(self, side: str, speed_mps: float | None = None) -> None:
+        """Close the fingers of ``side`` (force-limited: they stop on what is between them)."""
+        hand = self._hand(side)
+        self.robot.set_fingers(0.0, side=side, speed=speed_mps)
+        self._slipped.pop(hand.side, None)
+
+    def open(self, side: str, opening_m: float | None = None) -> None:
+        """Open the fingers of ``side`` (default: fully) and let go of what they hold."""
+        hand = self._hand(side)
+        self.release(side)
+        self._slipped.pop(side, None)
+        if opening_m is None:
+            opening_m = min(self.robot.joint_upper[j] for j in hand.finger_joints)
+        self.robot.set_fingers(float(opening_m), side=side)
+
+    def release(self, side: str, reason: str = "release", **extra) -> int | None:
+        """Remove the hold of ``side`` (no finger motion); returns the bunch it held."""
+        hold = self._holds.pop(side, None)
+        if hold is None:
+            return None
+        p.removeConstraint(hold.constraint, physicsClientId=self.client)
+        self._event(reason, side, hold.bunch, **extra)
+        return hold.bunch
+
+    # ---- sensing --------------------------------------------------------------------------
+    def gap(self, side: str) -> float:
+        """Finger pad gap [m] from the finger joint positions (encoders)."""
+        hand = self._hand(side)
+        return float(hand.closed_gap_m + np.sum(self.robot.read_q(hand.finger_joints)))
+
+    def _pad_contacts(self, hand: Hand) -> tuple[_PadContacts, _PadContacts]:
+        s = self.settings
+        out = []
+        body = self.robot.body_id
+        for pad in hand.pads:
+            _, rot = com_frame(self.client, body, pad.link)
+            open_world = rot @ pad.open_axis
+            pc = _PadContacts()
+            for c in p.getContactPoints(bodyA=body, linkIndexA=pad.link,
+                                        physicsClientId=self.client) or ():
+                if c[2] == body:
+                    continue
+                # normal on B points from the object to the pad: along the opening direction
+                # for a contact on the inner face
+                if np.dot(c[7], open_world) < s.pad_normal_cos:
+                    continue
+                force = float(c[9])
+                key = (int(c[2]), int(c[4]))
+                old = pc.force.get(key, 0.0)
+                point = np.asarray(c[6], dtype=float)
+                if old + force > 0.0:
+                    prev = pc.point.get(key, point)
+                    pc.point[key] = (prev * old + point * force) / (old + force)
+                else:
+                    pc.point.setdefault(key, point)
+                pc.force[key] = old + force
+                pc.total_n += force
+                pc.touched = pc.touched or force >= s.touch_min_force_n
+            out.append(pc)
+        return out[0], out[1]
+
+    def _hold_force(self, side: str) -> np.ndarray:
+        """Force of the hold constraint on the palm, world frame [N] (zero without a hold)."""
+        hold = self._holds.get(side)
+        if hold is None:
+            return np.zeros(3)
+        # the constraint's applied force acts on its child (the stem); the palm feels the
+        # opposite (sign checked in tests/harvest_sim/test_grasping.py: a held bunch pulls down)
+        return -np.asarray(p.getConstraintState(hold.constraint, physicsClientId=self.client)[:3],
+                           dtype=float)
+
+    def _contact_force_on_hand(self, hand: Hand) -> np.ndarray:
+        """Sum of the contact forces of other bodies on the hand's links, world frame [N]."""
+        body = self.robot.body_id
+        total = np.zeros(3)
+        for c in p.getContactPoints(bodyA=body, physicsClientId=self.client) or ():
+            if c[2] == body or c[3] not in hand.links:
+                continue
+            # force on A: normal force along the normal on B (from B to A) plus friction
+            total += (c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11])
+                      + c[12] * np.asarray(c[13]))
+        return total
+
+    def gripper_state(self, side: str) -> GripperState:
+        """What the hand of ``side`` senses now (contacts of the last physics step)."""
+        hand = self._hand(side)
+        pads = self._pad_contacts(hand)
+        load = self._hold_force(side) + self._contact_force_on_hand(hand)
+        return GripperState(gap_m=self.gap(side), touch=bool(pads[0].touched or pads[1].touched),
+                            touch_force_n=float(pads[0].total_n + pads[1].total_n),
+                            wrist_load_n=float(np.linalg.norm(load)))
+
+    def held_bunch(self, side: str) -> int | None:
+        """Index of the bunch the hand of ``side`` holds (evaluator and tests only)."""
+        self._hand(side)
+        hold = self._holds.get(side)
+        return None if hold is None else hold.bunch
+
+    def holding(self) -> dict[str, int]:
+        """side -> index of the bunch it holds (evaluator and tests only)."""
+        return {side: hold.bunch for side, hold in self._holds.items()}
+
+    def slip(self, side: str) -> float:
+        """Distance between the hold's anchors on the hand and on the stem [m] (0 if none)."""
+        hold = self._holds.get(side)
+        if hold is None:
+            return 0.0
+        return float(np.linalg.norm(self._anchor_world(side, hold)[0]
+                                    - self._anchor_world(side, hold)[1]))
+
+    def _anchor_world(self, side: str, hold: Hold) -> tuple[np.ndarray, np.ndarray]:
+        hand = self.hands[side]
+        pos, rot = com_frame(self.client, self.robot.body_id, hand.palm)
+        stem = self._stem_of(hold.bunch)
+        spos, srot = com_frame(self.client, stem.body, PEDUNCLE_LINK)
+        return pos + rot @ hold.on_palm, spos + srot @ hold.on_stem
+
+    def _stem_of(self, index: int) -> Stem:
+        for stem in self.stems.values():
+            if stem.index == index:
+                return stem
+        raise HarvestSimError(f"no bunch {index}")
+
+    # ---- the per-tick update ----------------------------------------------------------------
+    def update(self) -> None:
+        """Make, keep or remove the holds from this step's contacts (call after physics)."""
+        self.ticks += 1
+        for side, hand in self.hands.items():
+            hold = self._holds.get(side)
+            if hold is not None:
+                self._keep_or_drop(side, hand, hold)
+            else:
+                self._maybe_hold(side, hand)
+
+    def _keep_or_drop(self, side: str, hand: Hand, hold: Hold) -> None:
+        on_palm, on_stem = self._anchor_world(side, hold)
+        slip = float(np.linalg.norm(on_palm - on_stem))
+        if slip > self.settings.slip_distance_m:
+            self.release(side, "slip", slip_m=slip)
+            self._slipped[side] = (hold.bunch, self.gap(side))
+            logger.info("%s hand: bunch %d slipped out of the grip (%.3f m)", side, hold.bunch,
+                        slip)
+            return
+        if self.gap(side) > hold.gap_m + self.settings.release_opening_m:
+            self.release(side)
+
+    def _maybe_hold(self, side: str, hand: Hand) -> None:
+        s = self.settings
+        slipped = self._slipped.get(side)
+        if slipped is not None and self.gap(side) > slipped[1] + s.release_opening_m:
+            self._slipped.pop(side)
+            slipped = None
+        speeds = self.robot.read_qdot(hand.finger_joints)
+        if np.max(np.abs(speeds)) > s.settle_speed_mps:
+            return
+        a, b = self._pad_contacts(hand)
+        need = s.min_pad_force_fraction * self._finger_force(hand)
+        best, best_force = None, 0.0
+        for key, fa in a.force.items():
+            body, link = key
+            stem = self.stems.get(body)
+            if stem is None or link != PEDUNCLE_LINK:
+                continue
+            fb = b.force.get(key, 0.0)
+            if min(fa, fb) >= need and min(fa, fb) > best_force:
+                best, best_force = key, min(fa, fb)
+        if slipped is not None:
+            # the slipped stem may still be between the pads; it must leave them first
+            if best is not None and self.stems[best[0]].index == slipped[0]:
+                return
+            touching = {k for k in a.force} | {k for k in b.force}
+            if not any(self.stems.get(k[0]) and self.stems[k[0]].index == slipped[0]
+                       for k in touching):
+                self._slipped.pop(side)
+        if best is None:
+            return
+        point = 0.5 * (a.point[best] + b.point[best])
+        self._make_hold(side, hand, self.stems[best[0]], point)
+
+    def _finger_force(self, hand: Hand) -> float:
+        return float(min(self.robot.motor_force(j) for j in hand.finger_joints))
+
+    def _make_hold(self, side: str, hand: Hand, stem: Stem, point: np.ndarray) -> None:
+        pos, rot = com_frame(self.client, self.robot.body_id, hand.palm)
+        spos, srot = com_frame(self.client, stem.body, PEDUNCLE_LINK)
+        on_palm = rot.T @ (point - pos)
+        on_stem = srot.T @ (point - spos)
+        cap = self.settings.grip_friction * 2.0 * self._finger_force(hand)
+        constraint = int(p.createConstraint(
+            self.robot.body_id, hand.palm, stem.body, PEDUNCLE_LINK, p.JOINT_POINT2POINT,
+            [0.0, 0.0, 0.0], parentFramePosition=on_palm.tolist(),
+            childFramePosition=on_stem.tolist(), physicsClientId=self.client))
+        p.changeConstraint(constraint, maxForce=cap, physicsClientId=self.client)
+        self._holds[side] = Hold(bunch=stem.index, constraint=constraint, on_palm=on_palm,
+                                 on_stem=on_stem, gap_m=self.gap(side), cap_n=cap)
+        self._event("hold", side, stem.index, gap_m=self._holds[side].gap_m)
+        logger.debug("%s hand holds bunch %d (cap %.1f N)", side, stem.index, cap)
+
+    # ---- the blade --------------------------------------------------------------------------
+    def blade_edge(self, side: str) -> tuple[np.ndarray, np.ndarray]:
+        """The blade's edge segment in the world (two end points) [m]."""
+        hand = self._hand(side)
+        if hand.blade is None:
+            raise HarvestSimError(f"the {side} hand has no blade")
+        centre, half = box_of(self.client, self.robot.body_id, hand.blade, f"{side} blade")
+        axis = np.zeros(3)
+        axis[int(np.argmax(half))] = float(np.max(half))
+        pos, rot = com_frame(self.client, self.robot.body_id, hand.blade)
+        return pos + rot @ (centre - axis), pos + rot @ (centre + axis)
+
+    def stem_segment(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """A stem's axis in the world: its top (hanging point) and its bottom [m]."""
+        stem = self._stem_of(index)
+        pos, rot = link_frame(self.client, stem.body, PEDUNCLE_LINK)
+        return pos, pos - rot[:, 2] * stem.length
+
+    def cut(self, side: str) -> bool:
+        """Cut every stem still on the vine that the blade's edge crosses; True if one was."""
+        a, b = self.blade_edge(side)
+        cut_any = False
+        for bunch in self.bunches:
+            if bunch.hang_constraint is None:
+                continue
+            stem = self.stems[bunch.body]
+            top, bottom = self.stem_segment(bunch.index)
+            if _segment_distance(a, b, top, bottom) <= stem.radius + self.settings.cut_tolerance_m:
+                p.removeConstraint(bunch.hang_constraint, physicsClientId=self.client)
+                bunch.hang_constraint = None
+                cut_any = True
+                self._event("cut", side, bunch.index)
+                logger.info("%s blade cut the stem of bunch %d", side, bunch.index)
+        return cut_any
+
+    def _event(self, kind: str, side: str, bunch: int, **extra) -> None:
+        self.events.append({"tick": self.ticks, "event": kind, "side": side, "bunch": bunch,
+                            **extra})

@@ -1,0 +1,408 @@
+"""The grasp physics: stems the fingers stop on, a grip found from contacts, a blade that cuts
+the stem it crosses, and what the hand senses (harvest_sim/world/grasping.py, sensing.py).
+
+Every test runs on the real world of ``harvest_single_arm`` (seed 0) with the farming robot, at
+the harvest scenarios' physics step (10 ms). The hand is put in place by resetting the joints to
+an IK solution (control.ik.solve_ik) with the torso lift at home, so the head stays under the
+pergola; the fingers are driven as the closed loop drives them (velocity motors at the finger
+force limit) or through ``world.grasping.close``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from control import RobotModel
+from control.ik import solve_ik
+from harvest_sim.config.camera import CameraConfig
+from harvest_sim.scenario import load_scenario
+from harvest_sim.sensing import GripperState, SensingThresholds, is_holding, is_loaded
+from harvest_sim.world import World
+from harvest_sim.world.grapes import PEDUNCLE_LINK
+from harvest_sim.world.grasping import GraspSettings, _segment_distance
+from harvest_sim.world.vineyard import CANE_RADIUS, SolidPiece, create_vine_collision
+
+SMALL_CAMERA = CameraConfig(width=160, height=120)
+DT = 0.01            # the harvest scenarios' physics step [s] (100 Hz control, 1 substep)
+TARGET = 2           # seed 0: a bunch in front of the right arm; its neighbour is bunch 3
+NEIGHBOUR = 3
+APPROACH = np.array([0.0, 1.0, 0.0])   # towards the row (the robot faces +y)
+SENSE = SensingThresholds()
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def model() -> RobotModel:
+    return RobotModel.load("farming_robot")
+
+
+@dataclass
+class Scene:
+    client: int
+    world: World
+    model: RobotModel
+
+    @property
+    def robot(self):
+        return self.world.robot
+
+    @property
+    def grasping(self):
+        return self.world.grasping
+
+    def step(self, n: int) -> None:
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=self.client)
+            self.grasping.update()
+            self.world.contacts.update()
+
+    def solve(self, poses: dict[str, np.ndarray], torso: bool = True) -> dict[str, float]:
+        """IK of the arms of ``poses`` (side -> TCP pose) and, with ``torso``, the torso yaw
+        (the lift stays at home); returns joint name -> value."""
+        model = self.model
+        joints = (["torso_yaw_joint"] if torso else []) + [
+            f"arm_{side}_{i}_joint" for side in poses for i in range(1, 8)]
+        q = self.robot.read_q(model.q_names)
+        res = solve_ik(model, {model.tcp_frame(side): pose for side, pose in poses.items()}, q,
+                       joints, limit_margin=0.02)
+        assert res.converged, f"IK for {sorted(poses)}: {res.position_error_m:.4f} m"
+        return {name: float(res.q[model.q_index(name)]) for name in joints}
+
+    def set_joints(self, solved: dict[str, float]) -> None:
+        """Reset these joints and hold them there; the others keep their state and commands."""
+        self.robot.reset(solved)
+        self.robot.command_velocities(list(solved), np.zeros(len(solved)))
+
+    def place_hand(self, side: str, pose: np.ndarray) -> None:
+        """Reset the arm of ``side`` and the torso yaw to an IK solution for its TCP."""
+        self.set_joints(self.solve({side: pose}))
+
+    def close(self, side: str, drive: str = "loop") -> None:
+        """Close the fingers: "loop" as the closed loop does (velocity motors at the force
+        limit), "grasping" through world.grasping.close; then let them settle."""
+        if drive == "loop":
+            joints = self.grasping.hands[side].finger_joints
+            self.robot.command_velocities(joints, [-0.1, -0.1])
+        else:
+            self.grasping.close(side)
+        self.step(80)
+
+    def state(self, side: str = "right") -> GripperState:
+        return self.grasping.gripper_state(side)
+
+    def cut_point(self, index: int) -> np.ndarray:
+        return self.world.truth(index).cut_point
+
+    def tcp(self, side: str = "right") -> np.ndarray:
+        return self.robot.link_pose(f"arm_{side}_tcp_link")[:3, 3]
+
+
+def grasp_pose(point: np.ndarray, closing_vertical: bool = False,
+               approach: np.ndarray = APPROACH) -> np.ndarray:
+    """TCP pose at ``point``: a horizontal approach (default towards the row), the fingers
+    closing horizontally (across a hanging stem) with the blade up, or closing vertically
+    (across a horizontal cane)."""
+    z = np.array([approach[0], approach[1], 0.0]) / np.linalg.norm(approach[:2])
+    x = np.array([0.0, 0.0, 1.0]) if closing_vertical else np.cross([0.0, 0.0, 1.0], z)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    pose[:3, 3] = point
+    return pose
+
+
+@pytest.fixture
+def scene(model: RobotModel):
+    client = p.connect(p.DIRECT)
+    scenario = load_scenario("harvest_single_arm")
+    world = World.build(client, scenario.world, SMALL_CAMERA, seed=0, robot="farming_robot")
+    p.setTimeStep(DT, physicsClientId=client)
+    yield Scene(client, world, model)
+    p.disconnect(client)
+
+
+def _stem_contacts_off_the_pads(scene: Scene, index: int) -> list[str]:
+    pads = scene.grasping.pad_links()
+    body = scene.world.bunches[index].body
+    return [scene.robot.link_name(c[3]) for c in p.getContactPoints(
+        bodyA=scene.robot.body_id, bodyB=body, physicsClientId=scene.client)
+        if c[4] == PEDUNCLE_LINK and c[3] not in pads]
+
+
+@pytest.mark.parametrize("drive", ["loop", "grasping"])
+def test_stem_between_the_fingers_is_sensed_held_cut_and_carried(scene: Scene, drive: str) -> None:
+    world, grasping = scene.world, scene.grasping
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    scene.step(5)
+    assert not scene.state().touch
+    scene.close("right", drive)
+    state = scene.state()
+    diameter = 2.0 * world.bunches[TARGET].geometry.peduncle_radius
+    assert abs(state.gap_m - diameter) < 1.0e-3, state
+    # both pads press (the loop's velocity motors with the full 20 N each)
+    least = GraspSettings().min_pad_force_fraction * 2 * scene.robot.finger_force_n
+    assert state.touch and state.touch_force_n > least
+    if drive == "loop":
+        assert state.touch_force_n == pytest.approx(2 * scene.robot.finger_force_n, rel=0.05)
+    assert is_holding(state, SENSE)
+    assert grasping.held_bunch("right") == TARGET
+    # the stem touches the pads only, though the blade plate crosses it
+    assert _stem_contacts_off_the_pads(scene, TARGET) == []
+    assert grasping.cut("right")
+    assert [b.on_vine for b in world.bunches] == [i != TARGET for i in range(len(world.bunches))]
+    scene.step(100)
+    # carried: the cut point stays in the fingers, the wrist feels the bunch's weight
+    assert np.linalg.norm(scene.cut_point(TARGET) - scene.tcp()) < 0.01
+    weight = (world.bunches[TARGET].mass + 0.005) * G   # berries + stem
+    state = scene.state()
+    assert abs(state.wrist_load_n - weight) < 0.15 * weight, (state.wrist_load_n, weight)
+    assert is_holding(state, SENSE) and is_loaded(state, SENSE)
+    # opening releases: the bunch falls, the hand senses nothing
+    grasping.open("right")
+    scene.step(60)
+    assert grasping.held_bunch("right") is None
+    assert scene.cut_point(TARGET)[2] < scene.tcp()[2] - 0.2
+    assert not scene.state().touch and scene.state().wrist_load_n < 0.1
+
+
+def test_nothing_between_the_fingers_is_a_sensed_miss(scene: Scene) -> None:
+    closed_gap = scene.grasping.hands["right"].closed_gap_m
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET) - 0.15 * APPROACH))
+    scene.close("right")
+    state = scene.state()
+    assert abs(state.gap_m - closed_gap) < 5e-4, state        # closed fully: on nothing
+    assert not state.touch and state.touch_force_n == 0.0
+    assert not is_holding(state, SENSE) and not is_loaded(state, SENSE)
+    assert scene.grasping.held_bunch("right") is None
+    assert not scene.grasping.cut("right")                    # and the blade crosses no stem
+    assert all(b.on_vine for b in scene.world.bunches)
+
+
+@pytest.mark.parametrize(("offset_m", "held"), [(-0.04, False), (0.04, True)])
+def test_a_stem_4cm_off_along_the_approach(scene: Scene, offset_m: float, held: bool) -> None:
+    """4 cm short, the stem is 2 cm beyond the fingertips: a sensed miss; 4 cm too deep, it is
+    still between the 10 cm fingers: held."""
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET) + offset_m * APPROACH))
+    scene.close("right")
+    state = scene.state()
+    assert is_holding(state, SENSE) is held
+    assert (scene.grasping.held_bunch("right") == TARGET) is held
+    if not held:
+        assert state.gap_m < scene.grasping.hands["right"].closed_gap_m + 5e-4
+        assert not state.touch
+
+
+def test_fingers_round_a_neighbours_stem_take_and_cut_that_bunch(scene: Scene) -> None:
+    """The robot aimed at TARGET with an estimate that was on the neighbour's stem."""
+    world = scene.world
+    scene.place_hand("right", grasp_pose(scene.cut_point(NEIGHBOUR)))
+    scene.close("right")
+    assert scene.grasping.held_bunch("right") == NEIGHBOUR
+    assert is_holding(scene.state(), SENSE)
+    assert scene.grasping.cut("right")
+    assert not world.bunches[NEIGHBOUR].on_vine and world.bunches[TARGET].on_vine
+    assert sum(not b.on_vine for b in world.bunches) == 1
+
+
+@pytest.mark.parametrize(("lateral_m", "cut"), [(0.0045, True), (0.008, False)])
+def test_blade_cuts_only_a_stem_its_edge_crosses(scene: Scene, lateral_m: float,
+                                                  cut: bool) -> None:
+    """Open fingers, the stem beside the blade's edge line: crossed within its radius (3.5 mm)
+    plus the 2 mm tolerance, it is cut; 8 mm from it, not."""
+    along_row = np.array([1.0, 0.0, 0.0])
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET) + lateral_m * along_row))
+    scene.step(2)
+    a, b = scene.grasping.blade_edge("right")
+    top, bottom = scene.grasping.stem_segment(TARGET)
+    assert _segment_distance(a, b, top, bottom) == pytest.approx(lateral_m, abs=5e-4)
+    assert scene.grasping.cut("right") is cut
+    assert scene.world.bunches[TARGET].on_vine is not cut
+    assert sum(not b.on_vine for b in scene.world.bunches) == int(cut)
+
+
+@pytest.mark.parametrize(("mass_kg", "slips"), [(1.0, False), (3.0, True)])
+def test_a_bunch_heavier_than_the_grip_slips_out(scene: Scene, mass_kg: float,
+                                                   slips: bool) -> None:
+    """The grip's cap is 0.5 x 2 x 20 N = 20 N: the heaviest bunch of the scenarios (1 kg,
+    9.8 N) is carried, a 3 kg one (29 N) slips out and falls."""
+    bunch = scene.world.bunches[TARGET]
+    p.changeDynamics(bunch.body, -1, mass=mass_kg, physicsClientId=scene.client)
+    bunch.mass = mass_kg
+    cap = GraspSettings().grip_friction * 2.0 * scene.robot.finger_force_n
+    assert (mass_kg * G > cap) is slips
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    scene.close("right")
+    assert scene.grasping.held_bunch("right") == TARGET
+    scene.grasping.cut("right")
+    scene.step(100)
+    kinds = [e["event"] for e in scene.grasping.events]
+    assert ("slip" in kinds) is slips
+    dropped = bool(np.linalg.norm(scene.cut_point(TARGET) - scene.tcp()) > 0.1)
+    assert dropped is slips
+    state = scene.state()
+    assert is_holding(state, SENSE) is not slips
+    assert is_loaded(state, SENSE) is not slips
+
+
+def test_a_bunch_lost_in_transport_is_sensed(scene: Scene) -> None:
+    """Carried, then snagged (a 40 N pull for 0.1 s, more than the 20 N grip): the fingers
+    close on nothing and the wrist load goes, which is what the robot reads."""
+    grasping = scene.grasping
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    scene.close("right")
+    grasping.cut("right")
+    scene.step(30)
+    before = scene.state()
+    assert is_holding(before, SENSE) and is_loaded(before, SENSE)
+    body = scene.world.bunches[TARGET].body
+    for _ in range(10):
+        pos, _ = p.getBasePositionAndOrientation(body, physicsClientId=scene.client)
+        p.applyExternalForce(body, -1, [0.0, 0.0, -40.0], pos, p.WORLD_FRAME,
+                             physicsClientId=scene.client)
+        scene.step(1)
+    scene.step(60)
+    after = scene.state()
+    assert grasping.held_bunch("right") is None
+    assert not is_holding(after, SENSE) and not is_loaded(after, SENSE)
+    assert after.gap_m < grasping.hands["right"].closed_gap_m + 5e-4 < before.gap_m
+    assert after.wrist_load_n < 0.1 * before.wrist_load_n
+
+
+def test_closing_on_a_cane_is_a_sensed_miss(scene: Scene) -> None:
+    """A cane (16 mm thick) between the fingers: the pads touch it, the gap is a cane's, not a
+    stem's, there is no hold, and the contact is counted as a contact with the vine (the pads,
+    and the blade plate across the jaws' mouth that the cane runs through)."""
+    world = scene.world
+    centre = scene.cut_point(TARGET) + np.array([0.0, -0.15, -0.05])   # clear of the bunches
+    piece = SolidPiece("cane", centre - [0.3, 0.0, 0.0], centre + [0.3, 0.0, 0.0], CANE_RADIUS)
+    cane = create_vine_collision(scene.client, [piece])
+    world.vine.update(cane)
+    world.contacts.vine_bodies.update(cane)
+    scene.place_hand("right", grasp_pose(centre, closing_vertical=True))
+    scene.close("right")
+    state = scene.state()
+    assert state.touch
+    assert abs(state.gap_m - 2 * CANE_RADIUS) < 1e-3, state
+    assert not is_holding(state, SENSE)
+    assert scene.grasping.held_bunch("right") is None
+    vine = world.contacts.summary()["vine"]
+    assert vine["ticks"] > 0 and set(vine["parts"]) == {"cane"}
+    assert {"gripper_right_left_finger_link", "gripper_right_right_finger_link"} <= \
+        set(vine["links"]) <= {"gripper_right_left_finger_link",
+                               "gripper_right_right_finger_link", "gripper_right_blade_link"}
+    assert vine["peak_force_n"] > scene.robot.finger_force_n
+
+
+def test_supporting_hand_carries_part_of_the_weight(scene: Scene) -> None:
+    """Dual arm: the left hand raised under the held bunch (its blade plate, the hand's top,
+    against the lowest berries) in 0.5 mm steps until its wrist feels the bunch, as a robot
+    does with its wrist sensor: it then carries part of the weight, the right wrist feels the
+    rest, and the forces on the two hands add up to the weight."""
+    world, grasping = scene.world, scene.grasping
+    hand_top = 0.016   # the blade plate's top above the TCP (farming_robot URDF)
+    shoulders = {side: scene.robot.link_pose(f"arm_{side}_1_link")[:3, 3]
+                 for side in ("left", "right")}
+
+    def pose(side: str, point: np.ndarray) -> np.ndarray:   # approached from its shoulder
+        return grasp_pose(point, approach=point - shoulders[side])
+
+    def under_the_bunch(gap_m: float) -> np.ndarray:
+        lo, hi = p.getAABB(world.bunches[TARGET].body, -1, physicsClientId=scene.client)
+        bottom = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]])
+        return pose("left", bottom - [0.0, 0.0, hand_top + gap_m])
+
+    both = scene.solve({"right": pose("right", scene.cut_point(TARGET)),
+                        "left": under_the_bunch(0.0)})
+    scene.set_joints({k: v for k, v in both.items() if not k.startswith("arm_left")})
+    scene.close("right")
+    grasping.cut("right")
+    grasping.close("left")
+    scene.step(50)
+    alone = scene.state("right").wrist_load_n
+    weight = (world.bunches[TARGET].mass + 0.005) * G
+    assert alone == pytest.approx(weight, rel=0.15)
+    target_pose = under_the_bunch(0.004)   # from 4 mm below, once, as the bunch hangs now
+    for k in range(20):
+        lift = target_pose.copy()
+        lift[2, 3] += 0.0005 * k
+        scene.set_joints(scene.solve({"left": lift}, torso=False))
+        scene.step(20)
+        if scene.state("left").wrist_load_n > 0.3 * weight:
+            break
+    left, right = scene.state("left"), scene.state("right")
+    assert 0.3 * weight < left.wrist_load_n, (left, right, weight)
+    assert right.wrist_load_n < alone - 0.2 * weight
+    # the bunch at rest between the hands: the forces on them add up to its weight
+    on_hands = sum(grasping._hold_force(side) + grasping._contact_force_on_hand(
+        grasping.hands[side]) for side in ("left", "right"))
+    np.testing.assert_allclose(on_hands, [0.0, 0.0, -weight], atol=0.1 * weight)
+    assert grasping.held_bunch("right") == TARGET and grasping.held_bunch("left") is None
+    # the held bunch's contacts with the hands are not counted as knocks
+    assert world.contacts.summary()["bunches_not_held"]["bunches"].get(str(TARGET)) is None
+
+
+def test_hand_pushed_into_berries_is_counted_and_the_bunch_knocked(scene: Scene) -> None:
+    """The open hand put 2 cm into a bunch's side (one finger inside its berries): counted
+    as a contact with a bunch not held, and the bunch swings away (knocked)."""
+    world = scene.world
+    scene.step(1)
+    start = world.contacts.bunch_displacements()[TARGET]["now_m"]
+    truth = world.truth(TARGET)
+    side = truth.centroid - [0.5 * truth.width + 0.03, 0.0, 0.0]
+    scene.place_hand("right", grasp_pose(side))
+    scene.step(50)
+    hits = world.contacts.summary()["bunches_not_held"]
+    assert hits["ticks"] > 0 and str(TARGET) in hits["bunches"]
+    assert hits["peak_force_n"] > 0.0
+    moved = world.contacts.bunch_displacements()[TARGET]
+    assert moved["on_vine"] and moved["peak_free_m"] > 0.02 > start
+    others = [d["peak_free_m"] for i, d in world.contacts.bunch_displacements().items()
+              if i != TARGET]
+    assert max(others) < 0.01
+
+
+def test_collision_table_is_by_kind() -> None:
+    """Leaves and shoots have no collision; the vine's solid parts are posts, trunks, wires and
+    canes; every bunch's stem gets the same filter and no friction."""
+    client = p.connect(p.DIRECT)
+    try:
+        scenario = load_scenario("harvest_single_arm")
+        world = World.build(client, scenario.world, SMALL_CAMERA, seed=0, robot="farming_robot")
+        assert p.getCollisionShapeData(world.leaves, -1, physicsClientId=client) == ()
+        assert p.getCollisionShapeData(world.trellis, -1, physicsClientId=client) == ()
+        assert set(world.vine.values()) == {"post", "trunk", "wire", "cane"}
+        assert {piece.kind for piece in world.vine_pieces} == {"post", "trunk", "wire", "cane"}
+        for bunch in world.bunches:
+            shapes = p.getCollisionShapeData(bunch.body, PEDUNCLE_LINK, physicsClientId=client)
+            assert shapes[0][2] == p.GEOM_CAPSULE
+            assert shapes[0][3][1] == pytest.approx(bunch.geometry.peduncle_radius)
+            info = p.getDynamicsInfo(bunch.body, PEDUNCLE_LINK, physicsClientId=client)
+            assert info[1] == 0.0   # lateral friction: the grip is the hold constraint
+    finally:
+        p.disconnect(client)
+
+
+def test_segment_distance() -> None:
+    o = np.zeros(3)
+    x = np.array([1.0, 0.0, 0.0])
+    assert _segment_distance(o, x, np.array([0.5, 0.3, -1.0]), np.array([0.5, 0.3, 1.0])) \
+        == pytest.approx(0.3)
+    # closest points clamped to the ends
+    assert _segment_distance(o, x, np.array([2.0, 0.0, 0.0]), np.array([3.0, 0.0, 0.0])) \
+        == pytest.approx(1.0)
+    assert _segment_distance(o, x, np.array([-1.0, 1.0, 0.0]), np.array([-1.0, 2.0, 0.0])) \
+        == pytest.approx(np.sqrt(2.0))
+
+
+def test_sensing_thresholds() -> None:
+    stem = GripperState(gap_m=0.007, touch=True, touch_force_n=40.0, wrist_load_n=5.0)
+    assert is_holding(stem, SENSE) and is_loaded(stem, SENSE)
+    empty = GripperState(gap_m=0.004, touch=False, touch_force_n=0.0, wrist_load_n=0.0)
+    assert not is_holding(empty, SENSE) and not is_loaded(empty, SENSE)
+    cane = GripperState(gap_m=0.016, touch=True, touch_force_n=40.0, wrist_load_n=2.0)
+    assert not is_holding(cane, SENSE)
+    with pytest.raises(ValueError, match="gap_m"):
+        GripperState(gap_m=float("nan"), touch=False, touch_force_n=0.0, wrist_load_n=0.0)
