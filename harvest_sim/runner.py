@@ -559,15 +559,6 @@ class Runner:
         i = self._app_index(name)
         self._app_target[int(self._app_idx[i])] = float(value)
 
-    def set_motor_force(self, name: str, force: float) -> None:
-        """Cap the velocity motor of joint ``name`` at ``force`` [N or N·m] from now on (a
-        force-limited gripper: the fingers stop on what is between them)."""
-        if name not in self._q_names:
-            raise SimulationError(f"{name!r} is not a joint; allowed: {', '.join(self._q_names)}")
-        if not force > 0:
-            raise SimulationError(f"motor force of {name!r} must be > 0, got {force}")
-        self._forces[self._q_names.index(name)] = float(force)
-
     def _app_index(self, name: str) -> int:
         if name not in self.app_joints:
             raise SimulationError(

@@ -142,16 +142,16 @@ class HarvestSensingConfig(StrictModel):
     """How the robot reads its own senses (finger gap, touch, wrist load) and its detections."""
 
     stem_gap_m: tuple[float, float] = Field(
-        (0.002, 0.016),
-        description="Finger gap after closing that means 'a stem is between the fingers' [m] "
-        "(peduncles of table grapes are 2–8 mm thick, so a closed gap of 0–2 mm is nothing and a "
-        "wider one is a cane, a wire or a berry; project's choice).")
+        (0.005, 0.012),
+        description="Finger gap after closing that means 'a stem is between the fingers' [m]: "
+        "above the farming robot's closed, empty gap (0.004 m) and below a cane (0.016 m); the "
+        "scenario's peduncles are 0.007 m thick (project's choice).")
     min_touch_force_n: float = Field(
         0.5, ge=0.0, le=100.0,
         description="Least normal force on the finger pads that counts as touch [N].")
     min_load_n: float = Field(
         1.0, ge=0.0, le=100.0,
-        description="Least wrist load of a cut, held bunch [N] (the lightest bunch weighs ~2 N): "
+        description="Least wrist load of a cut, held bunch [N] (the lightest bunch weighs ~3 N): "
         "below it after the cut the stem was not cut, in transport the bunch is lost.")
     dedupe_radius_m: float = Field(
         0.04, gt=0.0, le=0.5,

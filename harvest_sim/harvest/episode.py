@@ -59,13 +59,9 @@ class HarvestEpisode:
         self.cfg = cfg = scenario.harvest
         self.on_progress = on_progress or (lambda event, info: None)
         self.world = world = World.build(client, scenario.world, scenario.camera, seed=self.seed,
-                                         robot=scenario.robot)
+                                         robot=scenario.robot, finger_force_n=cfg.gripper.force_n)
         self.model = model = RobotModel.load(scenario.robot)
         self.profile = RobotProfile.load(model)
-        if not hasattr(world, "grasping"):
-            from harvest_sim.world._grasp_provisional import ProvisionalGrasping
-
-            world.grasping = ProvisionalGrasping(world, self.profile)
         crate = self._crate_calibration()
         self.controller = ctl = HarvestController(model, self.profile, cfg, scenario.control,
                                                   crate["deck_height_in_base_m"],
@@ -76,9 +72,11 @@ class HarvestEpisode:
         self.runner = Runner(world.robot, model, scenario.control, self._control,
                              safety=self._safety_spec())
         self.runner.reset(self.ready_q)
-        self.robot = RobotIO(world, self.runner, self.profile, cfg.gripper)
-        if hasattr(world, "grasping"):
-            self.robot.after_physics(world.grasping.update)
+        self.robot = RobotIO(world, self.runner, self.profile)
+        # world side, after each tick's physics: the grip follows the contacts, the contact
+        # monitor tallies the robot's touches of the vine and of bunches it does not hold
+        self.robot.after_physics(world.grasping.update)
+        self.robot.after_physics(world.contacts.update)
         self.detector = detector if detector is not None else self._default_detector()
         base = model.frame_pose(self.profile.base_frame, self.ready_q)
         self.planner = HarvestPlanner(cfg, ArmReach.from_model(model, "right", self.ready_q), base)
@@ -186,7 +184,9 @@ class HarvestEpisode:
     def results(self) -> dict[str, Any]:
         """Per-bunch and per-candidate rows, summary, safety and controller stats (also of a
         partial run)."""
-        events = list(getattr(getattr(self.world, "grasping", None), "events", []))
+        dt = self.runner.dt
+        # the grasp model counts its updates, one per tick from t = 0
+        events = [{**e, "t": e["tick"] * dt} for e in self.world.grasping.events]
         bunches, candidates, summary = self.evaluator.evaluate(self.policy.candidates, events)
         sim_t = self.t
         wall = self.wall_time_s
@@ -206,11 +206,8 @@ class HarvestEpisode:
                       "hqp_steps": ctl.steps,
                       "hqp_best_effort_steps": ctl.best_effort_steps,
                       "hqp_fallback_steps": ctl.fallback_steps}
-        contacts = None
-        grasping = getattr(self.world, "grasping", None)
-        if grasping is not None and hasattr(grasping, "contact_summary"):
-            contacts = grasping.contact_summary()
-        safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor, contacts)
+        safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor,
+                                self.world.contacts.summary())
         detector = self.detector.stats() if hasattr(self.detector, "stats") else \
             {"kind": type(self.detector).__name__}
         return {"bunches": [r.as_dict() for r in bunches], "candidates": candidates,

@@ -27,19 +27,15 @@ class RobotIO:
         world: the built harvest_sim.world.World (kept private).
         runner: the closed loop (harvest_sim.runner.Runner) that steps the robot.
         profile: harvest_sim.robot_profile.RobotProfile.
-        gripper: the scenario's harvest.gripper section (finger force limit).
     """
 
-    def __init__(self, world, runner: Runner, profile, gripper) -> None:
+    def __init__(self, world, runner: Runner, profile) -> None:
         self._world = world
         self._runner = runner
         self.profile = profile
         self.model = runner.model
         self._i_pan = self.model.q_index(profile.head_pan)
         self._i_tilt = self.model.q_index(profile.head_tilt)
-        for hand in profile.hands.values():
-            for name in hand.fingers:
-                runner.set_motor_force(name, gripper.force_n)
         #: called after each tick's physics, world side (grasp physics, contact monitors)
         self._after_physics = []
 
