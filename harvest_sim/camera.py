@@ -21,6 +21,7 @@ import logging
 import math
 import pkgutil
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -46,6 +47,9 @@ FAR_PLANE_ZBUFFER = 1.0 - 1e-7
 TINY_PRINCIPAL_OFFSET_PX = (0.5, -0.5)
 #: Head joints of every robot (docs/CONTRACTS.md §1).
 HEAD_PAN_JOINT, HEAD_TILT_JOINT = "head_1_joint", "head_2_joint"
+#: Rendered frames the camera keeps for the oracle detector, newest last (project's choice: a
+#: scan's views; an older frame is rendered again from its pose, harvest_sim/oracle.py).
+RECENT_FRAMES = 6
 _EGL_PLUGINS: dict[int, int] = {}
 
 
@@ -257,6 +261,8 @@ class HeadCamera:
         self._renderer, self.renderer_name = resolve_renderer(self.client, cfg.renderer)
         self.intrinsics = camera_intrinsics(cfg, self.renderer_name)
         self.free_pose: np.ndarray | None = None
+        #: the last rendered frames (with their segmentation), for the oracle detector only
+        self.recent_frames: deque[CameraFrame] = deque(maxlen=RECENT_FRAMES)
         # (link, shape index, rgba) of the visuals that move rigidly with the camera: its housing
         # and the head around it, hidden while the head camera renders (see render)
         self._own_visuals: list[tuple[int, int, list[float]]] = []
@@ -409,8 +415,10 @@ class HeadCamera:
         if not np.any(np.isfinite(noisy)):
             raise SimulationError("rendered depth has no valid pixel; is the camera inside a body "
                                   "or looking at empty space?")
-        return CameraFrame(
+        frame = CameraFrame(
             rgb=np.ascontiguousarray(rgba[..., :3]), depth=noisy, depth_clean=depth,
             seg_body=body, seg_link=link, intrinsics=self.intrinsics, cam_to_world=pose,
             render_time_s=elapsed, renderer=self.renderer_name, head=self.head_angles(),
         )
+        self.recent_frames.append(frame)
+        return frame

@@ -22,7 +22,8 @@ from perception.depth import (
 from perception.detector import GrapeDetector
 from perception.exceptions import InvalidFrameError, PerceptionError
 from perception.fusion import FusedBunch, Observation, fuse_detections
-from perception.types import BunchDetection, CameraIntrinsics, RgbdFrame
+from perception.guard import DetectorOutputError, Rejection, check_detections
+from perception.types import BunchDetection, CameraIntrinsics, CutPointDetection, RgbdFrame
 
 __all__ = [
     "VARIETIES",
@@ -30,17 +31,21 @@ __all__ = [
     "CameraIntrinsics",
     "ColorRange",
     "ConfigError",
+    "CutPointDetection",
     "DetectorConfig",
+    "DetectorOutputError",
     "FusedBunch",
     "GrapeDetector",
     "InvalidFrameError",
     "Observation",
     "PerceptionError",
+    "Rejection",
     "RgbdFrame",
     "StemModel",
     "VarietyModel",
     "deproject",
     "depth_to_points",
+    "check_detections",
     "fuse_detections",
     "invert_transform",
     "linearize_depth",

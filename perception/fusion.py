@@ -4,7 +4,10 @@ Association is greedy on 3D distance between peduncle points in the world frame:
 in order; each view's detections are matched to the current fused bunches by increasing distance,
 one-to-one (a bunch cannot appear twice in one view), within ``merge_radius_m``; unmatched
 detections start new bunches. The fused peduncle, centroid and size are confidence-weighted means
-of the observations, and every observation is kept. Greedy nearest-first matching gives the same
+of the observations, and every observation is kept. When every observation of a bunch carries a 3x3
+covariance (``BunchDetection.covariance``), the fused cut point is the inverse-covariance
+(information) weighted mean instead, and the fused bunch carries the fused covariance
+``(sum C_i^-1)^-1``. Greedy nearest-first matching gives the same
 result as an optimal (Hungarian) assignment whenever bunches are farther apart than twice the
 merge radius, which is the case the radius should be chosen for (bunches hang >= 10 cm apart, a
 peduncle estimate errs by about a centimetre).
@@ -38,6 +41,9 @@ _MIN_WEIGHT = 1e-3
 #: Slack around a bunch's extent within which a stemless detection counts as a fragment of it [m]
 #: (project's choice: about one berry diameter and a half).
 FRAGMENT_MARGIN_M = 0.03
+#: Added to the diagonal of each covariance before it is inverted [m^2] (project's choice: a
+#: 0.1 mm standard deviation, so a perfect detector's zero covariance stays invertible).
+COVARIANCE_FLOOR_M2 = 1e-8
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +67,8 @@ class FusedBunch:
         observations: every (view, detection) pair, in view order.
         spread_m: RMS distance of the observations' cut points from the fused one [m]
             (0 for a single view): a measure of how well the views agree.
+        covariance: (3, 3) fused covariance of ``peduncle_world`` [m^2] when every observation
+            had one (inverse-covariance fusion), else None.
     """
 
     peduncle_world: np.ndarray
@@ -70,6 +78,7 @@ class FusedBunch:
     variety: str
     observations: tuple[Observation, ...]
     spread_m: float
+    covariance: np.ndarray | None = None
 
     @property
     def n_views(self) -> int:
@@ -90,6 +99,12 @@ def _weighted_fuse(observations: list[Observation]) -> FusedBunch:
         w = w * np.array([1.0 if d.stem_found else 0.1 for d in dets])
     w = w / w.sum()
     ped = np.sum(w[:, None] * np.array([d.peduncle_world for d in dets]), axis=0)
+    cov = None
+    if all(d.covariance is not None for d in dets):
+        info = [np.linalg.inv(d.covariance + COVARIANCE_FLOOR_M2 * np.eye(3)) for d in dets]
+        cov = np.linalg.inv(np.sum(info, axis=0))
+        cov = 0.5 * (cov + cov.T)
+        ped = cov @ np.sum([i @ d.peduncle_world for i, d in zip(info, dets)], axis=0)
     cen = np.sum(w[:, None] * np.array([d.centroid_world for d in dets]), axis=0)
     size = np.sum(w[:, None] * np.array([d.size_m for d in dets]), axis=0)
     spread = float(np.sqrt(np.mean([np.sum((d.peduncle_world - ped) ** 2) for d in dets])))
@@ -98,7 +113,7 @@ def _weighted_fuse(observations: list[Observation]) -> FusedBunch:
     return FusedBunch(
         peduncle_world=ped, centroid_world=cen, size_m=(float(size[0]), float(size[1])),
         confidence=conf, variety=best.variety, observations=tuple(observations),
-        spread_m=spread,
+        spread_m=spread, covariance=cov,
     )
 
 

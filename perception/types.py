@@ -28,7 +28,9 @@ from perception.exceptions import InvalidFrameError
 __all__ = [
     "BunchDetection",
     "CameraIntrinsics",
+    "CutPointDetection",
     "RgbdFrame",
+    "check_covariance",
     "check_rigid_transform",
 ]
 
@@ -264,6 +266,10 @@ class BunchDetection:
         stem_found: True when the peduncle was seen; False when it was placed by the fallback
             (top centre of the bunch).
         bbox_px: (u_min, v_min, u_max, v_max) pixel bounds of the mask, ints, max exclusive.
+        covariance: optional (3, 3) covariance of ``peduncle_world`` in the world frame [m^2]
+            (symmetric, positive semi-definite); when every observation of a bunch has one,
+            :func:`perception.fuse_detections` fuses by inverse covariance instead of by
+            confidence. None: unknown.
     """
 
     mask: np.ndarray
@@ -276,6 +282,7 @@ class BunchDetection:
     variety: str
     stem_found: bool = False
     bbox_px: tuple[int, int, int, int] = (0, 0, 0, 0)
+    covariance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         mask = np.asarray(self.mask)
@@ -312,3 +319,56 @@ class BunchDetection:
         object.__setattr__(self, "confidence", conf)
         object.__setattr__(self, "stem_found", bool(self.stem_found))
         object.__setattr__(self, "bbox_px", tuple(int(x) for x in self.bbox_px))
+        if self.covariance is not None:
+            object.__setattr__(self, "covariance",
+                               check_covariance(self.covariance, "BunchDetection.covariance"))
+
+
+def check_covariance(matrix: object, name: str = "covariance") -> np.ndarray:
+    """Return ``matrix`` as a read-only float64 (3, 3) covariance [m^2], or raise.
+
+    Allowed: finite, symmetric (to 1e-9 m^2 or 1e-6 relative), eigenvalues >= -1e-12 m^2.
+    """
+    c = np.array(matrix, dtype=np.float64, copy=True)
+    if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+        raise InvalidFrameError(f"{name} must be a finite (3, 3) matrix [m^2]; got {c!r}")
+    scale = max(float(np.max(np.abs(c))), 1e-12)
+    if float(np.max(np.abs(c - c.T))) > max(1e-9, 1e-6 * scale):
+        raise InvalidFrameError(f"{name} must be symmetric; got {c.tolist()}")
+    c = 0.5 * (c + c.T)
+    low = float(np.min(np.linalg.eigvalsh(c)))
+    if low < -1e-12:
+        raise InvalidFrameError(
+            f"{name} must be positive semi-definite; smallest eigenvalue {low:.3e} m^2")
+    c.setflags(write=False)
+    return c
+
+
+@dataclass(frozen=True, eq=False)
+class CutPointDetection:
+    """The simpler detection a user's detector may return instead of :class:`BunchDetection`.
+
+    Only the cut point in the camera frame is required; :func:`perception.guard.check_detections`
+    fills in the rest from the frame (pixel by projection, world point by ``cam_to_world``, the
+    mask from ``bbox_px`` when no mask is given, centroid and size from ``size_m`` hanging below
+    the cut point). Values are not validated here (a user's detector may hand in anything); the
+    guard refuses bad ones with a reason.
+
+    Attributes:
+        peduncle_cam: (3,) cut point in the camera optical frame [m] (z forward).
+        confidence: score in [0, 1].
+        bbox_px: optional (u_min, v_min, u_max, v_max) box of the bunch [px], max exclusive.
+        mask: optional (H, W) bool mask of the bunch.
+        size_m: (width, height) of the bunch [m]; the default is a mid-size table-grape bunch
+            (project's choice, 0.11 x 0.18 m).
+        covariance_cam: optional (3, 3) covariance of ``peduncle_cam`` in the camera frame [m^2].
+        variety: free label.
+    """
+
+    peduncle_cam: object
+    confidence: float = 1.0
+    bbox_px: tuple[int, int, int, int] | None = None
+    mask: object = None
+    size_m: tuple[float, float] = (0.11, 0.18)
+    covariance_cam: object = None
+    variety: str = "unknown"

@@ -1,7 +1,8 @@
-"""``harvest-sim perceive [SCENARIO] [--seed N] [--out DIR]``: render a head scan, detect, score.
+"""``harvest-sim perceive [SCENARIO] [--seed N] [--out DIR] [--detector SPEC] [--appearance A]``.
 
 Builds the scenario's world with its robot, points the head at each scan target, renders the
-head RGB-D camera, runs :class:`perception.GrapeDetector` on every view, fuses the views with
+head RGB-D camera, runs the scenario's detector (``perception.detector``, default the built-in
+:class:`perception.GrapeDetector`; :mod:`harvest_sim.detectors`) on every view, fuses the views with
 :func:`perception.fusion.fuse_detections`, and scores the fused peduncle points against the
 ground-truth cut points (:mod:`harvest_sim.perception_eval`). Writes ``DIR/report.json`` and one
 overlay PNG per view (``DIR/overlays/view<k>.png``). Exit 0 when recall and precision reach the
@@ -51,20 +52,35 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--seed", type=int, default=None, help="episode seed (default: scenario's)")
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default: runs/perceive-<scenario>-seed<N>)")
+    parser.add_argument("--detector", default=None, metavar="SPEC",
+                        help="builtin, oracle, package.module:factory or path/to/file.py:factory "
+                             "(default: the scenario's perception.detector)")
+    parser.add_argument("--appearance", choices=("clean", "field"), default=None,
+                        help="world appearance preset (default: the scenario's world.appearance)")
     return parser
 
 
-def _detector(scenario: Scenario):
-    from perception.detector import GrapeDetector
+def with_appearance(scenario: Scenario, appearance: str | None) -> Scenario:
+    """``scenario`` with ``world.appearance`` replaced (None: unchanged), revalidated."""
+    if appearance is None:
+        return scenario
+    from harvest_sim.config.world import WorldConfig
 
-    return GrapeDetector(scenario.perception.to_detector_config())
+    data = scenario.world.model_dump()
+    data["appearance"] = appearance
+    return scenario.model_copy(update={"world": WorldConfig.model_validate(data)})
 
 
 def perceive(scenario: Scenario, seed: int, out_dir: Path | None = None,
              overlays: bool = True) -> dict:
     """Run one perceive episode and return the report dict (written to ``out_dir`` if given)."""
+    from harvest_sim.detectors import build_detector
     from perception.fusion import fuse_detections
 
+    # a detector that cannot load is bad input, found before anything is written or built; the
+    # oracle needs the world
+    detector = None if scenario.perception.detector == "oracle" else \
+        build_detector(scenario, None, seed)
     report = base_report("perceive", scenario, seed)
     if out_dir is not None:
         out_dir = Path(out_dir)
@@ -73,7 +89,7 @@ def perceive(scenario: Scenario, seed: int, out_dir: Path | None = None,
     try:
         world = World.build(client, scenario.world, scenario.camera, seed=seed,
                             robot=scenario.robot)
-        detector = _detector(scenario)
+        detector = detector or build_detector(scenario, world, seed)
         frames = world.scan()
         truths = world.ground_truth()
         views_truth, per_view, view_rows = [], [], []
@@ -124,6 +140,8 @@ def perceive(scenario: Scenario, seed: int, out_dir: Path | None = None,
             "note": _note(result),
             "goals": {"recall": RECALL_GOAL, "precision": PRECISION_GOAL},
             "overlays": overlay_paths,
+            "detector": detector.stats(),
+            "appearance": scenario.world.appearance,
         })
         report["perception"] = result
         report["world"] = {"build_time_s": world.build_time_s,
@@ -155,7 +173,10 @@ def _note(result: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim perceive``; returns the exit status."""
+    from harvest_sim.detectors import with_detector
+
     scenario = load_scenario(args.scenario)
+    scenario = with_appearance(with_detector(scenario, args.detector), args.appearance)
     seed = scenario.seed if args.seed is None else int(args.seed)
     if seed < 0:
         from harvest_sim.exceptions import ScenarioError

@@ -45,6 +45,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         help="one video frame every K control ticks (default 0: 30 frames per "
                              "simulated second, real-time playback)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--detector", default=None, metavar="SPEC",
+                        help="builtin, oracle, package.module:factory or path/to/file.py:factory "
+                             "(default: the scenario's perception.detector)")
+    parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
+                        help='write a rerun recording (needs: pip install -e ".[rerun]")')
     return parser
 
 
@@ -76,7 +81,8 @@ class _Progress:
 
 def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                 out: Path | None = None, *, video: bool = False, gui: bool = False,
-                frames_every: int = 0, progress: bool = False) -> tuple[int, dict[str, Any]]:
+                frames_every: int = 0, progress: bool = False, detector: str | None = None,
+                rerun: Path | None = None) -> tuple[int, dict[str, Any]]:
     """Run one episode and write its run directory; returns (exit status, report).
 
     Raises :class:`~harvest_sim.exceptions.ScenarioError` for a bad scenario (before anything
@@ -84,16 +90,24 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
     """
     import pybullet as p
 
+    from harvest_sim.detectors import build_detector, with_detector
     from harvest_sim.episode import HarvestEpisode
     from harvest_sim.exceptions import ScenarioError
 
-    scenario = load_scenario(scenario_name)
+    scenario = with_detector(load_scenario(scenario_name), detector)
     if scenario.harvest is None:
         raise ScenarioError(f"{scenario.source_path}: harvest: required for `run`; allowed: a "
                             "harvesting scenario such as harvest_single_arm or harvest_dual_arm")
     if frames_every < 0:
         raise ScenarioError(f"--frames-every {frames_every}: allowed: 0 or K ≥ 1")
     seed = scenario.seed if seed is None else int(seed)
+    if rerun is not None:
+        from harvest_sim.rerun_log import import_rerun
+
+        import_rerun()  # bad input (exit 2) before anything runs
+    # a detector that cannot load is bad input too; the oracle needs the world, built below
+    guarded = None if scenario.perception.detector == "oracle" else \
+        build_detector(scenario, None, seed)
     run_dir = Path(out) if out is not None else Path("runs") / f"{scenario.name}-seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     report = base_report("run", scenario, seed)
@@ -102,6 +116,7 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
     client = p.connect(p.GUI if gui else p.DIRECT)
     bar = _Progress(progress)
     episode = None
+    recording = None
     status = EXIT_FAILED
     wall0 = time.perf_counter()
 
@@ -113,6 +128,12 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
 
     try:
         episode = HarvestEpisode(scenario, seed, client, make_video if video else None, bar)
+        episode.detector = guarded or build_detector(scenario, episode.world, seed)
+        if rerun is not None:
+            from harvest_sim.rerun_log import RerunRecorder, attach_to_episode
+
+            recording = RerunRecorder(Path(rerun), f"{scenario.name} seed {seed}")
+            attach_to_episode(recording, episode)
         results = episode.run()
         report.update(results)
         reach = [r for r in results["bunches"] if r["detected"] and r["reachable"]]
@@ -133,6 +154,10 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
     finally:
         bar.close()
         report["wall_time_s"] = time.perf_counter() - wall0
+        if episode is not None and hasattr(episode.detector, "stats"):
+            report["detector"] = episode.detector.stats()
+        if recording is not None:
+            report["rerun"] = str(recording.close())
         if episode is not None:
             if report["outcome"] in ("interrupted", "error"):
                 try:  # partial results of what ran
@@ -159,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim run``."""
     status, report = run_episode(args.scenario, args.seed, args.out, video=args.video,
                                  gui=args.gui, frames_every=args.frames_every,
-                                 progress=not args.no_progress)
+                                 progress=not args.no_progress, detector=args.detector,
+                                 rerun=args.rerun)
     summary = report.get("summary") or {}
     out = args.out or Path("runs") / f"{report['scenario_name']}-seed{report['seed']}"
     line = (f"{report['outcome']}: {summary.get('in_box', 0)}/{summary.get('bunches', '?')} "
@@ -167,5 +193,8 @@ def run(args: argparse.Namespace) -> int:
             f"detected); report: {Path(out) / 'report.json'}")
     if report.get("error"):
         line += f"; {report['error']}"
+    detector_verdict = (report.get("detector") or {}).get("verdict", "ok")
+    if detector_verdict != "ok":
+        line += f"; detector: {detector_verdict}"
     sys.stderr.write(line + "\n")
     return status

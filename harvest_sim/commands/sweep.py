@@ -11,6 +11,7 @@ bad input, 130 when interrupted (the finished episodes are kept).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 from pathlib import Path
@@ -39,7 +40,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="when resuming, also re-run the seeds that ended with an error")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-plots", action="store_true", help="do not write plots/")
+    parser.add_argument("--detector", default=None, metavar="SPEC",
+                        help="builtin, oracle, package.module:factory or path/to/file.py:factory "
+                             "for every episode (default: the scenario's perception.detector)")
     return parser
+
+
+def detector_episode(scenario: str, seed: int, out_dir: Path, *, detector: str) -> dict:
+    """The real harvesting episode with ``--detector`` (a module-level function: workers
+    unpickle it by name)."""
+    from harvest_sim.commands.run import run_episode
+
+    _, report = run_episode(scenario, seed, Path(out_dir), video=False, progress=False,
+                            detector=detector)
+    return report
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,12 +65,19 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--workers {args.workers}: allowed: 1 or more")
     if args.scheduler is not None:
         check_scheduler_address(args.scheduler)
+    from harvest_sim.detectors import build_detector, with_detector
+
     scenario = load_scenario(args.scenario)  # bad scenario → exit 2 before any worker starts
+    scenario = with_detector(scenario, args.detector)  # relative paths made absolute here
+    if scenario.perception.detector != "oracle":
+        build_detector(scenario, None, scenario.seed)  # a detector that cannot load → exit 2
     if scenario.harvest is None:
         raise ScenarioError(f"{scenario.source_path}: harvest: required for `sweep`; allowed: a "
                             "harvesting scenario such as harvest_single_arm")
     out = args.out or Path("runs") / f"sweep-{scenario.name}"
-    result = run_sweep(str(args.scenario), seeds, out, workers=args.workers,
+    episode = None if args.detector is None else \
+        functools.partial(detector_episode, detector=scenario.perception.detector)
+    result = run_sweep(str(args.scenario), seeds, out, workers=args.workers, episode=episode,
                        scheduler=args.scheduler, scenario_name=scenario.name,
                        retry_errors=args.retry_errors, progress=not args.no_progress,
                        plots=not args.no_plots)

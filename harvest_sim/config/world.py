@@ -253,3 +253,9 @@ class WorldConfig(StrictModel):
         default_factory=PlacementConfig, description="Robot placement in the row."
     )
     gravity_m_s2: float = Field(9.81, ge=0.0, le=20.0, description="Gravity magnitude [m/s²].")
+    appearance: Literal["clean", "field"] = Field(
+        "clean",
+        description="Look of the rendered images; allowed: clean (flat colours, no background), "
+                    "field (textured leaves, bark, ground and bloomed berries, a sky and far rows, "
+                    "shadows, low sun and backlight, more leaves round the bunches; "
+                    "harvest_sim/world/appearance.py).")
