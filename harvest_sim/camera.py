@@ -47,6 +47,10 @@ FAR_PLANE_ZBUFFER = 1.0 - 1e-7
 TINY_PRINCIPAL_OFFSET_PX = (0.5, -0.5)
 #: Head joints of every robot (docs/CONTRACTS.md §1).
 HEAD_PAN_JOINT, HEAD_TILT_JOINT = "head_1_joint", "head_2_joint"
+#: Distance of TinyRenderer's shadow-casting light from the scene [m] (project's choice, measured
+#: here on a box and a panel: 3 m darkens most of the image, 30 m casts no shadow, 8 m casts the
+#: box's shadow with some acne).
+SHADOW_LIGHT_DISTANCE_M = 8.0
 #: Rendered frames the camera keeps for the oracle detector, newest last (project's choice: a
 #: scan's views; an older frame is rendered again from its pose, harvest_sim/oracle.py).
 RECENT_FRAMES = 6
@@ -261,6 +265,8 @@ class HeadCamera:
         self._renderer, self.renderer_name = resolve_renderer(self.client, cfg.renderer)
         self.intrinsics = camera_intrinsics(cfg, self.renderer_name)
         self.free_pose: np.ndarray | None = None
+        #: bodies a depth camera measures nothing on (the field preset's sky): depth NaN there
+        self.no_depth_bodies: tuple[int, ...] = ()
         #: the last rendered frames (with their segmentation), for the oracle detector only
         self.recent_frames: deque[CameraFrame] = deque(maxlen=RECENT_FRAMES)
         # (link, shape index, rgba) of the visuals that move rigidly with the camera: its housing
@@ -390,13 +396,16 @@ class HeadCamera:
         hide = self._own_visuals if cam_to_world is None else []
         t0 = time.perf_counter()
         self._set_alpha(hide, visible=False)
+        # TinyRenderer's shadow map is taken from the light at lightDistance; without shadows
+        # the argument is left out (the clean images stay as they were)
+        extra = {"lightDistance": SHADOW_LIGHT_DISTANCE_M} if light.shadows else {}
         try:
             out = p.getCameraImage(
                 w, h, viewMatrix=view_matrix(pose), projectionMatrix=self._projection,
                 renderer=self._renderer, flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
                 lightDirection=list(light.direction), lightAmbientCoeff=light.ambient,
                 lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular,
-                shadow=int(light.shadows), physicsClientId=self.client,
+                shadow=int(light.shadows), physicsClientId=self.client, **extra,
             )
         finally:
             self._set_alpha(hide, visible=True)
@@ -408,6 +417,8 @@ class HeadCamera:
         depth = linearize_depth(np.clip(zbuf, 0.0, 1.0), self.cfg.near_m, self.cfg.far_m)
         depth = np.where(zbuf >= FAR_PLANE_ZBUFFER, np.nan, depth).astype(np.float32)
         body, link = decode_segmentation(seg)
+        if self.no_depth_bodies:
+            depth[np.isin(body, self.no_depth_bodies)] = np.nan
         elapsed = time.perf_counter() - t0
         noisy = depth
         if noise and self.noise is not None and self.noise.enabled:

@@ -68,6 +68,8 @@ def with_appearance(scenario: Scenario, appearance: str | None) -> Scenario:
 
     data = scenario.world.model_dump()
     data["appearance"] = appearance
+    if "lighting" not in scenario.world.model_fields_set:
+        del data["lighting"]  # the preset's lighting defaults apply
     return scenario.model_copy(update={"world": WorldConfig.model_validate(data)})
 
 

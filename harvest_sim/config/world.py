@@ -239,7 +239,22 @@ class PlacementConfig(StrictModel):
 
 
 class WorldConfig(StrictModel):
-    """The vineyard world: one row section, its bunches and leaves, the box, light and noise."""
+    """The vineyard world: one row section, its bunches and leaves, the box, light and noise.
+
+    With ``appearance: field`` and no ``lighting`` section, the lighting defaults are the field
+    preset's (harvest_sim/world/appearance.py FIELD_LIGHTING: a low sun from the far side of the
+    row, less ambient light, shadows).
+    """
+
+    @model_validator(mode="before")
+    @classmethod
+    def _field_lighting(cls, data: object) -> object:
+        if isinstance(data, dict) and data.get("appearance") == "field" and \
+                "lighting" not in data:
+            from harvest_sim.world.appearance import FIELD_LIGHTING
+
+            data = {**data, "lighting": dict(FIELD_LIGHTING)}
+        return data
 
     row: RowConfig = Field(default_factory=RowConfig, description="Trellis geometry.")
     bunches: BunchConfig = Field(default_factory=BunchConfig, description="Grape bunches.")

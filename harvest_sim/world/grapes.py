@@ -154,7 +154,7 @@ def berries_mesh(geometry: BunchGeometry, palette: Palette) -> MeshBuilder:
     sphere = trimesh.creation.icosphere(subdivisions=BERRY_SUBDIVISIONS, radius=1.0)
     builder = MeshBuilder(palette)
     for centre, radius, colour in zip(geometry.centres, geometry.radii, geometry.colours):
-        builder.add(sphere.vertices * radius + centre, sphere.faces, colour)
+        builder.add(sphere.vertices * radius + centre, sphere.faces, colour, "berry")
     return builder
 
 

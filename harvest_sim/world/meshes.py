@@ -54,6 +54,15 @@ class Palette:
         # PyBullet's texture v runs from the bottom row (v = 0) to the top row (v = 1).
         return ((col + 0.5) / self.side, 1.0 - (row + 0.5) / self.side)
 
+    def surface_uvs(self, rgb: np.ndarray | tuple[float, float, float], surface: str | None,
+                    vertices: np.ndarray) -> np.ndarray:
+        """UVs (N, 2) of a part's vertices: every vertex on the texel of ``rgb`` (flat colour).
+
+        ``surface`` (leaf, bark, post, berry, ...) is ignored here; a textured palette
+        (harvest_sim/world/appearance.py) maps the part onto a texture tile of that surface.
+        """
+        return np.tile(np.asarray(self.uv(rgb), dtype=np.float64), (len(vertices), 1))
+
     def image(self) -> np.ndarray:
         """The palette as an (side, side, 3) uint8 RGB image."""
         img = np.full((self.side * self.side, 3), 128, dtype=np.uint8)
@@ -91,19 +100,21 @@ class MeshBuilder:
         """Vertices added so far."""
         return self._count
 
-    def add(self, vertices: np.ndarray, faces: np.ndarray, rgb: np.ndarray | tuple) -> None:
-        """Add a triangle mesh (vertices (N, 3) [m], faces (M, 3) indices) in one colour."""
+    def add(self, vertices: np.ndarray, faces: np.ndarray, rgb: np.ndarray | tuple,
+            surface: str | None = None) -> None:
+        """Add a triangle mesh (vertices (N, 3) [m], faces (M, 3) indices) in one colour;
+        ``surface`` names what it is (leaf, bark, berry, ...) for a textured palette."""
         v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        uv = self.palette.uv(rgb)
         self._vertices.append(v)
         self._faces.append(f + self._count)
-        self._uvs.append(np.tile(np.asarray(uv, dtype=np.float64), (len(v), 1)))
+        self._uvs.append(self.palette.surface_uvs(rgb, surface, v))
         self._count += len(v)
 
-    def add_trimesh(self, mesh: trimesh.Trimesh, rgb: np.ndarray | tuple) -> None:
+    def add_trimesh(self, mesh: trimesh.Trimesh, rgb: np.ndarray | tuple,
+                    surface: str | None = None) -> None:
         """Add a trimesh mesh in one colour."""
-        self.add(mesh.vertices, mesh.faces, rgb)
+        self.add(mesh.vertices, mesh.faces, rgb, surface)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(vertices (N, 3), faces (M, 3), uvs (N, 2)) of everything added."""

@@ -25,7 +25,7 @@ from harvest_sim.camera import HeadCamera, Lighting
 from harvest_sim.config.camera import CameraConfig
 from harvest_sim.config.world import WorldConfig
 from harvest_sim.exceptions import HarvestSimError
-from harvest_sim.world import vineyard
+from harvest_sim.world import appearance, vineyard
 from harvest_sim.world.box import HarvestBox, create_box
 from harvest_sim.world.grapes import (
     PEDUNCLE_LINK,
@@ -35,7 +35,6 @@ from harvest_sim.world.grapes import (
     sample_bunch,
 )
 from harvest_sim.world.ground_truth import BunchTruth
-from harvest_sim.world.meshes import Palette
 
 logger = logging.getLogger(__name__)
 
@@ -125,7 +124,7 @@ class World:
         place = cfg.placement
         self.layout = vineyard.sample_layout(cfg, rng, place.along_row_m)
         h = self.layout.canopy_height
-        palette = Palette()
+        palette = appearance.make_palette(cfg.appearance, self.seed)
         bc = cfg.bunches
 
         n = int(rng.integers(bc.count[0], bc.count[1] + 1))
@@ -154,6 +153,10 @@ class World:
         trellis_mesh = vineyard.build_trellis_mesh(cfg, self.layout, rng, palette, shoots)
         leaves_mesh = vineyard.build_leaves_mesh(
             cfg, self.layout, rng, palette, [s[2] for s in specs], [s[0].length for s in specs])
+        if cfg.appearance == "field":  # its own generator: the same bunches as the clean preset
+            appearance.add_foliage(leaves_mesh, self.layout, palette.rng, cfg.leaves.size_m,
+                                   vineyard.LEAF_RGB, [s[2] for s in specs],
+                                   [s[0].length for s in specs], cfg.row.canopy_width_m)
         self.lighting = Lighting.sample(cfg.lighting, rng)
         palette.load(client)
 
@@ -172,8 +175,12 @@ class World:
         if robot_name is not None:
             self._load_robot(robot_name)
         self._create_box()
+        self.backdrop = None if cfg.appearance != "field" else appearance.build_backdrop(
+            client, self.layout, self.base_pose()[:2], palette.rng)
         self.camera = HeadCamera(client, self.camera_cfg, self.robot, lighting=self.lighting,
                                  noise=cfg.depth_noise, rng=rng)
+        if self.backdrop is not None:
+            self.camera.no_depth_bodies = tuple(self.backdrop.no_depth)
         if self.robot is None:
             base = self.base_pose()
             yaw = base[2]

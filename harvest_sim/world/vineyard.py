@@ -91,7 +91,7 @@ def build_trellis_mesh(
     builder = MeshBuilder(palette)
     for x in layout.post_x:
         builder.add_trimesh(segment_cylinder([x, 0.0, 0.0], [x, 0.0, h + 0.06], row.post_radius_m,
-                                             10), _jitter(POST_RGB, rng))
+                                             10), _jitter(POST_RGB, rng), "post")
     for x in layout.trunk_x:
         # A trunk bends a little on its way up, then splits into arms along the wires.
         z = np.linspace(0.0, h, 6)
@@ -99,7 +99,7 @@ def build_trellis_mesh(
         wobble[0] = 0.0
         pts = np.column_stack([x + wobble[:, 0], wobble[:, 1], z])
         for mesh in polyline_tube(pts, row.trunk_radius_m, 8):
-            builder.add_trimesh(mesh, _jitter(WOOD_RGB, rng))
+            builder.add_trimesh(mesh, _jitter(WOOD_RGB, rng), "bark")
     half_w = 0.5 * row.canopy_width_m
     wire_y = np.linspace(-half_w, half_w, row.wires_across) if row.wires_across > 1 else [0.0]
     for y in wire_y:
@@ -116,9 +116,10 @@ def build_trellis_mesh(
             ys = y * np.minimum(1.0, 3.0 * t) + rng.normal(0.0, 0.015, 7)
             zs = h + 0.01 + rng.normal(0.0, 0.008, 7)
             for mesh in polyline_tube(np.column_stack([xs, ys, zs]), CANE_RADIUS, 6):
-                builder.add_trimesh(mesh, _jitter(WOOD_RGB, rng))
+                builder.add_trimesh(mesh, _jitter(WOOD_RGB, rng), "bark")
     for top, bottom in shoot_segments:
-        builder.add_trimesh(segment_cylinder(top, bottom, SHOOT_RADIUS, 6), _jitter(SHOOT_RGB, rng))
+        builder.add_trimesh(segment_cylinder(top, bottom, SHOOT_RADIUS, 6), _jitter(SHOOT_RGB, rng),
+                            "shoot")
     return builder
 
 
@@ -151,7 +152,7 @@ def _leaf_mesh(builder: MeshBuilder, centre: np.ndarray, normal_euler: np.ndarra
                rgb: np.ndarray) -> None:
     verts, faces = leaf_polygon(size)
     rot = np.asarray(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(normal_euler.tolist())))
-    builder.add(verts @ rot.reshape(3, 3).T + centre, faces, rgb)
+    builder.add(verts @ rot.reshape(3, 3).T + centre, faces, rgb, "leaf")
 
 
 def build_leaves_mesh(
