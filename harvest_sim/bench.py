@@ -20,7 +20,8 @@ Entries:
   and of levels;
 * ``kinematics_both_tools`` (``RobotModel.frame_jacobians`` for both TCPs, one call) vs
   ``pybullet_calculate_jacobian`` (two ``calculateJacobian`` calls for the same frames);
-* ``detect_frame`` vs ``render_frame`` (the head camera of the default scenario, 640×480);
+* ``detect_frame`` vs ``render_frame`` (the head camera of the default scenario, 640×480), and
+  ``render_frame_field`` (the same view with ``world.appearance: field``) vs ``render_frame``;
 * ``episode_realtime_factor`` of the default scenario without and with video;
 * ``sweep_2_workers`` vs ``sweep_1_worker`` on the same seeds, and their parallel efficiency.
 """
@@ -367,39 +368,56 @@ def _detector(scenario: Any) -> Any:
 
 
 def bench_perception(settings: BenchSettings, seed: int = 0) -> list[dict]:
-    """One head-camera render (640×480) vs one detection on such a frame."""
+    """One head-camera render (640×480) vs one detection on such a frame, and the render of the
+    same view with the ``field`` appearance (its own client, the same bunches) vs the clean one."""
     import pybullet as p
 
+    from harvest_sim.commands.perceive import with_appearance
     from harvest_sim.scenario import DEFAULT_SCENARIO, load_scenario
     from harvest_sim.world import World
 
     scenario = load_scenario(DEFAULT_SCENARIO)
+    field = with_appearance(scenario, "field")
     client = p.connect(p.DIRECT)
+    client_field = p.connect(p.DIRECT)
     try:
         world = World.build(client, scenario.world, scenario.camera, seed=seed,
                             robot=scenario.robot)
+        world_field = World.build(client_field, field.world, field.camera, seed=seed,
+                                  robot=field.robot)
         detector = _detector(scenario)
-        world.camera.look_at(world.scan_targets()[len(world.scan_targets()) // 2])
+        target = world.scan_targets()[len(world.scan_targets()) // 2]
+        world.camera.look_at(target)
+        world_field.camera.look_at(target)
         state = {"frame": world.camera.render()}
+        world_field.camera.render()  # warm-up
         detector.detect(state["frame"].to_rgbd())  # warm-up
         counts = []
 
         def render(i: int) -> None:
             state["frame"] = world.camera.render()
 
+        def render_field(i: int) -> None:
+            world_field.camera.render()
+
         def detect(i: int) -> None:
             counts.append(len(detector.detect(state["frame"].to_rgbd(stamp=float(i)))))
 
-        times = round_robin({"render": render, "detect": detect}, settings.frames)
+        times = round_robin({"render": render, "detect": detect, "field": render_field},
+                            settings.frames)
         renderer = getattr(state["frame"], "renderer", scenario.camera.renderer)
     finally:
+        p.disconnect(client_field)
         p.disconnect(client)
     size = f"{scenario.camera.width}x{scenario.camera.height}"
     note = (f"{DEFAULT_SCENARIO} seed {seed}, {size}, renderer {renderer}, "
             f"{settings.frames} frames, {int(np.median(counts)) if counts else 0} detections")
     return [time_entry("render_frame", times["render"], note=note),
             time_entry("detect_frame", times["detect"], "render_frame", times["render"],
-                       note=note)]
+                       note=note),
+            time_entry("render_frame_field", times["field"], "render_frame", times["render"],
+                       note=note + "; world.appearance field (textures, backdrop, shadows, "
+                                   "extra leaves)")]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -508,7 +526,8 @@ def run_bench(quick: bool = False, out: Path | None = None,
                                  ("kinematics_both_tools", "pybullet_calculate_jacobian")],
                                 lambda: bench_kinematics(settings))
         if "perception" in sections:
-            results += _section([("render_frame", None), ("detect_frame", "render_frame")],
+            results += _section([("render_frame", None), ("detect_frame", "render_frame"),
+                                 ("render_frame_field", "render_frame")],
                                 lambda: bench_perception(settings))
         if "episode" in sections:
             results += _section([("episode_realtime_factor", None),

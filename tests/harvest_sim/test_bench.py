@@ -18,7 +18,8 @@ EXPECTED = {
     ("hqp_step", "daqp_hierarchical"), ("hqp_step", "daqp_hierarchical_incl_matrices"),
     ("hqp_step", None), ("hqp_step_native", "hqp_step"), ("pybullet_calculate_jacobian", None),
     ("kinematics_both_tools", "pybullet_calculate_jacobian"), ("render_frame", None),
-    ("detect_frame", "render_frame"), ("episode_realtime_factor", None),
+    ("detect_frame", "render_frame"), ("render_frame_field", "render_frame"),
+    ("episode_realtime_factor", None),
     ("episode_realtime_factor_video", None), ("sweep_1_worker", None),
     ("sweep_2_workers", "sweep_1_worker"), ("sweep_parallel_efficiency", None),
 }
