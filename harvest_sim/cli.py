@@ -13,7 +13,7 @@ import sys
 
 from harvest_sim.exceptions import HarvestSimError
 
-COMMANDS = ("run", "validate", "perceive", "sweep", "bench", "show")
+COMMANDS = ("run", "validate", "perceive", "sweep", "bench", "show", "dataset")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
