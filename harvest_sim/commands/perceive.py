@@ -56,19 +56,24 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="builtin, oracle, package.module:factory or path/to/file.py:factory "
                              "(default: the scenario's perception.detector)")
     parser.add_argument("--appearance", choices=("clean", "field"), default=None,
-                        help="world appearance preset (default: the scenario's world.appearance)")
+                        help="world appearance preset (default: the scenario's world.appearance); "
+                             "field also brings its lighting (low sun, backlight, shadows)")
     return parser
 
 
 def with_appearance(scenario: Scenario, appearance: str | None) -> Scenario:
-    """``scenario`` with ``world.appearance`` replaced (None: unchanged), revalidated."""
+    """``scenario`` with ``world.appearance`` replaced (None: unchanged), revalidated.
+
+    Asking for ``field`` on the command line asks for its look, so its lighting
+    (appearance.FIELD_LIGHTING) replaces the scenario's; ``clean`` keeps the scenario's lighting.
+    """
     if appearance is None:
         return scenario
     from harvest_sim.config.world import WorldConfig
 
     data = scenario.world.model_dump()
     data["appearance"] = appearance
-    if "lighting" not in scenario.world.model_fields_set:
+    if appearance == "field":
         del data["lighting"]  # the preset's lighting defaults apply
     return scenario.model_copy(update={"world": WorldConfig.model_validate(data)})
 
