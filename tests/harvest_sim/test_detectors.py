@@ -138,3 +138,17 @@ def test_cli_bad_detector_exits_2_before_anything_runs(tmp_path: Path, capsys) -
     assert "detector file" in capsys.readouterr().err
     assert not out.exists()
     assert main(["run", "--detector", "oracle:", "--out", str(out)]) == 2
+    assert main(["sweep", "harvest_single_arm", "--seeds", "0:1", "--detector", "nope.py:make",
+                 "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_sweep_episode_with_a_detector_pickles_for_the_workers() -> None:
+    import functools
+    import pickle
+
+    from harvest_sim.commands.sweep import detector_episode
+
+    episode = functools.partial(detector_episode, detector=f"{EXAMPLE}:make_detector")
+    again = pickle.loads(pickle.dumps(episode))
+    assert again.func is detector_episode and again.keywords == episode.keywords
