@@ -31,18 +31,24 @@ def test_dataset_written_and_read_back_matches_render_and_truth(tmp_path: Path) 
     out = tmp_path / "ds"
     assert main(["dataset", "harvest_single_arm", "--seeds", "3:5", "--out", str(out),
                  "--size", "160x120", "--yolo", "--no-progress"]) == 0
+    assert check_dataset(out, (3, 4), 160, 120) > 10
+
+
+def check_dataset(out: Path, seeds: tuple[int, ...], width: int, height: int) -> int:
+    """Read a dataset of ``harvest_single_arm`` back and check it against the same seeds
+    rendered again; returns the number of keypoints checked (also usable on a big dataset)."""
     coco = json.loads((out / "annotations.json").read_text())
     assert coco["categories"][0]["keypoints"] == ["peduncle_top", "cut_point", "bunch_top"]
     scenario = load_scenario("harvest_single_arm")
-    camera = scenario.camera.model_copy(update={"width": 160, "height": 120})
+    camera = scenario.camera.model_copy(update={"width": width, "height": height})
     views = scenario.camera.scan.views
-    assert len(coco["images"]) == 2 * views
+    assert len(coco["images"]) == len(seeds) * views
     assert coco["info"]["images"] == len(coco["images"]) and coco["annotations"]
     by_image: dict[int, list[dict]] = {}
     for a in coco["annotations"]:
         by_image.setdefault(a["image_id"], []).append(a)
     checked_kp = 0
-    for seed in (3, 4):
+    for seed in seeds:
         client = p.connect(p.DIRECT)
         try:
             world = World.build(client, scenario.world, camera, seed=seed, robot=scenario.robot)
@@ -97,5 +103,5 @@ def test_dataset_written_and_read_back_matches_render_and_truth(tmp_path: Path) 
             for line in lines:
                 vals = [float(x) for x in line.split()]
                 assert vals[0] == 0 and len(vals) == 14 and all(0 <= x <= 1 for x in vals[1:5])
-    assert checked_kp > 10
     assert "kpt_shape: [3, 3]" in (out / "data.yaml").read_text()
+    return checked_kp
