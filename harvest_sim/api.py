@@ -42,27 +42,43 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                 out: Path | None = None, *, video: bool = False, gui: bool = False,
                 frames_every: int = 0, progress: bool = False,
                 on_progress: Callable[[str, dict], None] | None = None,
-                detector: Any = None) -> tuple[int, dict[str, Any]]:
+                detector: Any = None, rerun: Path | None = None) -> tuple[int, dict[str, Any]]:
     """Run one episode and write its run directory; returns (exit status, report).
 
-    ``detector``: an object with ``detect(perception.RgbdFrame) -> detections`` used instead of
-    the scenario's. Raises :class:`~harvest_sim.exceptions.ScenarioError` for a bad scenario
-    (before anything is written). Everything else that goes wrong inside the episode ends up in
-    the report (``outcome`` ``error`` or ``interrupted``), which is always written.
+    ``detector``: a ``perception.detector`` spec (``builtin``, ``oracle``, ``module:factory``,
+    ``file.py:factory``) that overrides the scenario's, or an object with
+    ``detect(perception.RgbdFrame) -> detections`` (guarded like any detector). ``rerun``: write
+    a rerun recording there (needs the ``rerun`` extra). Raises
+    :class:`~harvest_sim.exceptions.ScenarioError` for bad input (before anything is written).
+    Everything else that goes wrong inside the episode ends up in the report (``outcome``
+    ``error`` or ``interrupted``), which is always written.
     """
     import pybullet as p
 
+    from harvest_sim.detectors import build_detector, guard_detector, with_detector
     from harvest_sim.exceptions import ScenarioError
     from harvest_sim.harvest.episode import HarvestEpisode
     from harvest_sim.progress import EpisodeProgress
 
-    scenario = load_scenario(scenario_name)
+    spec = detector if isinstance(detector, str) or detector is None else None
+    scenario = with_detector(load_scenario(scenario_name), spec)
     if scenario.harvest is None:
         raise ScenarioError(f"{scenario.source_path}: harvest: required for `run`; allowed: a "
                             "harvesting scenario such as harvest_single_arm or harvest_dual_arm")
     if frames_every < 0:
         raise ScenarioError(f"--frames-every {frames_every}: allowed: 0 or K ≥ 1")
     seed = scenario.seed if seed is None else int(seed)
+    if rerun is not None:
+        from harvest_sim.rerun_log import import_rerun
+
+        import_rerun()  # bad input (exit 2) before anything runs
+    # a detector that cannot load is bad input too; the oracle needs the world (the episode)
+    if spec is None and detector is not None:
+        detector = guard_detector(detector, scenario)
+    elif scenario.perception.detector != "oracle":
+        detector = build_detector(scenario, None, seed)
+    else:
+        detector = None
     run_dir = Path(out) if out is not None else Path("runs") / f"{scenario.name}-seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     report = base_report("run", scenario, seed)
@@ -71,6 +87,7 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
     client = p.connect(p.GUI if gui else p.DIRECT)
     bar = EpisodeProgress(progress, on_progress)
     episode = None
+    recording = None
     status = EXIT_FAILED
     wall0 = time.perf_counter()
 
@@ -83,6 +100,11 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
     try:
         episode = HarvestEpisode(scenario, seed, client, make_video if video else None, bar,
                                  detector=detector)
+        if rerun is not None:
+            from harvest_sim.rerun_log import RerunRecorder, attach_to_episode
+
+            recording = RerunRecorder(Path(rerun), f"{scenario.name} seed {seed}")
+            attach_to_episode(recording, episode)
         results = episode.run()
         report.update(results)
         ok, why = outcome_of(results)
@@ -100,7 +122,10 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
     finally:
         bar.close()
         report["wall_time_s"] = time.perf_counter() - wall0
+        if recording is not None:
+            report["rerun"] = str(recording.close())
         if episode is not None:
+            report.setdefault("detector", episode.detector.stats())
             if report["outcome"] in ("interrupted", "error"):
                 try:  # partial results of what ran
                     partial = episode.results()

@@ -44,6 +44,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         help="one video frame every K control ticks (default 0: 30 frames per "
                              "simulated second, real-time playback)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--detector", default=None, metavar="SPEC",
+                        help="builtin, oracle, package.module:factory or path/to/file.py:factory "
+                             "(default: the scenario's perception.detector)")
+    parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
+                        help='write a rerun recording (needs: pip install -e ".[rerun]")')
     return parser
 
 
@@ -51,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim run``."""
     status, report = run_episode(args.scenario, args.seed, args.out, video=args.video,
                                  gui=args.gui, frames_every=args.frames_every,
-                                 progress=not args.no_progress)
+                                 progress=not args.no_progress, detector=args.detector,
+                                 rerun=args.rerun)
     summary = report.get("summary") or {}
     out = args.out or Path("runs") / f"{report['scenario_name']}-seed{report['seed']}"
     line = (f"{report['outcome']}: {summary.get('in_box', 0)}/{summary.get('bunches', '?')} "
@@ -61,5 +67,8 @@ def run(args: argparse.Namespace) -> int:
             f"report: {Path(out) / 'report.json'}")
     if report.get("error"):
         line += f"; {report['error']}"
+    detector_verdict = (report.get("detector") or {}).get("verdict", "ok")
+    if detector_verdict != "ok":
+        line += f"; detector: {detector_verdict}"
     sys.stderr.write(line + "\n")
     return status

@@ -239,7 +239,22 @@ class PlacementConfig(StrictModel):
 
 
 class WorldConfig(StrictModel):
-    """The vineyard world: one row section, its bunches and leaves, the box, light and noise."""
+    """The vineyard world: one row section, its bunches and leaves, the box, light and noise.
+
+    With ``appearance: field`` and no ``lighting`` section, the lighting defaults are the field
+    preset's (harvest_sim/world/appearance.py FIELD_LIGHTING: a low sun from the far side of the
+    row, less ambient light, shadows).
+    """
+
+    @model_validator(mode="before")
+    @classmethod
+    def _field_lighting(cls, data: object) -> object:
+        if isinstance(data, dict) and data.get("appearance") == "field" and \
+                "lighting" not in data:
+            from harvest_sim.world.appearance import FIELD_LIGHTING
+
+            data = {**data, "lighting": dict(FIELD_LIGHTING)}
+        return data
 
     row: RowConfig = Field(default_factory=RowConfig, description="Trellis geometry.")
     bunches: BunchConfig = Field(default_factory=BunchConfig, description="Grape bunches.")
@@ -253,3 +268,9 @@ class WorldConfig(StrictModel):
         default_factory=PlacementConfig, description="Robot placement in the row."
     )
     gravity_m_s2: float = Field(9.81, ge=0.0, le=20.0, description="Gravity magnitude [m/s²].")
+    appearance: Literal["clean", "field"] = Field(
+        "clean",
+        description="Look of the rendered images; allowed: clean (flat colours, no background), "
+                    "field (textured leaves, bark, ground and bloomed berries, a sky and far rows, "
+                    "shadows, low sun and backlight, more leaves round the bunches; "
+                    "harvest_sim/world/appearance.py).")

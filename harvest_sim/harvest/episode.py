@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from control.kinematics import RobotModel
+from harvest_sim.detectors import build_detector
 from harvest_sim.exceptions import HarvestSimError, ScenarioError
 from harvest_sim.harvest.controller import HarvestController
 from harvest_sim.harvest.evaluation import Evaluator, safety_summary
@@ -43,7 +44,8 @@ class HarvestEpisode:
         client: PyBullet client id (DIRECT or GUI), owned by the caller.
         video: an ``f(client, dt) -> EpisodeVideo`` factory or None.
         on_progress: called with (event, info dict) at phase changes (progress bars).
-        detector: ``detect(RgbdFrame) -> detections``; default: the scenario's detector.
+        detector: a harvest_sim.detectors.GuardedDetector; default: the scenario's
+            (``perception.detector``, built with the world for the oracle).
     """
 
     def __init__(self, scenario: Scenario, seed: int, client: int,
@@ -77,7 +79,8 @@ class HarvestEpisode:
         # monitor tallies the robot's touches of the vine and of bunches it does not hold
         self.robot.after_physics(world.grasping.update)
         self.robot.after_physics(world.contacts.update)
-        self.detector = detector if detector is not None else self._default_detector()
+        self.detector = detector if detector is not None else \
+            build_detector(scenario, world, self.seed)
         base = model.frame_pose(self.profile.base_frame, self.ready_q)
         self.planner = HarvestPlanner(cfg, ArmReach.from_model(model, "right", self.ready_q), base)
         self.planning = HarvestPlanning(self.planner, ctl, self.ready_q, self.seed)
@@ -102,11 +105,6 @@ class HarvestEpisode:
         self.scored: tuple | None = None
 
     # ---- construction -----------------------------------------------------------------------
-    def _default_detector(self):
-        from perception.detector import GrapeDetector
-
-        return GrapeDetector(self.scenario.perception.to_detector_config())
-
     def _crate_calibration(self) -> dict[str, Any]:
         """Where the crate sits on the robot (its calibration, measured once at the start): the
         deck top in the base frame, the opening centre and floor height in the world [m]."""
@@ -208,8 +206,7 @@ class HarvestEpisode:
                       "hqp_fallback_steps": ctl.fallback_steps}
         safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor,
                                 self.world.contacts.summary())
-        detector = self.detector.stats() if hasattr(self.detector, "stats") else \
-            {"kind": type(self.detector).__name__}
+        detector = self.detector.stats()
         return {"bunches": [r.as_dict() for r in bunches], "candidates": candidates,
                 "refused_detections": list(self.policy.refused), "summary": summary,
                 "safety": safety, "controller": controller, "detector": detector,

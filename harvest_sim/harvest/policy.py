@@ -104,6 +104,8 @@ class HarvestPolicy:
         self.refused: list[dict[str, Any]] = []
         self.releases = 0
         self.side = "right"  # the harvesting hand
+        #: called with the candidates after the scan (recordings)
+        self.scan_observers: list = []
 
     # ---- perception -------------------------------------------------------------------------
     def scan(self) -> list:
@@ -180,6 +182,8 @@ class HarvestPolicy:
             s.open_fingers(side, wait=False)
         fused = self.scan()
         self.candidates = self.make_candidates(fused)
+        for observe in self.scan_observers:
+            observe(self.candidates)
         self.on_progress("scanned", {"detections": len(self.candidates)})
         start = s.tool_pose(self.side)[:3, 3]
         order = self.planner.order({str(c.index): c.estimate for c in self.candidates}, start)

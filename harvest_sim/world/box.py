@@ -4,7 +4,7 @@ On a robot the box sits on the base deck in one of two ways (``follow_base``):
 
 - static (default): a mass-0 body placed on the deck when the world is built. It costs the
   physics nothing beyond its contacts, and is right only while the base stands still, as it does
-  in every harvesting scenario (the HQP locks the base, harvest_sim/episode.py);
+  in every harvesting scenario (the HQP locks the base, harvest_sim/harvest/controller.py);
 - following the base: a dynamic body held to ``base_link`` by a fixed constraint, so it moves
   with the base. The constraint's rows cost about a third of a physics step of the harvest world
   (0.92 → 0.60 ms per step, one-off measurement, 400 Hz, 80 solver iterations); use it whenever

@@ -25,17 +25,23 @@ class ShiftingDetector:
         self.bias = np.asarray(bias, float)
         self.fake_at = None if fake_at is None else np.asarray(fake_at, float)
 
+    @staticmethod
+    def _moved(frame, d, p_world, **extra):
+        """``d`` with its cut point at ``p_world`` (world), in every frame it is given in."""
+        rot, t = frame.cam_to_world[:3, :3], frame.cam_to_world[:3, 3]
+        k = frame.intrinsics
+        p_cam = rot.T @ (p_world - t)
+        px = (k.fx * p_cam[0] / p_cam[2] + k.cx, k.fy * p_cam[1] / p_cam[2] + k.cy)
+        return dataclasses.replace(d, peduncle_world=p_world, peduncle_cam=p_cam, peduncle_px=px,
+                                   centroid_world=d.centroid_world + (p_world - d.peduncle_world),
+                                   **extra)
+
     def detect(self, frame):
         out = []
         for d in self.inner.detect(frame):
-            moved = dataclasses.replace(d, peduncle_world=d.peduncle_world + self.bias,
-                                        centroid_world=d.centroid_world + self.bias)
-            out.append(moved)
+            out.append(self._moved(frame, d, d.peduncle_world + self.bias))
             if self.fake_at is not None:
-                shift = self.fake_at - d.peduncle_world
-                out.append(dataclasses.replace(d, peduncle_world=self.fake_at,
-                                               centroid_world=d.centroid_world + shift,
-                                               confidence=0.9 * d.confidence))
+                out.append(self._moved(frame, d, self.fake_at, confidence=0.9 * d.confidence))
         return out
 
 
