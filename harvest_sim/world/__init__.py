@@ -1,6 +1,7 @@
-"""The vineyard world: trellis, leaves, grape bunches, the harvest box and ground truth."""
+"""The vineyard world: trellis, leaves, grape bunches, the harvest box, grasping and ground truth."""
 
 from harvest_sim.world.box import HarvestBox
+from harvest_sim.world.grasping import ContactMonitor, Grasping, GraspSettings
 from harvest_sim.world.ground_truth import (
     VISIBILITY_RULE,
     BunchTruth,
@@ -14,6 +15,9 @@ __all__ = [
     "Bunch",
     "BunchTruth",
     "BunchViewTruth",
+    "ContactMonitor",
+    "GraspSettings",
+    "Grasping",
     "HarvestBox",
     "World",
     "view_truth",

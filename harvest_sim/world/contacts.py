@@ -6,6 +6,7 @@ For the report's safety section and for the evaluator (bunches knocked); see
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -119,8 +120,11 @@ class ContactMonitor:
         for bunch in self.bunches:
             if bunch.hang_constraint is None or bunch.index in held:
                 continue
-            d = float(np.linalg.norm(self._position(bunch.body) - self._rest[bunch.index]))
-            self._peak_free[bunch.index] = max(self._peak_free[bunch.index], d)
+            pos, _ = p.getBasePositionAndOrientation(bunch.body, physicsClientId=self.client)
+            rest = self._rest[bunch.index]
+            d = math.dist(pos, (rest[0], rest[1], rest[2]))
+            if d > self._peak_free[bunch.index]:
+                self._peak_free[bunch.index] = d
 
     def summary(self) -> dict:
         """The tallies so far (see the class docstring)."""

@@ -3,12 +3,12 @@
 A bunch body has two links:
 
 - the base link (index -1): the berries as one visual mesh (icospheres, one palette colour per
-  berry) and a collision of a few spheres along the bunch axis; its frame sits at the top of the
+  berry) and, as collision, the convex hull of the berries; its frame sits at the top of the
   berry cluster (the rachis top), z up, and the centre of mass at the berries' centroid;
 - link 0, the peduncle: a thin brown-green cylinder above the berries, joined to the base by a
   fixed joint. Its link frame is at the peduncle's top, where a point-to-point constraint hangs it
-  from the cane. It has no collision shape (project's choice: the gripper closes on it through a
-  grasp constraint, not through contact forces).
+  from the cane. It collides as a capsule of its radius, with the finger pads only (the collision
+  table of harvest_sim/world/grasping.py): the fingers close on it and stop.
 
 Segmentation (``ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX``) therefore separates the berries
 (link -1) from the peduncle (link 0) of every bunch.

@@ -273,21 +273,24 @@ class Grasping:
         hand = self._hand(side)
         return float(hand.closed_gap_m + np.sum(self.robot.read_q(hand.finger_joints)))
 
-    def _pad_contacts(self, hand: Hand) -> tuple[_PadContacts, _PadContacts]:
+    def _robot_contacts(self) -> list:
+        """The robot's contact points with other bodies from the last physics step (one query;
+        the callers filter them by link)."""
+        body = self.robot.body_id
+        return [c for c in p.getContactPoints(bodyA=body, physicsClientId=self.client) or ()
+                if c[2] != body]
+
+    def _pad_contacts(self, hand: Hand, points: list) -> tuple[_PadContacts, _PadContacts]:
         s = self.settings
         out = []
-        body = self.robot.body_id
         for pad in hand.pads:
-            _, rot = com_frame(self.client, body, pad.link)
+            _, rot = com_frame(self.client, self.robot.body_id, pad.link)
             open_world = rot @ pad.open_axis
             pc = _PadContacts()
-            for c in p.getContactPoints(bodyA=body, linkIndexA=pad.link,
-                                        physicsClientId=self.client) or ():
-                if c[2] == body:
-                    continue
+            for c in points:
                 # normal on B points from the object to the pad: along the opening direction
                 # for a contact on the inner face
-                if np.dot(c[7], open_world) < s.pad_normal_cos:
+                if c[3] != pad.link or np.dot(c[7], open_world) < s.pad_normal_cos:
                     continue
                 force = float(c[9])
                 key = (int(c[2]), int(c[4]))
@@ -314,12 +317,11 @@ class Grasping:
         return -np.asarray(p.getConstraintState(hold.constraint, physicsClientId=self.client)[:3],
                            dtype=float)
 
-    def _contact_force_on_hand(self, hand: Hand) -> np.ndarray:
+    def _contact_force_on_hand(self, hand: Hand, points: list | None = None) -> np.ndarray:
         """Sum of the contact forces of other bodies on the hand's links, world frame [N]."""
-        body = self.robot.body_id
         total = np.zeros(3)
-        for c in p.getContactPoints(bodyA=body, physicsClientId=self.client) or ():
-            if c[2] == body or c[3] not in hand.links:
+        for c in self._robot_contacts() if points is None else points:
+            if c[3] not in hand.links:
                 continue
             # force on A: normal force along the normal on B (from B to A) plus friction
             total += (c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11])
@@ -329,8 +331,9 @@ class Grasping:
     def gripper_state(self, side: str) -> GripperState:
         """What the hand of ``side`` senses now (contacts of the last physics step)."""
         hand = self._hand(side)
-        pads = self._pad_contacts(hand)
-        load = self._hold_force(side) + self._contact_force_on_hand(hand)
+        points = self._robot_contacts()
+        pads = self._pad_contacts(hand, points)
+        load = self._hold_force(side) + self._contact_force_on_hand(hand, points)
         return GripperState(gap_m=self.gap(side), touch=bool(pads[0].touched or pads[1].touched),
                             touch_force_n=float(pads[0].total_n + pads[1].total_n),
                             wrist_load_n=float(np.linalg.norm(load)))
@@ -370,12 +373,15 @@ class Grasping:
     def update(self) -> None:
         """Make, keep or remove the holds from this step's contacts (call after physics)."""
         self.ticks += 1
+        points = None
         for side, hand in self.hands.items():
             hold = self._holds.get(side)
             if hold is not None:
                 self._keep_or_drop(side, hand, hold)
-            else:
-                self._maybe_hold(side, hand)
+                continue
+            if points is None:
+                points = self._robot_contacts()
+            self._maybe_hold(side, hand, points)
 
     def _keep_or_drop(self, side: str, hand: Hand, hold: Hold) -> None:
         on_palm, on_stem = self._anchor_world(side, hold)
@@ -389,16 +395,27 @@ class Grasping:
         if self.gap(side) > hold.gap_m + self.settings.release_opening_m:
             self.release(side)
 
-    def _maybe_hold(self, side: str, hand: Hand) -> None:
+    def _maybe_hold(self, side: str, hand: Hand, points: list) -> None:
         s = self.settings
+        pads = {pad.link for pad in hand.pads}
         slipped = self._slipped.get(side)
-        if slipped is not None and self.gap(side) > slipped[1] + s.release_opening_m:
-            self._slipped.pop(side)
-            slipped = None
-        speeds = self.robot.read_qdot(hand.finger_joints)
-        if np.max(np.abs(speeds)) > s.settle_speed_mps:
+        if slipped is not None:
+            # a slipped stem may still be between the pads for a few ticks: no new grip on it
+            # until it has left them or the fingers open
+            opened = self.gap(side) > slipped[1] + s.release_opening_m
+            still = any(c[3] in pads and c[2] in self.stems and
+                        self.stems[c[2]].index == slipped[0] for c in points)
+            if opened or not still:
+                self._slipped.pop(side)
+                slipped = None
+        # cheapest first: both pads in contact with something, then the fingers stopped
+        if not any(c[3] == hand.pads[0].link for c in points) or \
+                not any(c[3] == hand.pads[1].link for c in points):
             return
-        a, b = self._pad_contacts(hand)
+        speeds = self.robot.read_qdot(hand.finger_joints)
+        if max(abs(float(v)) for v in speeds) > s.settle_speed_mps:
+            return
+        a, b = self._pad_contacts(hand, points)
         need = s.min_pad_force_fraction * self._finger_force(hand)
         best, best_force = None, 0.0
         for key, fa in a.force.items():
@@ -409,15 +426,7 @@ class Grasping:
             fb = b.force.get(key, 0.0)
             if min(fa, fb) >= need and min(fa, fb) > best_force:
                 best, best_force = key, min(fa, fb)
-        if slipped is not None:
-            # the slipped stem may still be between the pads; it must leave them first
-            if best is not None and self.stems[best[0]].index == slipped[0]:
-                return
-            touching = {k for k in a.force} | {k for k in b.force}
-            if not any(self.stems.get(k[0]) and self.stems[k[0]].index == slipped[0]
-                       for k in touching):
-                self._slipped.pop(side)
-        if best is None:
+        if best is None or (slipped is not None and self.stems[best[0]].index == slipped[0]):
             return
         point = 0.5 * (a.point[best] + b.point[best])
         self._make_hold(side, hand, self.stems[best[0]], point)
