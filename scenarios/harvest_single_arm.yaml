@@ -11,9 +11,11 @@ description: >-
 robot: farming_robot
 seed: 0
 world:
-  # project's choice: a canopy at 1.50-1.62 m puts the cut points 0.25-0.45 m above the right
-  # shoulder, inside the TIAGo arm's comfortable band
-  row: {length_m: 4.0, canopy_height_m: [1.50, 1.62], canopy_width_m: 1.6, post_spacing_m: 2.5,
+  # project's choice: the canopy at 1.70-1.80 m (the seed field's tendone height, and above the
+  # head at the highest torso lift: the canes and wires are solid) with the bunches hanging
+  # 0.20-0.32 m below it, so the cut points stay 0.25-0.45 m above the right shoulder, inside the
+  # TIAGo arm's comfortable band
+  row: {length_m: 4.0, canopy_height_m: [1.70, 1.80], canopy_width_m: 1.6, post_spacing_m: 2.5,
         vine_spacing_m: 1.0}
   bunches:
     count: [6, 6]
@@ -22,7 +24,7 @@ world:
     centre_offset_m: 0.15
     min_spacing_m: 0.17
     lateral_offset_m: [-0.24, -0.12]
-    drop_m: [0.02, 0.12]
+    drop_m: [0.20, 0.32]
     peduncle_length_m: [0.035, 0.055]
     length_m: [0.15, 0.22]
     width_m: [0.09, 0.13]

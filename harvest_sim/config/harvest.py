@@ -187,6 +187,12 @@ class GripperConfig(StrictModel):
     actuation_s: float = Field(
         0.5, gt=0.0, le=5.0, description="Time to close or open the fingers [s]."
     )
+    squeeze_m: float = Field(
+        0.01, ge=0.0, le=0.05,
+        description="A close commands the fingers this far past closed, so their motors push at "
+        "the force limit on whatever is between them (a force-limited gripper's usual command; "
+        "project's choice) [m].",
+    )
     force_n: float = Field(
         20.0, gt=0.0, le=200.0,
         description="Force limit of each finger's motor while closing [N]: the fingers stop on "

@@ -263,7 +263,14 @@ class HarvestPolicy:
                           f"({state.wrist_load_n:.2f} N < {cfg.sensing.min_load_n} N)")
         watch = self._lost_watch()
         for wp, ref in zip(plan.waypoints[2:], plan.postures[2:]):
-            s.move_or_recover(wp, ref, watch=watch)
+            try:
+                s.move_or_recover(wp, ref, watch=watch)
+            except Abandon as exc:
+                if exc.outcome == "lost_in_transport" and wp.name == "post_grasp":
+                    # lost while lifting it off the vine: the stem held, the fingers slipped
+                    raise Abandon("cut_failed", f"the stem held when the hand lifted the bunch "
+                                  f"({exc.reason})") from exc
+                raise
             if wp.action == "release":
                 s.phase = "release"
                 s.open_fingers(side)

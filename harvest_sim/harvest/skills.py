@@ -32,6 +32,10 @@ log = logging.getLogger(__name__)
 #: The waypoints finished in joint space when they stall (the grasp needs the Cartesian
 #: millimetres, the lift after it is 4 cm).
 RECOVERABLE_WAYPOINTS = ("pre_grasp", "transport", "pre_release", "release")
+#: The fingers have stopped when the gap changed less than FINGER_STOP_M [m] over the last
+#: FINGER_STOP_TICKS ticks (project's choice: 0.2 mm in 0.05 s; they close at 0.1 m/s).
+FINGER_STOP_M = 2e-4
+FINGER_STOP_TICKS = 5
 #: Samples of the head's path checked against its self-collision distances [-].
 HEAD_PATH_SAMPLES = 12
 
@@ -385,10 +389,19 @@ class Skills:
 
     # ---- hands ------------------------------------------------------------------------------
     def close_and_sense(self, side: str) -> GripperState:
-        """Close the fingers under their force limit and read what they hold."""
+        """Close the fingers under their force limit, wait until they have stopped (on what is
+        between them, or closed), and read what they hold."""
         self.phase = "grasp"
-        self.robot.set_fingers(side, self.cfg.gripper.closed_m)
-        self.hold(self.cfg.gripper.actuation_s)
+        g = self.cfg.gripper
+        self.robot.set_fingers(side, g.closed_m, g.squeeze_m)
+        gaps = [self.robot.gripper(side).gap_m]
+
+        def stopped(ctx) -> bool:
+            gaps.append(self.robot.gripper(side).gap_m)
+            recent = gaps[-FINGER_STOP_TICKS:]
+            return len(recent) == FINGER_STOP_TICKS and max(recent) - min(recent) < FINGER_STOP_M
+
+        self.hold(2.0 * g.actuation_s, stopped)
         return self.robot.gripper(side)
 
     def open_fingers(self, side: str, wait: bool = True) -> None:

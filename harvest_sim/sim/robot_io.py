@@ -101,10 +101,11 @@ class RobotIO:
         self._runner.set_app_joint_target(self.profile.head_pan, pan)
         self._runner.set_app_joint_target(self.profile.head_tilt, tilt)
 
-    def set_fingers(self, side: str, opening_m: float) -> None:
-        """Drive one hand's fingers to ``opening_m`` [m] (0 = closed) under their force limit."""
+    def set_fingers(self, side: str, opening_m: float, squeeze_m: float = 0.0) -> None:
+        """Drive one hand's fingers to ``opening_m`` [m] (0 = closed) under their force limit;
+        ``squeeze_m`` [m] past it, so the motors push at the limit on what is between them."""
         for name in self.profile.hands[side].fingers:
-            self._runner.set_app_joint_target(name, opening_m)
+            self._runner.set_app_joint_target(name, opening_m - squeeze_m)
 
     def actuate_blade(self, side: str) -> None:
         """Close the blade of one hand (it cuts whatever stem it crosses)."""

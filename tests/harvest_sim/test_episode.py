@@ -20,9 +20,10 @@ from harvest_sim.scenario import load_scenario
 # One bunch, small images, one scan view: keeps each episode to a few seconds.
 _SMALL = """
 world:
-  row: {{canopy_height_m: [1.50, 1.62]}}
+  row: {{canopy_height_m: [1.70, 1.80]}}
   box: {{size_m: [0.30, 0.40, 0.16], offset_m: {box}}}
-  bunches: {{count: [1, 1], span_m: 0.2, centre_offset_m: {centre}, lateral_offset_m: [-0.2, -0.16]}}
+  bunches: {{count: [1, 1], span_m: 0.2, centre_offset_m: {centre}, lateral_offset_m: [-0.2, -0.16],
+             drop_m: [0.20, 0.32]}}
   leaves: {{canopy_density_per_m2: 5.0, near_bunch: [0, 0]}}
   placement: {{distance_from_row_m: {distance}, along_row_m: 0.0}}
 camera: {{width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
