@@ -278,14 +278,15 @@ class HarvestPolicy:
                 s.hold(cfg.motion.release_settle_s)
 
     def _lost_watch(self):
-        """``f() -> reason | None``: the hand reads empty (gap below a stem's, or no wrist load)
-        for LOST_TICKS ticks in a row."""
+        """``f() -> reason | None``: the wrist carries no load for LOST_TICKS ticks in a row (the
+        bunch is gone). The gap alone does not say it: a squeezed stem can read below a stem's
+        gap while the hand still carries the bunch."""
         sensing, robot, side = self.cfg.sensing, self.s.robot, self.side
         count = {"n": 0}
 
         def watch() -> str | None:
             st = robot.gripper(side)
-            empty = st.gap_m < sensing.stem_gap_m[0] or st.wrist_load_n < sensing.min_load_n
+            empty = st.wrist_load_n < sensing.min_load_n
             count["n"] = count["n"] + 1 if empty else 0
             if count["n"] >= LOST_TICKS:
                 return (f"the hand reads empty (gap {1e3 * st.gap_m:.1f} mm, wrist load "
