@@ -556,6 +556,16 @@ class SimRobot:
                         self.body_id, self.body_id, i, anc, 0, physicsClientId=self.client
                     )
                     count += 1
+        # sibling links each one movable joint from their common parent: a gripper's fingers,
+        # which a force-limited close presses together when nothing is between them
+        moving = [i for i in self._parent_link
+                  if self.joint_types[self._joint_of_link[i]] != "fixed"]
+        for i in moving:
+            for k in moving:
+                if i < k and self._parent_link[i] == self._parent_link[k]:
+                    p.setCollisionFilterPair(self.body_id, self.body_id, i, k, 0,
+                                             physicsClientId=self.client)
+                    count += 1
         logger.debug("disabled %d near link pairs", count)
 
     # ---- checks --------------------------------------------------------------------------------

@@ -90,7 +90,8 @@ class GraspSettings:
             the hold's force cap is ``grip_friction × 2 × finger force`` [N].
         min_pad_force_fraction: each pad must press with at least this fraction of the finger
             force before a hold is made [-] (the squeeze has built up).
-        settle_speed_mps: the fingers count as stopped below this joint speed [m/s].
+        settle_speed_mps: the fingers count as stopped when their gap changes slower than this
+            [m/s] (both may still move together while the clamped stem swings).
         slip_distance_m: a hold whose stem moved this far from its anchor on the hand is
             removed: the bunch slipped out [m].
         release_opening_m: a hold ends when the finger gap grows this much beyond its value
@@ -412,8 +413,10 @@ class Grasping:
         if not any(c[3] == hand.pads[0].link for c in points) or \
                 not any(c[3] == hand.pads[1].link for c in points):
             return
+        # the gap's rate, not each finger's: a clamped stem on a swinging bunch carries both
+        # fingers along together (measured up to 0.05 m/s each while the pads pressed 20 N)
         speeds = self.robot.read_qdot(hand.finger_joints)
-        if max(abs(float(v)) for v in speeds) > s.settle_speed_mps:
+        if abs(float(np.sum(speeds))) > s.settle_speed_mps:
             return
         a, b = self._pad_contacts(hand, points)
         need = s.min_pad_force_fraction * self._finger_force(hand)
