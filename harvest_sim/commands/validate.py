@@ -1,8 +1,8 @@
 """``harvest-sim validate [NAME ...] [--out DIR] [--short]``: the seed's validation cases (§3.1).
 
 Runs each case on the simulated robot, writes ``DIR/<NAME>/`` (report.json, timeseries.npz,
-plots/*.png), prints a table of every check and exits 0 when all pass, 1 when one fails, 2 for bad
-input (unknown case, bad scenario file).
+plots/*.png with the snapshot strip plots/snapshots.png), prints a table of every check and exits
+0 when all pass, 1 when one fails, 2 for bad input (unknown case, bad scenario file).
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="reproduce the seed's validation cases and check their pass criteria",
         description=(
             "Reproduce the simulations of the seed's Section 3.1 on the simulated robot, write "
-            "report.json, timeseries.npz and plots per case, and check every pass criterion. "
+            "report.json, timeseries.npz, plots and a snapshot strip per case, and check every "
+            "pass criterion. "
             f"Cases: {', '.join(VALIDATION_CASES)}."
         ),
     )

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from harvest_sim.config.base import StrictModel
 
@@ -211,8 +211,101 @@ class PoseOffsets(StrictModel):
     rpy_rad: Vec3 = Field((0.0, 0.0, 0.0), description="Roll, pitch, yaw of R_rpy [rad].")
 
 
-class UncoordinatedMotionCase(CaseBase):
-    """Seed §3.1.2.2 (Figs. 18–19): each end-effector to its own offset pose, HQP."""
+class TrajectoryPhase(StrictModel):
+    """A second phase after the step: the targets move from the step's target along a smooth
+    (quintic, rest-to-rest) path to a second target, with the path's twist fed forward.
+
+    The seed's §3.1.2.2 says the tasks "track the desired trajectory"; its targets are steps.
+    This phase adds a moving target (issue 16): the error must stay bounded while the target
+    moves and go to zero at its end. Every number is the project's choice.
+    """
+
+    start_s: float = Field(
+        3.0, gt=0.0,
+        description="When the targets start to move [s]; the step has converged by then (judged "
+        "over the `tolerances.final_window_s` before it) (project's choice).",
+    )
+    duration_s: float = Field(
+        2.5, gt=0.0, description="Duration of the quintic motion [s] (project's choice)."
+    )
+    position_error_bound_m: float = Field(
+        2e-3, gt=0.0,
+        description="Largest position error allowed while the targets move [m] (project's "
+        "choice; without the feed-forward twist the lag would be about peak speed / task gain).",
+    )
+    orientation_error_bound: float = Field(
+        2e-3, gt=0.0,
+        description="Largest orientation error ‖vec(Q_d ⊗ Q⁻¹)‖ allowed while the targets move "
+        "[-] (project's choice). The coordinated case's absolute orientation reaches about 1.3e-3 "
+        "while the relative frame turns: its Jacobian α J_l + (1 − α) J_r is the first-order rate "
+        "of the absolute frame, and the task gain corrects the rest (the controller's own state "
+        "shows the same error).",
+    )
+
+    @property
+    def end_s(self) -> float:
+        """When the targets stop [s]."""
+        return self.start_s + self.duration_s
+
+
+class UncoordinatedTrajectory(TrajectoryPhase):
+    """The uncoordinated case's moving targets: each end-effector from its step target by a
+    further offset (position in the world, RPY about the current axes)."""
+
+    left: PoseOffsets = Field(
+        default_factory=lambda: PoseOffsets(delta_p_m=(0.0, 0.08, -0.08), rpy_rad=(0.0, 0.2, 0.0)),
+        description="Left EE motion (project's choice).",
+    )
+    right: PoseOffsets = Field(
+        default_factory=lambda: PoseOffsets(delta_p_m=(0.0, -0.08, 0.08), rpy_rad=(0.2, 0.0, 0.0)),
+        description="Right EE motion (project's choice).",
+    )
+
+
+class CoordinatedTrajectory(TrajectoryPhase):
+    """The coordinated case's moving targets: the absolute position and the relative pose move
+    from their step targets by further offsets; the absolute orientation stays held."""
+
+    delta_p_abs_m: Vec3 = Field(
+        (0.0, 0.08, -0.08), description="Absolute position motion, world [m] (project's choice)."
+    )
+    relative: PoseOffsets = Field(
+        default_factory=lambda: PoseOffsets(delta_p_m=(0.0, 0.05, 0.0), rpy_rad=(0.2, 0.0, 0.0)),
+        description="Relative motion (p_rel in the world; RPY about the relative frame's axes) "
+        "(project's choice).",
+    )
+
+
+class _TrackingCase(CaseBase):
+    """A pose case with an optional trajectory phase: its timeline must fit the run."""
+
+    ramp_s: float = Field(
+        0.0, ge=0.0, description="0: constant target (seed); > 0: quintic ramp over ramp_s [s]."
+    )
+
+    @model_validator(mode="after")
+    def _trajectory_fits(self):
+        traj = getattr(self, "trajectory", None)
+        if traj is None:
+            return self
+        window = self.tolerances.final_window_s
+        if self.ramp_s + window > traj.start_s:
+            raise ValueError(
+                f"trajectory.start_s {traj.start_s:g} s leaves no {window:g} s window after the "
+                f"step's ramp ({self.ramp_s:g} s); allowed: start_s >= ramp_s + "
+                "tolerances.final_window_s")
+        for name in ("duration_s", "short_duration_s"):
+            if getattr(self, name) < traj.end_s + window - 1e-9:
+                raise ValueError(
+                    f"{name} {getattr(self, name):g} s ends before the trajectory and its final "
+                    f"window ({traj.end_s + window:g} s); allowed: {name} >= trajectory.start_s "
+                    "+ trajectory.duration_s + tolerances.final_window_s")
+        return self
+
+
+class UncoordinatedMotionCase(_TrackingCase):
+    """Seed §3.1.2.2 (Figs. 18–19): each end-effector to its own offset pose, HQP; optionally a
+    second phase tracking a moving target."""
 
     case: Literal["uncoordinated_motion"] = Field("uncoordinated_motion", description="Which validation case this is.")
     left: PoseOffsets = Field(
@@ -223,13 +316,14 @@ class UncoordinatedMotionCase(CaseBase):
         default_factory=lambda: PoseOffsets(delta_p_m=(0.1, 0.0, -0.1), rpy_rad=(0.0, -0.3, 0.0)),
         description="Right EE offset (project's choice: 0.1 m, 0.3 rad).",
     )
-    ramp_s: float = Field(
-        0.0, ge=0.0, description="0: constant target (seed); > 0: quintic ramp over ramp_s [s]."
+    trajectory: UncoordinatedTrajectory | None = Field(
+        None, description="A second phase with moving targets after the step (null: step only)."
     )
 
 
-class CoordinatedMotionCase(CaseBase):
-    """Seed §3.1.2.2 (Figs. 20–21): absolute/relative motion with α = 0.5, HQP."""
+class CoordinatedMotionCase(_TrackingCase):
+    """Seed §3.1.2.2 (Figs. 20–21): absolute/relative motion with α = 0.5, HQP; optionally a
+    second phase tracking a moving target."""
 
     case: Literal["coordinated_motion"] = Field("coordinated_motion", description="Which validation case this is.")
     alpha: float = Field(0.5, ge=0.0, le=1.0, description="Absolute-frame weight [-] (seed: 0.5).")
@@ -240,8 +334,8 @@ class CoordinatedMotionCase(CaseBase):
         default_factory=lambda: PoseOffsets(delta_p_m=(0.0, 0.1, 0.0), rpy_rad=(0.0, 0.0, 0.3)),
         description="Relative offset (p_rel = p_r − p_l in the world; R_rel = R_lᵀ R_r).",
     )
-    ramp_s: float = Field(
-        0.0, ge=0.0, description="0: constant target (seed); > 0: quintic ramp over ramp_s [s]."
+    trajectory: CoordinatedTrajectory | None = Field(
+        None, description="A second phase with moving targets after the step (null: step only)."
     )
 
 

@@ -9,6 +9,7 @@ speeds, walls, self-collision, solver failures, self-contacts).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,8 @@ import numpy as np
 from control.spatial import log_so3, matrix_to_quat, quat_error
 from harvest_sim import plots
 from harvest_sim.exceptions import ScenarioError
-from harvest_sim.runner import ControlStep, SafetySpec, TickContext
+from harvest_sim.runner import ControlStep, PairSpec, SafetySpec, TickContext
+from harvest_sim.snapshots import MarkerSource, SnapshotTaker, StripCamera
 
 SIDES = ("left", "right")  # the order of every per-arm list
 GRAVITY = (0.0, 0.0, -9.81)  # m/s², world -z
@@ -192,6 +194,36 @@ def quat_names(prefix: str) -> list[str]:
     return [f"{prefix}q{a}" for a in "xyzw"]
 
 
+def point_world(sim: Any, spec: Any) -> np.ndarray:
+    """World position [m] of a :class:`~control.tasks.Point` or :class:`~control.tasks.Midpoint`
+    on the simulated robot as it is posed now."""
+    from control.tasks import Midpoint
+
+    if isinstance(spec, Midpoint):
+        return 0.5 * (point_world(sim, spec.a) + point_world(sim, spec.b))
+    pose = sim.link_pose(spec.frame)
+    return pose[:3, :3] @ np.asarray(spec.offset, dtype=float) + pose[:3, 3]
+
+
+def pair_points(sim: Any, pair: PairSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The two world points [m] whose distance a self-collision pair measures (for a capsule
+    partner: the nearest point of its surface)."""
+    from control.tasks import SegmentPoint
+
+    a = point_world(sim, pair.a)
+    if not isinstance(pair.b, SegmentPoint):
+        return a, point_world(sim, pair.b)
+    pose = sim.link_pose(pair.b.link)
+    s0 = pose[:3, :3] @ np.asarray(pair.b.a, float) + pose[:3, 3]
+    s1 = pose[:3, :3] @ np.asarray(pair.b.b, float) + pose[:3, 3]
+    ab = s1 - s0
+    u = float(np.clip(np.dot(a - s0, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+    c = s0 + u * ab
+    away = a - c
+    norm = float(np.linalg.norm(away))
+    return a, c + (pair.b.radius / norm) * away if norm > 1e-12 else c
+
+
 # ------------------------------------------------------------------------------------------------
 # The base class of the cases
 # ------------------------------------------------------------------------------------------------
@@ -203,6 +235,12 @@ class ValidationCase:
     """
 
     title = ""
+    #: The seed's figure of snapshots this case's strip mirrors.
+    snapshot_figure = ""
+    #: The strip's camera (project's choice: a front-left three-quarter view, a little from above,
+    #: turned with the start base yaw, framing the upper body (the torso's subtree: torso, arms,
+    #: head) over the strip's instants).
+    snapshot_camera = StripCamera()
 
     def __init__(self, scenario: Any, short: bool = False) -> None:
         self.scenario = scenario
@@ -295,6 +333,38 @@ class ValidationCase:
 
     def case_plots(self, arrays: dict[str, np.ndarray], plot_dir: Path) -> list[Path]:
         return []
+
+    def snapshot_instants(self, arrays: dict[str, np.ndarray]) -> list[tuple[int, str]]:
+        """Rows of the recorded arrays shown in the snapshot strip, with captions (4–6 of them;
+        default: start, two intermediate instants and the end)."""
+        n = len(arrays["t"])
+        return [(0, "start"), (n // 3, "motion"), ((2 * n) // 3, "motion"), (n - 1, "end")]
+
+    def snapshot_markers(self, k: int, arrays: dict[str, np.ndarray]) -> MarkerSource:
+        """Markers drawn on the frame of row ``k`` (default none)."""
+        return ()
+
+    def write_snapshots(self, arrays: dict[str, np.ndarray], path: Path,
+                        ) -> tuple[Path, list[dict[str, Any]]]:
+        """Render the strip (seed Figs. 17, 19, 21, 23): the simulated robot posed in its recorded
+        state q at each instant, from one overview camera; the robot's final state is restored.
+        Returns the PNG path and the instants (``t`` [s], ``label``)."""
+        t, q = arrays["t"], arrays["q"]
+        names = [str(n) for n in arrays["q_names"]]
+        merged: dict[int, list[str]] = {}
+        for k, label in self.snapshot_instants(arrays):
+            merged.setdefault(int(np.clip(k, 0, len(t) - 1)), []).append(label)
+        torso = self.model.groups.get("torso", [])
+        upper_body = self.sim.link_name(self.sim.joint_index(torso[0])) if torso else None
+        camera = dataclasses.replace(self.snapshot_camera, heading_rad=float(self.cfg.base_pose[2]),
+                                     fit_root_link=upper_body)
+        taker = SnapshotTaker(self.sim, camera)
+        for k in sorted(merged):
+            taker.add(float(t[k]), "; ".join(merged[k]), q[k], names,
+                      self.snapshot_markers(k, arrays))
+        title = (f"{self.scenario.name}: the simulated robot at key instants "
+                 f"(seed {self.snapshot_figure})")
+        return taker.write_strip(path, title), taker.summary()
 
     def case_summary(self, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
         """Report fields: constraint activity and the intermediate controller's tracking error."""

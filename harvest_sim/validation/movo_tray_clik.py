@@ -9,6 +9,7 @@ import numpy as np
 
 from harvest_sim import plots
 from harvest_sim.runner import ControlStep, SafetySpec, TickContext, WallSpec
+from harvest_sim.snapshots import Marker, MarkerSource
 from harvest_sim.validation.base import SIDES, Check, check_at_least, ramp, xyz_names
 from harvest_sim.validation.coordinated_motion import CoordinatedCase
 
@@ -23,6 +24,7 @@ class MovoTrayCase(CoordinatedCase):
 
     title = "Set-Based CLIK on MOVO, dual-arm tray (seed §3.1.1, Fig. 11)"
     error_figure = "Fig. 11a–b"
+    snapshot_figure = "Fig. 10b"
     AXES = "xyz"
 
     # -- start pose: the hands hold the tray -----------------------------------------------------
@@ -224,3 +226,27 @@ class MovoTrayCase(CoordinatedCase):
             plot_dir / "set_based_active.png", t, arrays["set_active"] > 0.5,
             list(arrays["set_active_names"]), title="Set-based tasks active over time"))
         return paths
+
+    # -- snapshots -----------------------------------------------------------------------------
+    def snapshot_instants(self, arrays: dict[str, np.ndarray]) -> list[tuple[int, str]]:
+        """Start, half-way to the target, the first set-based task activation, the end."""
+        n = len(arrays["t"])
+        out = super().snapshot_instants(arrays)[:2]
+        active = np.flatnonzero((arrays["set_active"] > 0.5).any(axis=1))
+        if active.size:
+            name = arrays["set_active_names"][int(np.argmax(arrays["set_active"][active[0]]))]
+            out.append((int(active[0]), f"first set-based task active: {name}"))
+        out += [(n // 2, "tray carried"), (n - 1, "end")]
+        return out
+
+    def snapshot_markers(self, k: int, arrays: dict[str, np.ndarray]) -> MarkerSource:
+        """The targets, and the tray as a line between the two TCPs with its length."""
+        targets = list(super().snapshot_markers(k, arrays))
+
+        def markers(sim: Any) -> list[Marker]:
+            pl, pr = (sim.link_pose(self.model.tcp_frame(side))[:3, 3] for side in SIDES)
+            tray = Marker((tuple(pl), tuple(pr)), f"tray {np.linalg.norm(pr - pl):.3f} m",
+                          (40, 60, 220))
+            return [*targets, tray]
+
+        return markers

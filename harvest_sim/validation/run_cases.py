@@ -102,6 +102,8 @@ def run_case(scenario: Any, out_dir: Path, *, short: bool = False) -> CaseResult
         runner.recorder.write(run_dir)
         result.checks = case.checks(arrays)
         plot_paths = case.plots(arrays, plot_dir)
+        strip, instants = case.write_snapshots(arrays, plot_dir / "snapshots.png")
+        plot_paths.append(strip)
         result.sim_time_s = float(arrays["t"][-1] + runner.dt) if arrays["t"].size else 0.0
         result.outcome = "passed" if all(c.passed for c in result.checks) else "failed"
         summary = case.case_summary(arrays)
@@ -114,6 +116,7 @@ def run_case(scenario: Any, out_dir: Path, *, short: bool = False) -> CaseResult
             "controller_timing": runner.stats.summary(),
             "summary": summary,
             "plots": [str(p.relative_to(run_dir)) for p in plot_paths],
+            "snapshots": instants,
         })
         result.notes = case.notes(summary)
     except HarvestSimError as exc:

@@ -10,7 +10,8 @@ import numpy as np
 from harvest_sim import plots
 from harvest_sim.exceptions import ScenarioError
 from harvest_sim.runner import PairSpec, SafetySpec, TickContext, WallSpec
-from harvest_sim.validation.base import SIDES, ValidationCase
+from harvest_sim.snapshots import Marker, MarkerSource
+from harvest_sim.validation.base import SIDES, ValidationCase, pair_points, point_world
 from harvest_sim.validation.self_collision_labels import pair_label, seed_pair_groups
 
 
@@ -18,6 +19,7 @@ class SafetyTasksCase(ValidationCase):
     """Seed §3.1.2.1: limits > base wall > self-collision > sinusoid (Figs. 13–16)."""
 
     title = "HQP safety tasks (seed §3.1.2.1, Figs. 12–17)"
+    snapshot_figure = "Fig. 17"
     POINT_FRAMES = {"elbow": "elbow_frame", "wrist": "wrist_frame", "tcp": "tcp_frame",
                     "flange": "flange_frame"}
 
@@ -104,3 +106,57 @@ class SafetyTasksCase(ValidationCase):
             pnames, mon.pair_d_min, seed_pair_groups(self.safety.pairs),
             title="Self-collision distances (simulated; seed Fig. 16)", cols=3))
         return paths
+
+    # -- snapshots (seed Fig. 17) --------------------------------------------------------------
+    def snapshot_instants(self, arrays: dict[str, np.ndarray]) -> list[tuple[int, str]]:
+        """Start, a joint closest to its URDF limit, the closest wall approach, the closest
+        self-collision approach, the end."""
+        mon, n = self.runner.monitor, len(arrays["t"])
+        margin = arrays["joint_margin"]
+        kj = int(np.nanargmin(np.nanmin(margin, axis=1)))
+        self._snap_joint = (kj, str(arrays["joint_margin_names"][int(np.nanargmin(margin[kj]))]))
+        wall = arrays["wall_distance"] - mon.wall_d_min[None, :]
+        kw = int(np.nanargmin(np.nanmin(wall, axis=1)))
+        self._snap_wall = (kw, int(np.nanargmin(wall[kw])))
+        pair = arrays["self_collision_distance"] - mon.pair_d_min[None, :]
+        kp = int(np.nanargmin(np.nanmin(pair, axis=1)))
+        self._snap_pair = (kp, int(np.nanargmin(pair[kp])))
+        wname = str(arrays["wall_distance_names"][self._snap_wall[1]]).split(":")[1]
+        pname = str(arrays["self_collision_distance_names"][self._snap_pair[1]])
+        joint = self._snap_joint[1]
+        return [(0, "start"),
+                (kj, f"{joint} closest to its limit ({margin[kj].min():.3f} rad left)"),
+                (kw, f"closest to the base wall: {wname.replace('_', ' ')}"),
+                (kp, f"closest self-collision pair: {pname}"),
+                (n - 1, "end")]
+
+    def snapshot_markers(self, k: int, arrays: dict[str, np.ndarray]) -> MarkerSource:
+        """The wall distance (point to plane) and the pair distance (point to point) drawn at
+        their closest instants, and the joint at its limit."""
+        markers = []
+        if k == self._snap_joint[0]:
+            joint = self._snap_joint[1]
+            markers.append(lambda sim: [Marker(
+                (tuple(sim.link_pose(sim.link_name(sim.joint_index(joint)))[:3, 3]),),
+                "limit", (230, 120, 0))])
+        if k == self._snap_wall[0]:
+            col = self._snap_wall[1]
+            wall = self.safety.walls[0]
+            spec = list(wall.points.values())[col]
+            d = float(arrays["wall_distance"][k, col])
+
+            def wall_marker(sim):
+                pt = point_world(sim, spec)
+                frame = sim.link_pose(wall.frame)
+                normal = frame[:3, :3] @ np.asarray(wall.normal, float)
+                origin = frame[:3, :3] @ np.asarray(wall.origin, float) + frame[:3, 3]
+                foot = pt - float(np.dot(pt - origin, normal)) * normal
+                return [Marker((tuple(pt), tuple(foot)), f"wall {d:.3f} m", (200, 30, 30))]
+
+            markers.append(wall_marker)
+        if k == self._snap_pair[0]:
+            pair = self.safety.pairs[self._snap_pair[1]]
+            d = float(arrays["self_collision_distance"][k, self._snap_pair[1]])
+            markers.append(lambda sim: [Marker(tuple(tuple(v) for v in pair_points(sim, pair)),
+                                               f"{d:.3f} m", (40, 60, 220))])
+        return lambda sim: [m for source in markers for m in source(sim)]

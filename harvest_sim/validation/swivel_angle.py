@@ -11,6 +11,7 @@ import numpy as np
 from control.tasks import swivel_angle
 from harvest_sim import plots
 from harvest_sim.runner import TickContext
+from harvest_sim.snapshots import Marker, MarkerSource
 from harvest_sim.validation.base import (
     SIDES,
     Check,
@@ -22,11 +23,15 @@ from harvest_sim.validation.base import (
     wrap_angle,
 )
 
+#: Colours of the left and right arm triangles in the snapshots (RGB).
+SWIVEL_RGB = ((200, 40, 160), (230, 120, 0))
+
 
 class SwivelCase(ValidationCase):
     """Seed §3.1.2.3: EE poses held, swivel angles follow a quintic reference (Fig. 22)."""
 
     title = "HQP swivel-angle task (seed §3.1.2.3, Fig. 22)"
+    snapshot_figure = "Fig. 23"
 
     def controller(self) -> Any:
         from control.hqp import Level
@@ -116,3 +121,34 @@ class SwivelCase(ValidationCase):
              ("EE orientation drift ‖e_O‖", list(SIDES), arrays["ee_orientation_drift"], "-")],
             title="End-effectors held still during the internal motion (simulated)"))
         return paths
+
+    # -- snapshots (seed Fig. 23) --------------------------------------------------------------
+    def snapshot_instants(self, arrays: dict[str, np.ndarray]) -> list[tuple[int, str]]:
+        """Start, a third and two thirds of the ψ_d profile, its end, the end of the run."""
+        t, n = arrays["t"], len(arrays["t"])
+        ramp_s = self.cfg.ramp_s
+        out = [(0, "start")]
+        for frac, label in ((1 / 3, "a third of the swivel motion"),
+                            (2 / 3, "two thirds of the swivel motion"),
+                            (1.0, "swivel reference reached")):
+            k = int(np.searchsorted(t, frac * ramp_s))
+            if k < n - 1:
+                out.append((k, label))
+        out.append((n - 1, "end"))
+        return out
+
+    def snapshot_markers(self, k: int, arrays: dict[str, np.ndarray]) -> MarkerSource:
+        """Each arm's shoulder–elbow–wrist triangle (its plane turns about the shoulder–wrist
+        line as ψ changes) with the measured ψ; the tool stays where it was."""
+        psi = arrays["swivel_actual"][k]
+
+        def markers(sim: Any) -> list[Marker]:
+            out = []
+            for i, task in enumerate(self.swivel_tasks):
+                _, shoulder, elbow, wrist = (sim.link_pose(f)[:3, 3]
+                                             for f in task.points(self.model))
+                out.append(Marker(tuple(tuple(v) for v in (elbow, shoulder, wrist, elbow)),
+                                  f"psi {psi[i]:+.2f}", SWIVEL_RGB[i]))
+            return out
+
+        return markers

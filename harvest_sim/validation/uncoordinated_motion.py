@@ -15,7 +15,6 @@ from harvest_sim.validation.base import (
     Check,
     pose_matrix,
     quat_names,
-    ramp,
     rotation_error,
     world_rate,
     xyz_names,
@@ -27,6 +26,7 @@ class UncoordinatedCase(PoseCase):
     """Seed §3.1.2.2, first simulation: each TCP to its own offset pose (Fig. 18)."""
 
     title = "HQP uncoordinated motion (seed §3.1.2.2, Fig. 18)"
+    snapshot_figure = "Fig. 19"
     labels = ("left", "right")
     error_key = "ee_error"
 
@@ -39,24 +39,35 @@ class UncoordinatedCase(PoseCase):
                          Level([task], name="uncoordinated", damping=self.damping())])
 
     def targets(self, t: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Desired TCP pose (4×4) and twist [v; ω] (world) of each side at time t."""
-        s, sd = ramp(t, self.cfg.ramp_s)
+        """Desired TCP pose (4×4) and twist [v; ω] (world) of each side at time t.
+
+        Step: p_0 + s Δp, R_0 R_rpy(s rpy); trajectory: further + σ Δp₂, · R_rpy(σ rpy₂).
+        """
+        s, sd, sig, sigd = self.progress(t)
+        traj = self.trajectory
+        h = 1e-4  # [s] for the numeric angular rate of the composed rotation
+        s_h, _, sig_h, _ = self.progress(t + h)
         out = {}
         for side in SIDES:
             off = getattr(self.cfg, side)
             p0, r0 = self.pose0[side][:3, 3], self.pose0[side][:3, :3]
             dp, rpy = np.asarray(off.delta_p_m), np.asarray(off.rpy_rad)
-            r_d = r0 @ rpy_to_matrix(s * rpy)
-            h = 1e-4
-            s2, _ = ramp(t + h, self.cfg.ramp_s)
-            omega = world_rate(r_d, r0 @ rpy_to_matrix(s2 * rpy), h) if sd > 0 else np.zeros(3)
-            out[side] = (pose_matrix(p0 + s * dp, r_d), np.r_[sd * dp, omega])
+            p_d, v_d = p0 + s * dp, sd * dp
+            r_d, r_h = r0 @ rpy_to_matrix(s * rpy), r0 @ rpy_to_matrix(s_h * rpy)
+            if traj is not None:
+                move = getattr(traj, side)
+                dp2, rpy2 = np.asarray(move.delta_p_m), np.asarray(move.rpy_rad)
+                p_d, v_d = p_d + sig * dp2, v_d + sigd * dp2
+                r_d, r_h = r_d @ rpy_to_matrix(sig * rpy2), r_h @ rpy_to_matrix(sig_h * rpy2)
+            omega = world_rate(r_d, r_h, h) if sd > 0 or sigd > 0 else np.zeros(3)
+            out[side] = (pose_matrix(p_d, r_d), np.r_[v_d, omega])
         return out
 
     def on_tick(self, ctx: TickContext) -> None:
         from control.tasks import uncoordinated_targets
 
         tg = self.targets(ctx.t)
+        ctx.phase = self.phase(ctx.t)
         ctx.params.update(uncoordinated_targets("uncoordinated", tg["left"][0], tg["right"][0],
                                                 tg["left"][1], tg["right"][1]))
         errors, desired, actual = [], [], []
@@ -84,4 +95,11 @@ class UncoordinatedCase(PoseCase):
         paths.append(plots.desired_vs_actual(
             plot_dir / "ee_desired_vs_actual.png", t, panels,
             title="Uncoordinated motion: desired (dashed) vs simulated end-effector poses"))
+        paths += self.tracking_plot(arrays, plot_dir / "ee_tracking_errors.png",
+                                    ("left EE", "right EE"), "Uncoordinated motion")
         return paths
+
+    def desired_tcp_positions(self, arrays: dict[str, np.ndarray], k: int,
+                              ) -> dict[str, np.ndarray]:
+        d = arrays["ee_desired"][k]
+        return {side: d[7 * b:7 * b + 3] for b, side in enumerate(SIDES)}

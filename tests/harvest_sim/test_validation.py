@@ -7,13 +7,17 @@ version of the full runs reported in the validation report; they take ~5–15 s 
 from __future__ import annotations
 
 import json
+import typing
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from harvest_sim.cli import main
-from harvest_sim.config.validation import PoseOffsets
+from harvest_sim.config.validation import PoseOffsets, ValidationConfig
 from harvest_sim.scenario import load_scenario
+from harvest_sim.snapshots import GAP_PX, StripCamera
 from harvest_sim.validation import VALIDATION_CASES, pair_label, simulate_case
 
 CASES = sorted(VALIDATION_CASES)
@@ -48,6 +52,26 @@ def test_validate_short_passes(name, tmp_path, capsys):
     pngs = sorted(p.name for p in (run_dir / "plots").glob("*.png"))
     assert "joint_positions_left.png" in pngs and len(pngs) >= 7
     assert f"{name} " in out and "1/1 cases passed" in out
+    # the snapshot strip (seed Figs. 17, 19, 21, 23): one frame per reported instant
+    instants = report["snapshots"]
+    assert 4 <= len(instants) <= 6 and "plots/snapshots.png" in report["plots"]
+    times = [s["t"] for s in instants]
+    with np.load(run_dir / "timeseries.npz") as npz:
+        t_end = float(npz["t"][-1])
+    assert times[0] == 0.0 and times == sorted(times) and times[-1] == pytest.approx(t_end)
+    strip = cv2.imread(str(run_dir / "plots" / "snapshots.png"))
+    width = StripCamera().frame_width
+    assert strip.shape[1] == len(instants) * width + (len(instants) + 1) * GAP_PX
+    if name == "safety_tasks_hqp":
+        labels = " ".join(s["label"] for s in instants)
+        assert "closest to the base wall" in labels and "closest self-collision pair" in labels
+    if name in ("uncoordinated_motion", "coordinated_motion"):
+        # the moving-target phase ran inside the short run, with its checks and plot
+        for kind in ("tracking_position", "tracking_orientation", "final_position"):
+            assert any(n.endswith(f"_{kind}_error") for n in names), kind
+        assert any(p.endswith("_tracking_errors.png") for p in pngs)
+        with np.load(run_dir / "timeseries.npz") as npz:
+            assert {"step", "trajectory", "settle"} <= set(npz["phase"].tolist())
 
 
 def test_unknown_case_is_bad_input(tmp_path, capsys):
@@ -64,6 +88,11 @@ def test_unknown_case_is_bad_input(tmp_path, capsys):
         ("  case: coordinated_motion\n  alpha: 2.0\n",
          r"validation\.coordinated_motion\.alpha: Input should be less than or equal to 1 \(got 2"),
         ("  case: orbit\n", r"validation: .*'orbit'.*expected tags: 'movo_tray_clik'"),
+        ("  case: uncoordinated_motion\n  short_duration_s: 3.0\n  trajectory: {start_s: 3.0}\n",
+         r"short_duration_s 3 s ends before the trajectory and its final window \(6 s\); "
+         r"allowed: short_duration_s >= trajectory.start_s"),
+        ("  case: coordinated_motion\n  ramp_s: 2.0\n  trajectory: {start_s: 2.0}\n",
+         r"trajectory.start_s 2 s leaves no 0.5 s window after the step's ramp"),
     ],
 )
 def test_bad_scenario_file_gives_one_line_exit_2(tmp_path, capsys, text, expected):
@@ -186,6 +215,60 @@ def test_pair_labels_follow_the_seed_numbering():
     assert pair_label(a, b) == "left joint 6 | right mid 3–4"
     assert pair_label(Point("arm_right_tcp_link"), Point("arm_left_7_link")) == (
         "right EE | left joint 8")
+
+
+def test_each_case_kind_has_one_module_a_registry_line_and_a_scenario():
+    kinds = set()
+    for model in typing.get_args(typing.get_args(ValidationConfig)[0]):
+        kinds.add(model.model_fields["case"].default)
+    assert kinds == set(VALIDATION_CASES)
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    for kind, cls in VALIDATION_CASES.items():
+        assert cls.__module__ == f"harvest_sim.validation.{kind}"  # one case per file
+        assert load_scenario(str(scenarios / f"{kind}.yaml")).validation.case == kind
+
+
+def test_public_names_of_the_former_module_still_import():
+    import harvest_sim.validation as validation
+
+    for name in ("Check", "CaseResult", "ValidationCase", "SafetyTasksCase", "UncoordinatedCase",
+                 "CoordinatedCase", "SwivelCase", "MovoTrayCase", "VALIDATION_CASES",
+                 "check_at_least", "check_at_most", "safety_checks", "convergence_check",
+                 "quintic", "ramp", "rotation_error", "wrap_angle", "final_window", "pair_label",
+                 "seed_pair_groups", "load_case_scenario", "simulate_case", "run_case",
+                 "run_validation", "format_table", "ROUNDING", "SIDES", "GRAVITY"):
+        assert hasattr(validation, name), name
+
+
+def test_tracking_needs_the_feed_forward_twist():
+    """Without the path's twist the pose task lags the moving target by about v / K (0.07 m/s
+    peak, K = 5 1/s: ~14 mm), far beyond the 2 mm bound; with it the error stays well inside."""
+    from harvest_sim.validation import UncoordinatedCase
+
+    class NoFeedForward(UncoordinatedCase):
+        def targets(self, t):
+            return {side: (pose, np.zeros(6)) for side, (pose, _) in super().targets(t).items()}
+
+    scenario = load_scenario("uncoordinated_motion")
+    end = scenario.validation.trajectory.end_s
+    case, arrays = simulate_case(scenario, duration_s=end, case_cls=NoFeedForward)
+    checks = _checks(case, arrays)
+    lag = checks["left_tracking_position_error"]
+    assert not lag.passed and 8e-3 < lag.value < 3e-2, lag
+    assert checks["left_position_error"].passed  # the step alone still converges
+
+
+def test_plotted_quaternions_keep_one_sign_along_time_and_beside_the_desired_ones():
+    from harvest_sim.validation.pose import continuous_quaternions
+
+    angle = np.linspace(2.6, 3.6, 11)            # a turn about z through 180°: w crosses zero
+    stored = np.c_[np.zeros((11, 2)), np.sin(angle / 2), np.cos(angle / 2)]
+    stored[stored[:, 3] < 0] *= -1.0             # how they are stored (w >= 0)
+    smooth = continuous_quaternions(stored)
+    assert np.all(np.einsum("ij,ij->i", smooth[1:], smooth[:-1]) > 0.9)
+    assert np.allclose(np.abs(smooth), np.abs(stored))   # same rotations
+    aligned = continuous_quaternions(-smooth + 1e-3, smooth)
+    assert np.all(np.einsum("ij,ij->i", aligned, smooth) > 0)
 
 
 def test_a_failed_check_exits_1_and_says_so(tmp_path, capsys):
