@@ -231,7 +231,9 @@ class ValidationCase:
     """One validation case: builds the controller, runs it, checks and plots (subclasses fill in).
 
     Subclasses implement :meth:`controller`, :meth:`on_tick` (task parameters for this tick and
-    the case's measured signals), :meth:`case_checks` and :meth:`case_plots`.
+    the case's measured signals), :meth:`case_checks` and :meth:`case_plots`, and may choose the
+    snapshot strip's instants and markers (:meth:`snapshot_instants`, then
+    :meth:`snapshot_markers` for each chosen row, in that order).
     """
 
     title = ""
