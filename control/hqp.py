@@ -60,6 +60,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import logging
+import math
 import os
 import sys
 import time
@@ -96,6 +97,8 @@ DEFAULT_ACTIVE_TOL = 1e-6  # A ζ − b >= −tol counts as an active inequality
 DEFAULT_FAIL_TOL = 1e-4  # own-constraint violation above this marks a level failed
 _ZERO_ROW_NORM2 = 1e-18  # squared row norm below which a frozen row is a switched-off task
 _FINITE_LIMIT = 1e12  # |sum(x)| above this (or NaN) marks a level failed
+# a quaternion target shorter than this has no direction to normalise to (a zero quaternion)
+_MIN_QUATERNION_NORM = 1e-6
 
 # Per-plugin options so that failures never throw and nothing prints.
 _PLUGIN_OPTIONS: dict[str, dict] = {
@@ -284,6 +287,8 @@ class HqpController:
             raise ControlError(f"mu must be > 0 (strict convexity), got {mu}")
         if band < 0:
             raise ControlError(f"band must be >= 0, got {band}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ControlError(f"dt must be a finite period > 0 [s], got {dt}")
         self.hierarchy = hierarchy if isinstance(hierarchy, Hierarchy) else Hierarchy(hierarchy)
         n_levels = len(self.hierarchy.levels)
         if best_effort_from is not None and not 1 <= best_effort_from < n_levels:
@@ -305,6 +310,10 @@ class HqpController:
         self.nq = 0 if model is None else int(model.nq)
         self.native = bool(native)
         self._build_problem()
+        # targets checked on the way in (set_params): "<task>.<...>quaternion" parameters
+        self._quaternion_params = frozenset(
+            name for name in self.ctx.params.names
+            if name.rsplit(".", 1)[-1].endswith("quaternion"))
         if self.native:
             self._problem = compile_function(self._problem)
         with _quiet_stdout():  # qpOASES prints its licence banner when a solver is made
@@ -358,6 +367,8 @@ class HqpController:
         """Store parameter values (kept until changed): keys ``"task.field"`` or ``task__field``."""
         vals = dict(params or {})
         vals.update({k.replace("__", "."): v for k, v in kwargs.items()})
+        for name in self._quaternion_params.intersection(vals):
+            _check_quaternion(name, vals[name])
         self.ctx.params.pack(vals, self._p)
 
     def get_param(self, name: str) -> np.ndarray:
@@ -658,6 +669,16 @@ class HqpController:
         arr = np.asarray(q_d if q_d is not None else np.zeros(0), dtype=float).reshape(-1)
         if arr.shape != (self.nq,):
             raise ControlError(f"q_d must have {self.nq} entries, got shape {np.shape(q_d)}")
+        # every joint, in a task or not: a NaN outside the hierarchy is still a broken state
+        # (one dot product: finite unless an entry is NaN or infinite, or absurdly large)
+        if not math.isfinite(arr.dot(arr)) and not np.isfinite(arr).all():
+            bad = np.flatnonzero(~np.isfinite(arr))
+            names = (self.model.q_names if self.model is not None
+                     else [str(i) for i in range(self.nq)])
+            raise ControlError(
+                "q_d has non-finite entries: "
+                + ", ".join(f"{names[i]} = {arr[i]}" for i in bad)
+                + "; allowed: finite joint values [rad or m]")
         return arr
 
     def step(self, q_d, params: dict | None = None, **kwargs) -> HqpResult:
@@ -670,13 +691,18 @@ class HqpController:
         # a backend that throws inside the graph leaves the buffer untouched: start from NaN so
         # a failed evaluation reads as a failed step, never as the previous step's answer
         self._out_buf[:] = np.nan
-        _evaluate(self._eval)
+        if self.solver == "qpoases":  # its banner, printed when a level's solver is first used
+            with _quiet_stdout():
+                _evaluate(self._eval)
+        else:
+            _evaluate(self._eval)
         elapsed = time.perf_counter() - t0
         result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
         if result.ok or self._fallback_eval is None:
             return result
         self._fallback_out[:] = np.nan
-        _evaluate(self._fallback_eval)
+        with _quiet_stdout():  # a level of the fallback may run for the first time
+            _evaluate(self._fallback_eval)
         elapsed = time.perf_counter() - t0
         retry = self._unpack(self._fallback_out, elapsed)
         if retry.ok:
@@ -921,24 +947,59 @@ def _nonzero_rows_np(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return safe, live
 
 
+def _check_quaternion(name: str, value) -> None:
+    """Refuse a quaternion target [x, y, z, w] that is not finite or has no length."""
+    quat = np.asarray(value, dtype=float).reshape(-1)
+    # the squared norm is finite only if every entry is (NaN and inf propagate; no cancellation)
+    if quat.size == 4 and _MIN_QUATERNION_NORM ** 2 <= quat.dot(quat) < math.inf:
+        return
+    raise ControlError(f"parameter {name!r}: {quat.tolist()} is not a rotation; allowed: a finite "
+                       f"quaternion [x, y, z, w] of norm >= {_MIN_QUATERNION_NORM:g}")
+
+
+_DEVNULL_FD: int | None = None
+_LIBC = None
+
+
+class _Sink:
+    """A text stream that drops what is written (casadi's Python build sends the plugins'
+    messages, qpOASES's banner among them, to ``sys.stdout``)."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
 @contextlib.contextmanager
 def _quiet_stdout():
-    """Point file descriptor 1 at /dev/null (C-level prints, e.g. qpOASES's banner)."""
-    try:
+    """Drop what the solvers print on stdout: ``sys.stdout`` (casadi's messages) and file
+    descriptor 1 (a plugin's own C-level printf) both point at nothing meanwhile.
+
+    Python's buffered output is flushed first, so only what is printed inside is dropped.
+    """
+    global _DEVNULL_FD, _LIBC
+    with contextlib.suppress(AttributeError, OSError, ValueError):
         sys.stdout.flush()
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):  # stdout is not a real file (captured)
-        yield
-        return
-    saved = os.dup(fd)
     try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), fd)
-            try:
-                yield
-            finally:
-                with contextlib.suppress(OSError, AttributeError):
-                    ctypes.CDLL(None).fflush(None)
+        saved = os.dup(1)
+    except OSError:  # no file descriptor 1: only Python's stream to keep clean
+        saved = None
+    python_stdout = sys.stdout
+    sys.stdout = _Sink()
+    try:
+        if saved is not None:
+            if _DEVNULL_FD is None:
+                _DEVNULL_FD = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(_DEVNULL_FD, 1)
+        yield
     finally:
-        os.dup2(saved, fd)
-        os.close(saved)
+        sys.stdout = python_stdout
+        if saved is not None:
+            with contextlib.suppress(OSError, AttributeError):
+                if _LIBC is None:
+                    _LIBC = ctypes.CDLL(None)
+                _LIBC.fflush(None)  # C stdio buffers go to /dev/null, not to the real stdout
+            os.dup2(saved, 1)
+            os.close(saved)
