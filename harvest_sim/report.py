@@ -6,7 +6,7 @@ import json
 import math
 import os
 import platform
-import tempfile
+import secrets
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -54,11 +54,28 @@ def to_jsonable(value: Any) -> Any:
     return value
 
 
+def _create_temporary(path: Path) -> tuple[int, Path]:
+    """A new file beside ``path`` (hidden, unique name), opened for writing.
+
+    Unlike :func:`tempfile.mkstemp` (mode 0600) the file is created with mode 0666 less the
+    process umask, as ``open()`` would create it (0644 with the usual umask 022), so the renamed
+    output is readable by whoever may read the folder.
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{path.parent}: no free temporary name for {path.name}")
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same folder, then rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = _create_temporary(path)
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
@@ -81,10 +98,10 @@ def write_npz(path: Path, arrays: dict[str, Any]) -> None:
     """Atomically write a compressed ``.npz`` of the given arrays."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-    os.close(fd)
+    fd, tmp = _create_temporary(path)
     try:
-        np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
+        with os.fdopen(fd, "wb") as handle:
+            np.savez_compressed(handle, **{k: np.asarray(v) for k, v in arrays.items()})
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -8,13 +8,15 @@ gives a :class:`~harvest_sim.exceptions.ScenarioError` whose message is one line
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 from pydantic import Field, PrivateAttr, ValidationError
 
-from control.resources import robot_names, scenarios_dir
+from control.resources import robot_names, robot_urdf, scenarios_dir
+from control.urdf import UrdfError, parse_urdf
 from harvest_sim.config.base import StrictModel
 from harvest_sim.config.camera import CameraConfig
 from harvest_sim.config.control import ControlConfig
@@ -188,5 +190,32 @@ def load_scenario(
     if scenario.robot not in robot_names():
         known = ", ".join(robot_names())
         raise ScenarioError(f"{path}: robot: unknown robot {scenario.robot!r}; allowed: {known}")
+    check_against_robot(path, scenario)
     scenario._source_path = path
     return scenario
+
+
+@functools.cache
+def robot_links_and_joints(robot: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(links, movable joints) of a shipped robot, read from its URDF (cached)."""
+    urdf = parse_urdf(robot_urdf(robot))
+    return tuple(urdf.links), tuple(j.name for j in urdf.joints if j.movable)
+
+
+def check_against_robot(path: Path | str, scenario: Scenario) -> None:
+    """The fields that name parts of the robot must name parts it has (the camera frame, the
+    ready pose's joints): found here, at load, instead of while the episode is being built."""
+    try:
+        links, joints = robot_links_and_joints(scenario.robot)
+    except UrdfError as exc:
+        raise ScenarioError(f"{path}: robot: {scenario.robot!r} cannot be read ({exc})") from exc
+    if scenario.camera.frame not in links:
+        raise ScenarioError(
+            f"{path}: camera.frame: {scenario.camera.frame!r} is not a link of robot "
+            f"{scenario.robot!r}; allowed: {', '.join(links)}")
+    if scenario.harvest is not None:
+        unknown = [name for name in scenario.harvest.ready_pose if name not in joints]
+        if unknown:
+            raise ScenarioError(
+                f"{path}: harvest.ready_pose.{unknown[0]}: not a movable joint of robot "
+                f"{scenario.robot!r}; allowed: {', '.join(joints)}")

@@ -1,7 +1,8 @@
 """Scenario section ``control``: control rate, physics substeps, QP backend, gains (owner: sim).
 
 Every default below is the project's own choice unless its description names a source; the seed
-(CANOPIES D5.1) fixes only the 100 Hz command rate. The suggested gains come from
+(CANOPIES D5.1) fixes only the 100 Hz command rate. The upper bounds are the project's choices
+too (every gain is also checked against 1/T below). The suggested gains come from
 ``shared/reference/seed-scenarios.md`` ("Suggested defaults for the [GAP] items").
 """
 
@@ -28,21 +29,23 @@ class GainsConfig(StrictModel):
     """Task and constraint gains of the high-level controller [1/s] (project's choices, ≤ 1/T)."""
 
     joint_limit: float = Field(
-        5.0, gt=0.0, description="K_q of q̇ ≤ K_q (q_M − q) [1/s] (project's choice; T·K_q ≤ 1)."
+        5.0, gt=0.0, le=1000.0,
+        description="K_q of q̇ ≤ K_q (q_M − q) [1/s] (project's choice; T·K_q ≤ 1)."
     )
     wall: float = Field(
-        5.0, gt=0.0,
+        5.0, gt=0.0, le=1000.0,
         description="k_w of the virtual-wall rows [1/s] (project's choice).",
     )
     self_collision: float = Field(
-        5.0, gt=0.0, description="k_c of the self-collision rows [1/s] (project's choice)."
+        5.0, gt=0.0, le=1000.0,
+        description="k_c of the self-collision rows [1/s] (project's choice)."
     )
     task: float = Field(
-        5.0, gt=0.0,
+        5.0, gt=0.0, le=1000.0,
         description="Diagonal K of the operational (pose) tasks [1/s] (project's choice)."
     )
     swivel: float = Field(
-        5.0, gt=0.0,
+        5.0, gt=0.0, le=1000.0,
         description="k_ψ of the swivel-angle task [1/s] (project's choice).",
     )
 
@@ -51,11 +54,12 @@ class DampingConfig(StrictModel):
     """Selective damped least squares (seed §2.4; values are the project's choices)."""
 
     epsilon: float = Field(
-        0.05, gt=0.0,
+        0.05, gt=0.0, le=1.0,
         description="Singular value below which damping starts, ε [-] (project's choice)."
     )
     lambda_max: float = Field(
-        0.05, ge=0.0, description="Largest damping factor λ_max at σ = 0 [-] (project's choice)."
+        0.05, ge=0.0, le=1.0,
+        description="Largest damping factor λ_max at σ = 0 [-] (project's choice)."
     )
 
 
@@ -76,11 +80,11 @@ class ControlConfig(StrictModel):
         "physics).",
     )
     physics_rate_hz: float | None = Field(
-        None, gt=0.0,
+        None, gt=0.0, le=50_000.0,
         description="Optional physics rate [Hz]; must equal rate_hz × physics_substeps when given.",
     )
     intermediate_gain: float = Field(
-        5.0, ge=0.0,
+        5.0, ge=0.0, le=1000.0,
         description=(
             "K of the intermediate controller q̇_ref = q̇_d + K (q_d − q) [1/s] (seed Eq. 6; value "
             "is "
@@ -88,7 +92,7 @@ class ControlConfig(StrictModel):
         ),
     )
     motor_force_scale: float = Field(
-        1.0, gt=0.0,
+        1.0, gt=0.0, le=100.0,
         description="Scale on the URDF effort limits given to PyBullet's velocity motors [-] "
         "(project's choice).",
     )
@@ -105,7 +109,7 @@ class ControlConfig(StrictModel):
         "failed one keeps the operational level's solution).",
     )
     qp_regularization: float = Field(
-        1e-6, gt=0.0,
+        1e-6, gt=0.0, le=1.0,
         description="Tiny μ‖ζ‖² added to every QP level so it is strictly convex [-] "
         "(project's choice).",
     )

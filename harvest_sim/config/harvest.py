@@ -5,7 +5,8 @@ pre-grasp → grasp (cut + grasp) → pre-release → release joined by trapezoi
 waypoint counting as reached when the error falls below a threshold, the right arm active in the
 single-arm mode, the left tool kept below the right one by the bunch length in the cooperative mode,
 and the left arm going to a preset pose while the right one releases. Every number below is
-therefore **the project's own choice** unless its description names a source.
+therefore **the project's own choice** unless its description names a source, and so are the
+bounds of every field.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from harvest_sim.config.base import StrictModel
+from harvest_sim.config.base import StrictModel, real, vector
 
 #: Project's choice: Ruckig limits of the position DoFs (x, y, z) [m/s], [m/s²]: about a third of the
 #: TIAGo arm's Cartesian speed, fast enough for the 5-11 s per-fruit cycles of dual-arm harvesters
@@ -25,6 +26,10 @@ DEFAULT_A_MAX_POSITION = 1.0
 DEFAULT_V_MAX_ANGLE = 0.6
 DEFAULT_A_MAX_ANGLE = 1.2
 
+
+#: Largest magnitude of a joint value in a scenario [rad or m] (project's choice: every joint
+#: range of the shipped robots lies within it; the base's planar joints are not set this way).
+JOINT_VALUE_MAX = 10.0
 
 #: Project's choice: ready pose of farming_robot (torso lift, and the right arm with the tool at
 #: (0.45, −0.25, 1.35) m in the base frame at lift 0.25 m, pointing along the base x axis; IK on
@@ -104,17 +109,17 @@ class ReachConfig(StrictModel):
         "(project's choice).",
     )
     min_shoulder_distance_m: float = Field(
-        0.25, ge=0.0,
+        0.25, ge=0.0, le=2.0,
         description="Targets closer than this to the shoulder are refused (the arm cannot fold "
         "onto itself with the tool) [m] (project's choice).",
     )
     height_margin_m: float = Field(
-        0.6, ge=0.0,
+        0.6, ge=0.0, le=3.0,
         description="How far the target may lie below the lowest / above the highest shoulder "
         "height that the torso lift reaches [m] (project's choice).",
     )
     min_forward_m: float = Field(
-        0.15, ge=-1.0,
+        0.15, ge=-1.0, le=2.0,
         description="Smallest forward distance of the target in front of the torso axis, along the "
         "reach direction [m] (project's choice; targets behind it are 'behind the robot').",
     )
@@ -138,7 +143,7 @@ class DualArmConfig(StrictModel):
         description="Horizontal offset of the left (support) tool along the approach direction "
         "[m] (project's choice).",
     )
-    left_park_offset: tuple[float, float, float] = Field(
+    left_park_offset: vector(3, -1.5, 1.5) = Field(
         (0.0, 0.35, 0.0),
         description="Where the left TCP goes while the right releases, from its pre-release "
         "position, in the base frame [m] (project's choice: 0.35 m to the robot's left).",
@@ -163,12 +168,18 @@ class TimeoutConfig(StrictModel):
     """Simulated-time limits (project's choices)."""
 
     segment_s: float = Field(
-        8.0, gt=0.0, description="Longest time on one waypoint after its trajectory ends [s]."
+        8.0, gt=0.0, le=600.0,
+        description="Longest time on one waypoint after its trajectory ends [s].",
     )
-    bunch_s: float = Field(60.0, gt=0.0, description="Longest time spent on one bunch [s].")
-    episode_s: float = Field(900.0, gt=0.0, description="Longest episode [s].")
+    bunch_s: float = Field(
+        60.0, gt=0.0, le=3600.0, description="Longest time spent on one bunch [s]."
+    )
+    episode_s: float = Field(
+        900.0, gt=0.0, le=86_400.0,
+        description="Longest episode [s] of simulated time (at most a day).",
+    )
     settle_s: float = Field(
-        3.0, gt=0.0, description="Longest wait for a released bunch to come to rest [s]."
+        3.0, gt=0.0, le=600.0, description="Longest wait for a released bunch to come to rest [s]."
     )
 
 
@@ -267,12 +278,13 @@ class HarvestConfig(StrictModel):
     look_time_s: float = Field(
         0.3, ge=0.0, le=5.0, description="Head settling time before each view is taken [s]."
     )
-    ready_pose: dict[str, float] = Field(
+    ready_pose: dict[str, real(-JOINT_VALUE_MAX, JOINT_VALUE_MAX)] = Field(
         default_factory=lambda: dict(DEFAULT_READY_POSE),
         description="Joint values of the ready pose [rad or m]: the torso and arms go there in "
         "joint space at the start and after every bunch; joints not named keep their start "
         "value (project's choice: the right tool 0.45 m ahead of the base, 1.35 m high, "
-        "pointing at the row, elbow out, found by IK with the largest joint-limit margin).",
+        "pointing at the row, elbow out, found by IK with the largest joint-limit margin). "
+        "Each name must be a movable joint of the robot; values within ±10.",
     )
     thresholds: ThresholdConfig = Field(default_factory=ThresholdConfig)
     limits: TrajectoryLimits = Field(default_factory=TrajectoryLimits)

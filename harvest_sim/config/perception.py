@@ -24,10 +24,11 @@ class PerceptionConfig(StrictModel):
         default_factory=lambda: ["white", "red", "black"], min_length=1,
         description="Colour varieties the detector looks for; allowed: white, red, black.",
     )
-    min_range_m: float = Field(0.15, gt=0.0, description="Nearest depth considered [m].")
-    max_range_m: float = Field(2.5, gt=0.0, description="Farthest depth considered [m].")
+    min_range_m: float = Field(0.15, gt=0.0, le=20.0, description="Nearest depth considered [m].")
+    max_range_m: float = Field(2.5, gt=0.0, le=20.0, description="Farthest depth considered [m].")
     min_bunch_area_m2: float = Field(
-        0.002, gt=0.0, description="Smallest visible bunch area [m^2] (smaller blobs are noise)."
+        0.002, gt=0.0, le=1.0,
+        description="Smallest visible bunch area [m^2] (smaller blobs are noise).",
     )
     min_confidence: float = Field(
         0.35, ge=0.0, le=1.0, description="Detections below this confidence are dropped."

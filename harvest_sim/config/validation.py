@@ -4,6 +4,7 @@ Five cases reproduce the simulations of the seed's §3.1 (CANOPIES D5.1, Figs. 1
 lost most of their numbers; every default here is the project's own choice unless the description
 names the seed, and the suggested values come from ``shared/reference/seed-scenarios.md``.
 Positions are in metres, angles in radians (``*_deg`` fields in degrees), durations in seconds.
+The bounds of the fields are the project's choices (generous ranges round the seed's cases).
 """
 
 from __future__ import annotations
@@ -13,34 +14,45 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 
-from harvest_sim.config.base import StrictModel
+from harvest_sim.config.base import StrictModel, real, vector
+from harvest_sim.config.harvest import JOINT_VALUE_MAX
 
-Vec3 = tuple[float, float, float]
+#: An offset or a point near the robot [m] (each coordinate within ±3 m).
+Vec3 = vector(3, -3.0, 3.0)
+#: Roll, pitch, yaw [rad].
+Rpy = vector(3, -2.0 * math.pi, 2.0 * math.pi)
+#: A joint value by URDF name [rad or m].
+JointValues = dict[str, real(-JOINT_VALUE_MAX, JOINT_VALUE_MAX)]
+#: A phase [rad] (project's choice: ±100 rad is any phase).
+PHASE_MAX_RAD = 100.0
 
 
 class CheckTolerances(StrictModel):
     """Pass thresholds of the checks measured on the simulated robot (project's choices)."""
 
     position_error_m: float = Field(
-        1e-3, gt=0.0, description="Final position error below which a pose task has converged [m]."
+        1e-3, gt=0.0, le=1.0,
+        description="Final position error below which a pose task has converged [m].",
     )
     orientation_error: float = Field(
-        1e-3, gt=0.0,
+        1e-3, gt=0.0, le=1.0,
         description="Final orientation error ‖vec(Q_d ⊗ Q⁻¹)‖ (≈ half the angle) below which a "
         "pose "
         "task has converged [-].",
     )
-    swivel_error_rad: float = Field(1e-3, gt=0.0, description="Final swivel-angle error [rad].")
+    swivel_error_rad: float = Field(
+        1e-3, gt=0.0, le=math.pi, description="Final swivel-angle error [rad]."
+    )
     final_window_s: float = Field(
-        0.5, gt=0.0,
+        0.5, gt=0.0, le=600.0,
         description="Convergence is judged on the largest error over this last window [s]."
     )
     joint_limit_rad: float = Field(
-        0.0, ge=0.0,
+        0.0, ge=0.0, le=1.0,
         description="How far a measured joint may pass its URDF limit [rad or m] (0: not at all).",
     )
     velocity_ratio: float = Field(
-        1.01, gt=0.0,
+        1.01, gt=0.0, le=10.0,
         description="Largest allowed |q̇|/q̇_max measured on the simulated joints [-]: the limit "
         "plus 1 % for the physics engine (project's choice). The commanded q̇_ref is clipped to "
         "the limit; the overshoot is PyBullet's iterative motor solver, which stops short of "
@@ -49,7 +61,7 @@ class CheckTolerances(StrictModel):
         "1.0048 at 200 Hz (the harvest scenarios).",
     )
     distance_m: float = Field(
-        2e-3, ge=0.0,
+        2e-3, ge=0.0, le=1.0,
         description="How far a measured wall or self-collision distance may fall below its minimum "
         "[m]: the intermediate controller tracks q_d with a small lag (project's choice).",
     )
@@ -62,10 +74,10 @@ class CaseBase(StrictModel):
     short_duration_s: float = Field(
         3.0, gt=0.0, le=600.0, description="Duration with `validate --short` (CI) [s]."
     )
-    base_pose: Vec3 = Field(
+    base_pose: tuple[real(-50.0, 50.0), real(-50.0, 50.0), real(-2 * math.pi, 2 * math.pi)] = Field(
         (0.0, 0.0, 0.0), description="Initial base pose (x [m], y [m], yaw [rad]) in the world."
     )
-    start_joints: dict[str, float] = Field(
+    start_joints: JointValues = Field(
         default_factory=dict,
         description="Start joint values that replace the robot's home pose [rad or m], by URDF "
         "name.",
@@ -107,7 +119,7 @@ class MovoTrayClikCase(CaseBase):
         description="Target rotation of the absolute frame [deg] (seed)."
     )
     ramp_s: float = Field(
-        0.0, ge=0.0,
+        0.0, ge=0.0, le=600.0,
         description="0: constant target as in the seed; > 0: smooth (quintic) ramp to it over "
         "ramp_s [s].",
     )
@@ -115,12 +127,12 @@ class MovoTrayClikCase(CaseBase):
         [2, 4, 6], description="Arm joints (1..7) with set-based limit tasks (seed: 2, 4, 6)."
     )
     joint_limit_safety_margin_rad: float = Field(
-        0.10, ge=0.0,
+        0.10, ge=0.0, le=1.0,
         description="Safety threshold inside each URDF joint limit, where an active set-based "
         "task holds the joint [rad] (project's choice).",
     )
     joint_limit_activation_margin_rad: float = Field(
-        0.05, gt=0.0,
+        0.05, gt=0.0, le=1.0,
         description="Activation threshold beyond the safety threshold (further inside) [rad] "
         "(project's choice).",
     )
@@ -136,21 +148,22 @@ class MovoTrayClikCase(CaseBase):
         "choice).",
     )
     wall_safety_margin_m: float = Field(
-        0.02, ge=0.0, description="Safety threshold inside each wall of the box [m]."
+        0.02, ge=0.0, le=1.0, description="Safety threshold inside each wall of the box [m]."
     )
     wall_activation_margin_m: float = Field(
-        0.02, gt=0.0, description="Activation threshold beyond the safety threshold [m]."
+        0.02, gt=0.0, le=1.0, description="Activation threshold beyond the safety threshold [m]."
     )
     wall_points: list[Literal["tcp", "wrist", "elbow"]] = Field(
         ["tcp"], description="Arm points kept inside the box (project's choice: the end-effector)."
     )
     start_solve_s: float = Field(
-        3.0, ge=0.0,
+        3.0, ge=0.0, le=60.0,
         description="Before t = 0, the start pose is solved kinematically from home so the hands "
         "hold the tray (relative distance = tray_length_m, orientations kept) [s of integration].",
     )
     set_gain: float = Field(
-        5.0, gt=0.0, description="K_s pulling an active set task to its safety threshold [1/s]."
+        5.0, gt=0.0, le=1000.0,
+        description="K_s pulling an active set task to its safety threshold [1/s].",
     )
 
     @field_validator("limit_joints")
@@ -172,32 +185,36 @@ class SafetyTasksHqpCase(CaseBase):
 
     case: Literal["safety_tasks_hqp"] = Field("safety_tasks_hqp", description="Which validation case this is.")
     wall_height_m: float = Field(
-        0.0,
+        0.0, ge=-2.0, le=3.0,
         description="Height of the horizontal wall above base_link [m] (seed: at base height). "
         "On farming_robot the home elbows, wrists and tools are 0.54–0.74 m above base_link, so "
         "0.5 m is feasible; on a TIAGo-height base lower the plane (seed-scenarios.md warning).",
     )
-    wall_d_min_m: float = Field(0.5, gt=0.0, description="Minimum wall distance [m] (seed: 0.5 m).")
+    wall_d_min_m: float = Field(
+        0.5, gt=0.0, le=3.0, description="Minimum wall distance [m] (seed: 0.5 m)."
+    )
     wall_points: list[Literal["elbow", "wrist", "tcp", "flange"]] = Field(
         ["elbow", "wrist", "tcp"],
         description="Arm points kept above the wall (seed: elbow, wrist, EE)."
     )
     self_collision_d_min_m: float = Field(
-        0.10, gt=0.0, description="Minimum self-collision distance [m] (project's choice)."
+        0.10, gt=0.0, le=1.0, description="Minimum self-collision distance [m] (project's choice)."
     )
     sinusoid_amplitude_rad_s: float = Field(
-        0.3, ge=0.0, description="Amplitude A of the test velocity [rad/s] (project's choice)."
+        0.3, ge=0.0, le=10.0, description="Amplitude A of the test velocity [rad/s] (project's choice)."
     )
     sinusoid_frequency_hz: float = Field(
-        0.1, gt=0.0, description="Frequency f of the test velocity [Hz] (project's choice)."
+        0.1, gt=0.0, le=100.0, description="Frequency f of the test velocity [Hz] (project's choice)."
     )
     sinusoid_phase_rad: float = Field(
-        math.pi / 2, description="Phase φ_1 of joint 1 [rad]: π/2 centres the motion on the start."
+        math.pi / 2, ge=-PHASE_MAX_RAD, le=PHASE_MAX_RAD,
+        description="Phase φ_1 of joint 1 [rad]: π/2 centres the motion on the start.",
     )
     sinusoid_phase_step_rad: float = Field(
-        0.0, description="φ_i = φ_1 + (i − 1)·step for arm joint i [rad] (project's choice)."
+        0.0, ge=-PHASE_MAX_RAD, le=PHASE_MAX_RAD,
+        description="φ_i = φ_1 + (i − 1)·step for arm joint i [rad] (project's choice).",
     )
-    sinusoid_scale: dict[str, float] = Field(
+    sinusoid_scale: dict[str, real(-10.0, 10.0)] = Field(
         default_factory=dict,
         description="Per-joint factors on A, by URDF joint name [-] (default 1; project's choice).",
     )
@@ -208,7 +225,7 @@ class PoseOffsets(StrictModel):
     "axes)."""
 
     delta_p_m: Vec3 = Field((0.0, 0.0, 0.0), description="Position offset in the world frame [m].")
-    rpy_rad: Vec3 = Field((0.0, 0.0, 0.0), description="Roll, pitch, yaw of R_rpy [rad].")
+    rpy_rad: Rpy = Field((0.0, 0.0, 0.0), description="Roll, pitch, yaw of R_rpy [rad].")
 
 
 class UncoordinatedMotionCase(CaseBase):
@@ -224,7 +241,8 @@ class UncoordinatedMotionCase(CaseBase):
         description="Right EE offset (project's choice: 0.1 m, 0.3 rad).",
     )
     ramp_s: float = Field(
-        0.0, ge=0.0, description="0: constant target (seed); > 0: quintic ramp over ramp_s [s]."
+        0.0, ge=0.0, le=600.0,
+        description="0: constant target (seed); > 0: quintic ramp over ramp_s [s].",
     )
 
 
@@ -241,7 +259,8 @@ class CoordinatedMotionCase(CaseBase):
         description="Relative offset (p_rel = p_r − p_l in the world; R_rel = R_lᵀ R_r).",
     )
     ramp_s: float = Field(
-        0.0, ge=0.0, description="0: constant target (seed); > 0: quintic ramp over ramp_s [s]."
+        0.0, ge=0.0, le=600.0,
+        description="0: constant target (seed); > 0: quintic ramp over ramp_s [s].",
     )
 
 
@@ -256,15 +275,16 @@ class SwivelAngleCase(CaseBase):
         0.5, ge=-1.5, le=1.5, description="ψ_d(end) − ψ(0), right arm [rad] (project's choice)."
     )
     ramp_s: float = Field(
-        5.0, gt=0.0, description="Duration of the quintic ψ_d(t) profile [s] (project's choice)."
+        5.0, gt=0.0, le=600.0,
+        description="Duration of the quintic ψ_d(t) profile [s] (project's choice).",
     )
     max_ee_rotation_drift: float = Field(
-        2e-3, gt=0.0,
+        2e-3, gt=0.0, le=1.0,
         description="Largest allowed end-effector quaternion error during the run [-] (project's "
         "choice).",
     )
     max_ee_drift_m: float = Field(
-        2e-3, gt=0.0,
+        2e-3, gt=0.0, le=1.0,
         description="Largest allowed end-effector displacement during the run [m] (project's "
         "choice).",
     )

@@ -4,7 +4,9 @@ World frame (REP-103, z up): the vine row runs along +x, its centre line is ``y 
 is ``z = 0``. The robot stands on the ``-y`` side of the row and by default faces it (+y).
 
 Ranges are written ``[low, high]`` and sampled uniformly from the episode's numpy Generator.
-Every default is the project's own choice unless its description names a source. Table-grape
+Every default is the project's own choice unless its description names a source, and so are
+the bounds of every field (generous ranges round the shipped scenarios that keep a world
+buildable). Table-grape
 "tendone" (overhead pergola) geometry follows the CANOPIES field description in the seed
 (Aprilia and UNICLAM vineyards, §3.2.2) only qualitatively: a horizontal canopy about 1.6–1.9 m
 high with the bunches hanging below it.
@@ -12,45 +14,46 @@ high with the bunches hanging below it.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+import math
+from typing import Literal
 
-from pydantic import AfterValidator, Field, model_validator
+from pydantic import Field, model_validator
 
-from harvest_sim.config.base import StrictModel
+from harvest_sim.config.base import StrictModel, interval, vector
 
 Variety = Literal["white", "red", "black"]
 VARIETIES: tuple[str, ...] = ("white", "red", "black")
 
-
-def _ordered(value: tuple[float, float]) -> tuple[float, float]:
-    low, high = value
-    if low > high:
-        raise ValueError(f"range must be [low, high] with low <= high; got [{low}, {high}]")
-    return value
-
-
-def _ordered_positive(value: tuple[float, float]) -> tuple[float, float]:
-    _ordered(value)
-    if value[0] <= 0.0:
-        raise ValueError(
-            f"range must be positive, [low, high] with 0 < low <= high; got {list(value)}"
-        )
-    return value
-
-
-def _ordered_int(value: tuple[int, int]) -> tuple[int, int]:
-    low, high = value
-    if low > high or low < 0:
-        raise ValueError(f"range must be [low, high] with 0 <= low <= high; got [{low}, {high}]")
-    return value
-
-
-#: A closed interval [low, high] of reals (any sign).
-FloatRange = Annotated[tuple[float, float], AfterValidator(_ordered)]
+#: A closed interval [low, high] of reals (any sign, finite).
+FloatRange = interval(None, None)
 #: A closed interval [low, high] with 0 < low.
-PositiveRange = Annotated[tuple[float, float], AfterValidator(_ordered_positive)]
+PositiveRange = interval(0.0, None, open_lo=True)
 #: A closed interval of non-negative integers.
-IntRange = Annotated[tuple[int, int], AfterValidator(_ordered_int)]
+IntRange = interval(0, None, integer=True)
+
+# Limits of the world builder (harvest_sim.world), mirrored here so that a scenario which cannot
+# be built fails validation instead of the episode (tests/harvest_sim/test_faults.py checks that
+# they equal the builder's own constants).
+#: Colours in one world: every berry, leaf and trellis part takes one texel of the palette
+#: texture (harvest_sim.world.meshes.PALETTE_SIDE², 128 × 128).
+WORLD_COLOURS_MAX = 128 * 128
+#: Vertices and triangle indices of one PyBullet visual mesh (harvest_sim.world.meshes
+#: MAX_MESH_VERTICES, MAX_MESH_INDICES).
+MESH_VERTICES_MAX, MESH_INDICES_MAX = 131_072, 524_288
+#: Vertices and triangle indices of one berry (an icosphere of 1 subdivision: 42 vertices, 80
+#: triangles; harvest_sim.world.grapes) and of one leaf (a double-sided 20-sample lobed disc:
+#: 21 vertices, 40 triangles; harvest_sim.world.meshes.leaf_polygon).
+BERRY_VERTICES, BERRY_INDICES = 42, 240
+LEAF_VERTICES, LEAF_INDICES = 21, 120
+#: Most berries in one bunch (one mesh): 2184, set by the index limit.
+BERRIES_MAX = min(MESH_VERTICES_MAX // BERRY_VERTICES, MESH_INDICES_MAX // BERRY_INDICES)
+#: Most leaves in one world (one mesh): 4369, set by the index limit.
+LEAVES_MAX = min(MESH_VERTICES_MAX // LEAF_VERTICES, MESH_INDICES_MAX // LEAF_INDICES)
+#: Segments of a trunk (6 points) and of a cane (7 points) in harvest_sim.world.vineyard.
+TRUNK_SEGMENTS, CANE_SEGMENTS = 5, 6
+#: Canopy leaves are Poisson distributed: the budget counts mean + this many standard
+#: deviations (project's choice: exceeded once in ~10⁹ worlds).
+LEAF_COUNT_SIGMAS = 6.0
 
 
 class RowConfig(StrictModel):
@@ -59,7 +62,7 @@ class RowConfig(StrictModel):
     length_m: float = Field(
         4.0, gt=0.5, le=20.0, description="Length of the built row section [m]."
     )
-    canopy_height_m: PositiveRange = Field(
+    canopy_height_m: interval(0.3, 4.0) = Field(
         (1.70, 1.85), description="Height of the wire grid and canes [m] (seed field: ~1.6–1.9 m)."
     )
     canopy_width_m: float = Field(
@@ -79,7 +82,10 @@ class RowConfig(StrictModel):
 class BunchConfig(StrictModel):
     """Grape bunches: how many, where they hang, their size, berries, mass and colour."""
 
-    count: IntRange = Field((6, 6), description="Number of bunches in the section [-].")
+    count: IntRange = Field(
+        (6, 6), description="Number of bunches in the section [-] (at most what the world's "
+        "colour palette holds, with their berries, leaves and trellis: 16,384 colours)."
+    )
     span_m: float = Field(
         1.3, gt=0.0, le=20.0,
         description="Length of row holding bunches, centred on the robot's along-row "
@@ -94,16 +100,16 @@ class BunchConfig(StrictModel):
     min_spacing_m: float = Field(
         0.17, gt=0.0, le=2.0, description="Smallest along-row distance between two bunches [m]."
     )
-    lateral_offset_m: FloatRange = Field(
+    lateral_offset_m: interval(-2.0, 2.0) = Field(
         (-0.24, -0.12),
         description="Offset of a bunch across the row (y) from the trunk line [m]; negative is the "
         "robot's side (bunches hang over the inter-row, in front of the trunks).",
     )
-    drop_m: FloatRange = Field(
+    drop_m: interval(0.0, 1.5) = Field(
         (0.02, 0.12),
         description="Drop from the cane to the top of the peduncle (a green shoot bridges it) [m].",
     )
-    peduncle_length_m: PositiveRange = Field(
+    peduncle_length_m: interval(0.0, 0.2, open_lo=True) = Field(
         (0.035, 0.055), description="Length of the peduncle (stem above the berries) [m]."
     )
     peduncle_radius_m: float = Field(0.0035, gt=0.0005, le=0.02, description="Peduncle radius [m].")
@@ -111,11 +117,20 @@ class BunchConfig(StrictModel):
         0.5, gt=0.0, lt=1.0,
         description="Cut point along the peduncle, from its top (0) to the bunch (1) [-].",
     )
-    length_m: PositiveRange = Field((0.15, 0.22), description="Bunch length (berries only) [m].")
-    width_m: PositiveRange = Field((0.09, 0.13), description="Bunch width at the shoulders [m].")
-    berry_radius_m: PositiveRange = Field((0.0085, 0.011), description="Berry radius [m].")
-    berries: IntRange = Field((70, 110), description="Berries per bunch [-].")
-    mass_kg: PositiveRange = Field(
+    length_m: interval(0.0, 0.6, open_lo=True) = Field(
+        (0.15, 0.22), description="Bunch length (berries only) [m]."
+    )
+    width_m: interval(0.0, 0.4, open_lo=True) = Field(
+        (0.09, 0.13), description="Bunch width at the shoulders [m]."
+    )
+    berry_radius_m: interval(0.0, 0.03, open_lo=True) = Field(
+        (0.0085, 0.011), description="Berry radius [m]."
+    )
+    berries: interval(1, BERRIES_MAX, integer=True) = Field(
+        (70, 110), description="Berries per bunch [-] (at most 2184: a bunch is one mesh, of "
+        "at most 524,288 triangle indices)."
+    )
+    mass_kg: interval(0.0, 5.0, open_lo=True) = Field(
         (0.3, 1.0), description="Bunch mass [kg] (task brief: 0.3–1 kg)."
     )
     varieties: list[Variety] = Field(
@@ -143,11 +158,13 @@ class LeavesConfig(StrictModel):
     canopy_density_per_m2: float = Field(
         28.0, ge=0.0, le=400.0, description="Leaves per square metre of canopy [1/m²]."
     )
-    near_bunch: IntRange = Field(
+    near_bunch: interval(0, 20, integer=True) = Field(
         (0, 1), description="Leaves hanging near each bunch, partly occluding it [-]."
     )
-    size_m: PositiveRange = Field((0.10, 0.17), description="Leaf diameter [m].")
-    near_bunch_offset_m: FloatRange = Field(
+    size_m: interval(0.0, 0.5, open_lo=True) = Field(
+        (0.10, 0.17), description="Leaf diameter [m]."
+    )
+    near_bunch_offset_m: interval(-0.5, 0.5) = Field(
         (0.04, 0.12),
         description="How far in front of its bunch (towards -y, the robot's side) a leaf "
         "hangs [m].",
@@ -157,42 +174,43 @@ class LeavesConfig(StrictModel):
 class BoxConfig(StrictModel):
     """The open-top harvest box on the robot's base deck (moves with the base)."""
 
-    size_m: tuple[float, float, float] = Field(
-        (0.40, 0.30, 0.16), description="Outer size x, y, z of the box in base_link axes [m]."
+    size_m: vector(3, 0.0, 1.5) = Field(
+        (0.40, 0.30, 0.16),
+        description="Outer size x, y, z of the box in base_link axes [m] (each at most 1.5 m; "
+        "the farming base's deck is 1.0 × 0.7 m).",
     )
     wall_m: float = Field(0.008, gt=0.001, le=0.05, description="Wall and floor thickness [m].")
-    offset_m: tuple[float, float] = Field(
+    offset_m: vector(2, -1.5, 1.5) = Field(
         (-0.27, 0.0),
-        description="Box centre (x, y) in base_link [m]; z is set so it rests on the deck.",
+        description="Box centre (x, y) in base_link [m], each within ±1.5 m; z is set so it "
+        "rests on the deck.",
     )
     mass_kg: float = Field(1.0, gt=0.0, le=20.0, description="Box mass [kg].")
-    colour: tuple[float, float, float] = Field(
+    colour: vector(3, 0.0, 1.0) = Field(
         (0.10, 0.35, 0.70), description="RGB colour in [0, 1] (a blue plastic crate)."
     )
 
     @model_validator(mode="after")
     def _walls_fit(self) -> BoxConfig:
-        if min(self.size_m) <= 2.0 * self.wall_m or min(self.size_m) <= 0.0:
+        if min(self.size_m) <= 2.0 * self.wall_m:
             raise ValueError(
                 f"size_m {list(self.size_m)} must be > 2 × wall_m ({2 * self.wall_m}) on every axis"
             )
-        if any(not 0.0 <= c <= 1.0 for c in self.colour):
-            raise ValueError(f"colour must be RGB in [0, 1]; got {list(self.colour)}")
         return self
 
 
 class LightingConfig(StrictModel):
     """Light randomization for the renderer (one directional light, PyBullet's model)."""
 
-    azimuth_deg: FloatRange = Field(
+    azimuth_deg: interval(-360.0, 360.0) = Field(
         (-180.0, 180.0), description="Light direction azimuth about +z, from +x [deg]."
     )
-    elevation_deg: FloatRange = Field(
+    elevation_deg: interval(-90.0, 90.0) = Field(
         (35.0, 80.0), description="Light direction elevation above the horizon [deg]."
     )
-    ambient: FloatRange = Field((0.55, 0.70), description="Ambient coefficient [-].")
-    diffuse: FloatRange = Field((0.35, 0.55), description="Diffuse coefficient [-].")
-    specular: FloatRange = Field((0.0, 0.10), description="Specular coefficient [-].")
+    ambient: interval(0.0, 1.0) = Field((0.55, 0.70), description="Ambient coefficient [-].")
+    diffuse: interval(0.0, 1.0) = Field((0.35, 0.55), description="Diffuse coefficient [-].")
+    specular: interval(0.0, 1.0) = Field((0.0, 0.10), description="Specular coefficient [-].")
     shadows: bool = Field(False, description="Render shadows (slower; Tiny shadows are coarse).")
 
 
@@ -253,3 +271,38 @@ class WorldConfig(StrictModel):
         default_factory=PlacementConfig, description="Robot placement in the row."
     )
     gravity_m_s2: float = Field(9.81, ge=0.0, le=20.0, description="Gravity magnitude [m/s²].")
+
+    @model_validator(mode="after")
+    def _buildable(self) -> WorldConfig:
+        colours, leaves = world_budget(self)
+        if colours > WORLD_COLOURS_MAX:
+            b = self.bunches
+            raise ValueError(
+                f"the world needs up to {colours} colours (bunches.count up to {b.count[1]} × "
+                f"bunches.berries up to {b.berries[1]}, leaves, trellis); allowed: at most "
+                f"{WORLD_COLOURS_MAX} colours per world (the palette texture), e.g. fewer "
+                "bunches, berries or leaves"
+            )
+        if leaves > LEAVES_MAX:
+            raise ValueError(
+                f"the world needs up to {leaves} leaves (leaves.canopy_density_per_m2 over the "
+                f"row, leaves.near_bunch per bunch); allowed: at most {LEAVES_MAX} (the leaves "
+                "are one mesh of at most 524,288 triangle indices)"
+            )
+        return self
+
+
+def world_budget(cfg: WorldConfig) -> tuple[int, int]:
+    """(colours, leaves): upper bounds of the palette colours and of the leaves that
+    :meth:`harvest_sim.world.World.build` may use for ``cfg`` (one colour per berry, leaf,
+    post, trunk or cane segment, wire and shoot)."""
+    row, bunches, leaves_cfg = cfg.row, cfg.bunches, cfg.leaves
+    posts = math.floor(row.length_m / row.post_spacing_m) + 1
+    trunks = math.floor(row.length_m / row.vine_spacing_m) + 1
+    n_bunches = bunches.count[1]
+    trellis = (posts + trunks * (TRUNK_SEGMENTS + row.canes_per_vine * CANE_SEGMENTS)
+               + row.wires_across + n_bunches)
+    mean = leaves_cfg.canopy_density_per_m2 * row.length_m * row.canopy_width_m
+    leaves = math.ceil(mean + LEAF_COUNT_SIGMAS * math.sqrt(mean)) \
+        + n_bunches * leaves_cfg.near_bunch[1]
+    return n_bunches * bunches.berries[1] + trellis + leaves, leaves
