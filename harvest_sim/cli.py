@@ -1,7 +1,8 @@
 """The ``harvest-sim`` command line: one sub-command per module in :mod:`harvest_sim.commands`.
 
 Exit status: 0 success, 1 the run finished but failed its goal, 2 bad input (one-line message on
-stderr, no traceback), 130 interrupted.
+stderr, no traceback), 130 interrupted by Ctrl-C, 143 stopped by SIGTERM (handled like Ctrl-C:
+:mod:`harvest_sim.commands.signals`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import importlib
 import logging
 import sys
 
+from harvest_sim.commands.signals import exit_status, terminate_as_interrupt
 from harvest_sim.exceptions import HarvestSimError
 
 COMMANDS = ("run", "validate", "perceive", "sweep", "bench", "show")
@@ -59,13 +61,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
-        return int(handler(args))
+        with terminate_as_interrupt():
+            return int(handler(args))
     except HarvestSimError as exc:
         print(f"harvest-sim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("harvest-sim: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        print(f"harvest-sim: {exc or 'interrupted'}", file=sys.stderr)
+        return exit_status(exc, EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from harvest_sim.bench import SECTIONS, format_table, run_bench
+from harvest_sim.commands.arguments import check_out_file
 
 DEFAULT_OUT = Path("runs") / "bench.json"
 
@@ -36,6 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim bench``; returns the exit status (0: written)."""
+    check_out_file(args.out)
     payload = run_bench(quick=args.quick, out=args.out, sections=args.only)
     sys.stdout.write(format_table(payload) + f"\nwritten: {args.out}\n")
     return 0

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
+from harvest_sim.commands.arguments import check_out_dir, check_seed
 from harvest_sim.perception_eval import (
     FIELD_ERROR_NOTE,
     MATCH_RADIUS_M,
@@ -133,8 +134,12 @@ def perceive(scenario: Scenario, seed: int, out_dir: Path | None = None,
                 and (result["precision"] is None or result["precision"] >= PRECISION_GOAL))
         report["outcome"] = "ok" if goal else "failed"
     except BaseException as exc:
-        report["outcome"] = "error"
-        report["error"] = f"{type(exc).__name__}: {exc}"
+        if isinstance(exc, KeyboardInterrupt):  # Ctrl-C, or SIGTERM (signals.Terminated)
+            report["outcome"] = "interrupted"
+            report["error"] = str(exc) or "interrupted by the user (Ctrl-C)"
+        else:
+            report["outcome"] = "error"
+            report["error"] = f"{type(exc).__name__}: {exc}"
         if out_dir is not None:
             write_json(out_dir / "report.json", report)
         raise
@@ -155,12 +160,10 @@ def _note(result: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim perceive``; returns the exit status."""
+    check_seed(args.seed)
+    check_out_dir(args.out if args.out is not None else Path("runs"))
     scenario = load_scenario(args.scenario)
     seed = scenario.seed if args.seed is None else int(args.seed)
-    if seed < 0:
-        from harvest_sim.exceptions import ScenarioError
-
-        raise ScenarioError(f"--seed: must be >= 0; got {seed}")
     out = args.out or Path("runs") / f"perceive-{scenario.name}-seed{seed}"
     report = perceive(scenario, seed, out)
     res = report["perception"]

@@ -2,10 +2,11 @@
 
 Runs one harvesting episode and writes the run directory: ``report.json`` (schema
 harvest-sim/report/1), ``timeseries.npz``, ``plots/*.png`` and, with ``--video``, ``video.mp4``.
-Ctrl-C or an error inside the episode still leaves a valid ``report.json`` (``"outcome":
-"interrupted"`` or ``"error"`` with the message) and a playable video up to that point.
+Ctrl-C, SIGTERM or an error inside the episode still leaves a valid ``report.json``
+(``"outcome": "interrupted"`` or ``"error"`` with the message), the timeseries and plots of what
+ran and a playable video up to that point.
 Exit status: 0 when every reachable (and detected) bunch ended in the box, 1 otherwise, 2 for bad
-input, 130 when interrupted.
+input, 130 when interrupted by Ctrl-C, 143 by SIGTERM.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from harvest_sim.commands import signals
+from harvest_sim.commands.arguments import check_out_dir, check_seed
 from harvest_sim.report import base_report, write_json
 from harvest_sim.scenario import DEFAULT_SCENARIO, load_scenario
 
@@ -122,15 +125,17 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
             results["safety"]["violations_count"] == 0
         report["outcome"] = "success" if ok else "failed"
         status = EXIT_OK if ok else EXIT_FAILED
-    except KeyboardInterrupt:
-        report["outcome"], report["error"] = "interrupted", "interrupted by the user (Ctrl-C)"
-        status = EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (signals.Terminated)
+        report["outcome"] = "interrupted"
+        report["error"] = str(exc) or "interrupted by the user (Ctrl-C)"
+        status = signals.exit_status(exc, EXIT_INTERRUPTED)
     except Exception as exc:  # the report must say what happened, whatever it was
         log.debug("episode failed", exc_info=True)
         report["outcome"] = "error"
         report["error"] = f"{type(exc).__name__}: {exc}"
         report["traceback"] = traceback.format_exc(limit=8)
     finally:
+        signals.shield()  # the report and outputs below must be written whole
         bar.close()
         report["wall_time_s"] = time.perf_counter() - wall0
         if episode is not None:
@@ -157,6 +162,8 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim run``."""
+    check_seed(args.seed)
+    check_out_dir(args.out if args.out is not None else Path("runs"))
     status, report = run_episode(args.scenario, args.seed, args.out, video=args.video,
                                  gui=args.gui, frames_every=args.frames_every,
                                  progress=not args.no_progress)

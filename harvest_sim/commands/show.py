@@ -21,6 +21,7 @@ import yaml
 
 from control.exceptions import ControlError
 from control.resources import robot_urdf
+from harvest_sim.commands.arguments import check_out_file
 from harvest_sim.exceptions import AssetNotFound, HarvestSimError
 from harvest_sim.sim_robot import SimRobot
 
@@ -63,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     if args.width < 64 or args.height < 48:
         sys.stderr.write(f"show: image {args.width}x{args.height} too small; allowed: >= 64x48\n")
         return 2
+    check_out_file(args.out)
     try:
         image, table = render_robot(urdf, args.q, (args.width, args.height))
     except HarvestSimError as e:

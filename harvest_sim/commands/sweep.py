@@ -5,7 +5,8 @@ Runs one episode per seed, each in its own worker process (or on an existing Das
 ``DIR/plots/`` and every episode's run directory under ``DIR/episodes/seed-N/``. Running the
 same command again resumes: seeds that already finished are not run again. Exit status: 0 when
 every episode finished without an error, 1 when some episode raised or its worker died, 2 for
-bad input, 130 when interrupted (the finished episodes are kept).
+bad input (also a second sweep into a --out that one is writing), 130 when interrupted by
+Ctrl-C, 143 by SIGTERM (the finished episodes are kept; the workers end with the sweep).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import os
 import sys
 from pathlib import Path
 
+from harvest_sim.commands.arguments import check_out_dir
 from harvest_sim.scenario import load_scenario
 from harvest_sim.sweep import check_scheduler_address, format_table, parse_seeds, run_sweep
 
@@ -51,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--workers {args.workers}: allowed: 1 or more")
     if args.scheduler is not None:
         check_scheduler_address(args.scheduler)
+    check_out_dir(args.out if args.out is not None else Path("runs"))
     scenario = load_scenario(args.scenario)  # bad scenario → exit 2 before any worker starts
     if scenario.harvest is None:
         raise ScenarioError(f"{scenario.source_path}: harvest: required for `sweep`; allowed: a "

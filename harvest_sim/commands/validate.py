@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from harvest_sim.commands.arguments import check_out_dir
 from harvest_sim.exceptions import ScenarioError
 
 DEFAULT_OUT = Path("runs/validate")
@@ -51,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
                 f"{name}: no such validation case; allowed: {', '.join(VALIDATION_CASES)} "
                 "or a scenario .yaml path with a validation: section"
             )
+    check_out_dir(args.out)
     results = run_validation(names, out_dir=args.out, short=args.short)
     sys.stdout.write(format_table(results) + "\n")
     return 0 if all(r.passed for r in results) else 1
