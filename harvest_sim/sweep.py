@@ -15,7 +15,13 @@ Robustness:
   the crash on its seed (recorded as ``worker_died``) while the innocent ones finish;
 * every finished episode's ``report.json`` is written to ``DIR/episodes/seed-N/`` as soon as it
   arrives (atomically), so an interrupted sweep keeps it; a later sweep with the same ``DIR``
-  skips the seeds whose report has a final outcome and logs how many it skipped.
+  skips the seeds whose report has a final outcome and whose listed outputs (``outputs``:
+  timeseries, plots; ``video``) are all there, and logs how many it skipped;
+* the local workers end with the sweep: Ctrl-C or SIGTERM stops them, and on Linux each one
+  asks the kernel for SIGKILL when its parent dies (``PR_SET_PDEATHSIG``), so even a sweep
+  killed with SIGKILL leaves no orphans running;
+* one sweep at a time writes into a ``DIR``: it holds an exclusive ``flock`` on ``DIR/.lock``
+  (released by the kernel however the sweep ends), and a second one is refused.
 
 Outputs of a sweep directory ``DIR``: ``summary.json`` (schema ``harvest-sim/sweep/1``, pooled
 success rates with 95 % Wilson intervals, failure counts, localization-error and cycle-time
@@ -28,12 +34,16 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import csv
+import ctypes
+import errno
+import fcntl
 import io
 import json
 import logging
 import math
 import multiprocessing
 import os
+import signal
 import socket
 import sys
 import time
@@ -177,6 +187,38 @@ def default_episode(scenario: str, seed: int, out_dir: Path) -> dict:
     return report
 
 
+#: prctl option that asks for a signal when the parent dies (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
+#: Lock file of a sweep directory (held with flock while a sweep writes into it).
+LOCK_NAME = ".lock"
+
+
+def end_with_parent(parent_pid: int | None = None) -> bool:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux; elsewhere a no-op).
+
+    With ``parent_pid``, a parent that already died before the request (this process was
+    re-parented) ends this process now. Returns whether the request was made.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) != 0:
+            log.debug("prctl(PR_SET_PDEATHSIG) failed: errno %d", ctypes.get_errno())
+            return False
+    except (OSError, AttributeError):
+        return False
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)  # the sweep is gone already: nothing will collect this worker's result
+    return True
+
+
+def _init_worker(parent_pid: int | None) -> None:
+    """Initializer of the local pool's processes: die with the sweep, one thread per pool."""
+    end_with_parent(parent_pid)
+    limit_worker_threads()
+
+
 def limit_worker_threads() -> None:
     """Set the one-thread environment (and, when threadpoolctl is present, the loaded pools)."""
     os.environ.update(WORKER_THREAD_ENV)
@@ -277,8 +319,11 @@ def _thread_env() -> Iterator[None]:
 
 
 def _new_pool(workers: int, start_method: str, fresh: bool = True) -> cf.ProcessPoolExecutor:
+    # a spawned worker's parent is this process; a forkserver's is the fork server (which
+    # itself ends with this process), so only the spawned ones can check who their parent is
+    parent = os.getpid() if start_method == "spawn" else None
     kwargs: dict[str, Any] = {"mp_context": multiprocessing.get_context(start_method),
-                              "initializer": limit_worker_threads}
+                              "initializer": _init_worker, "initargs": (parent,)}
     if fresh and sys.version_info >= (3, 11):
         kwargs["max_tasks_per_child"] = 1  # a fresh process (and PyBullet client) per episode
     return cf.ProcessPoolExecutor(max_workers=workers, **kwargs)
@@ -454,22 +499,76 @@ def episode_dir(out_dir: Path, seed: int) -> Path:
     return Path(out_dir) / "episodes" / f"seed-{int(seed)}"
 
 
+def missing_outputs(run_dir: Path, report: dict) -> list[str]:
+    """Files a finished episode's report lists (``outputs``: timeseries.npz, plots; ``video``)
+    that are not in ``run_dir``; a report whose outputs could not be written counts them as
+    missing (``outputs_error``)."""
+    listed = report.get("outputs")
+    names = [str(n) for n in listed] if isinstance(listed, list) else []
+    if isinstance(report.get("video"), str):
+        names.append(report["video"])
+    missing = [n for n in names if not (Path(run_dir) / n).is_file()]
+    if report.get("outputs_error"):
+        missing.append(f"outputs ({report['outputs_error']})")
+    return missing
+
+
 def load_finished(out_dir: Path, seeds: Sequence[int], retry_errors: bool = False) -> dict:
-    """Reports of the seeds that already have a final outcome in ``out_dir`` (for resume)."""
+    """Reports of the seeds that already finished in ``out_dir`` (for resume): a final outcome
+    and every output the report lists (:func:`missing_outputs`) on disk."""
     final = tuple(o for o in FINAL_OUTCOMES if o != "error" or not retry_errors)
     done = {}
     for seed in seeds:
-        path = episode_dir(out_dir, seed) / "report.json"
+        run_dir = episode_dir(out_dir, seed)
         try:
-            report = json.loads(path.read_text(encoding="utf-8"))
+            report = json.loads((run_dir / "report.json").read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue
-        if isinstance(report, dict) and report.get("outcome") in final:
-            done[int(seed)] = {"seed": int(seed), "outcome": report.get("outcome"),
-                               "error": report.get("error"), "report": report,
-                               "wall_time_s": (report.get("sweep") or {}).get("wall_time_s"),
-                               "resumed": True}
+        if not isinstance(report, dict) or report.get("outcome") not in final:
+            continue
+        missing = missing_outputs(run_dir, report)
+        if missing:
+            log.warning("resume: seed %d is run again: its %s missing", seed,
+                        ", ".join(missing[:3]) + (" ..." if len(missing) > 3 else "") +
+                        (" is" if len(missing) == 1 else " are"))
+            continue
+        done[int(seed)] = {"seed": int(seed), "outcome": report.get("outcome"),
+                           "error": report.get("error"), "report": report,
+                           "wall_time_s": (report.get("sweep") or {}).get("wall_time_s"),
+                           "resumed": True}
     return done
+
+
+@contextlib.contextmanager
+def lock_out_dir(out_dir: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the sweep directory while inside (creates the directory).
+
+    Raises:
+        ScenarioError: another sweep holds it (one line, with that sweep's pid), or the
+            directory cannot be made or written.
+    """
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0),
+                     0o666)
+    except OSError as exc:
+        raise ScenarioError(f"--out {out_dir}: cannot write there ({exc.strerror}); allowed: a "
+                            "directory you can write to") from exc
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "?"
+            raise ScenarioError(f"--out {out_dir}: another sweep (pid {holder}) is writing "
+                                "into it; allowed: wait until it ends, or another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock (the kernel does so too if the process is killed)
 
 
 def _check_same_scenario(out_dir: Path, scenario_name: str) -> None:
@@ -514,8 +613,10 @@ def run_sweep(
         start_method: ``"spawn"`` or ``"forkserver"`` for the local pool.
         fresh_process: a new local process for every episode (default), else one per worker.
 
-    Ctrl-C stops the workers, writes the summary of what finished (``"status": "interrupted"``)
-    and re-raises :class:`KeyboardInterrupt`; any other error leaves ``"status": "error"``.
+    Ctrl-C (and SIGTERM, which the CLI turns into :class:`KeyboardInterrupt`) stops the
+    workers, writes the summary of what finished (``"status": "interrupted"``) and re-raises;
+    any other error leaves ``"status": "error"``. The directory is locked meanwhile
+    (:func:`lock_out_dir`): a second sweep into it raises :class:`ScenarioError`.
     """
     episode = episode or default_episode
     seeds = [int(s) for s in seeds]
@@ -528,6 +629,15 @@ def run_sweep(
         raise ScenarioError(f"--workers {workers}: allowed: 1 or more")
     out_dir = Path(out_dir)
     name = scenario_name or Path(str(scenario)).stem
+    with lock_out_dir(out_dir):
+        return _run_locked(scenario, seeds, out_dir, name, episode, workers, scheduler,
+                           retry_errors, progress, plots, start_method, fresh_process)
+
+
+def _run_locked(scenario: str, seeds: list[int], out_dir: Path, name: str, episode: EpisodeFn,
+                workers: int, scheduler: str | None, retry_errors: bool, progress: bool,
+                plots: bool, start_method: str, fresh_process: bool) -> SweepResult:
+    """:func:`run_sweep` once it holds the directory's lock."""
     _check_same_scenario(out_dir, name)
     records = load_finished(out_dir, seeds, retry_errors)
     skipped = [s for s in seeds if s in records]
