@@ -829,7 +829,8 @@ class HqpController:
                 slack_fns.append(("b", l_k, u_k))
                 continue
             if k not in self._level_solvers:
-                self._level_solvers[k] = self._qp_solver(k, plan)
+                with _quiet_stdout():  # qpOASES prints its banner when a solver is made
+                    self._level_solvers[k] = self._qp_solver(k, plan)
             mi = plan.n_ineq
             ae, be = vals[s["Ae"]], vals[s["be"]].ravel()
             ai, bi = vals[s["Ai"]], vals[s["bi"]].ravel()
@@ -862,8 +863,10 @@ class HqpController:
                 if np.all(b_hi - b_lo >= 0) and np.all(ax0 - lba >= 0) and np.all(uba - ax0 >= 0):
                     x = x0
             if x is None:
-                sol = self._level_solvers[k](h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx,
-                                             ubx=ubx)
+                quiet = _quiet_stdout() if self.solver == "qpoases" else contextlib.nullcontext()
+                with quiet:  # qpOASES's banner, when this level's solver is first used
+                    sol = self._level_solvers[k](h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx,
+                                                 ubx=ubx)
                 x = np.asarray(sol["x"]).ravel()
             z = x[:n]
             data_ok = all(np.all(np.isfinite(v)) for v in (vals[s["g"]], be, bi))

@@ -98,6 +98,8 @@ def test_qpoases_solves_print_nothing_on_stdout(model, capfd) -> None:
     res = hqp.step(model.home_q(), {"reach.position": pose[:3, 3],
                                     "reach.quaternion": matrix_to_quat(pose[:3, :3])})
     assert res.ok, res.status
+    per_level = hqp.step_per_level_calls(model.home_q())  # the benchmark's path
+    assert per_level.ok, per_level.status
     assert capfd.readouterr().out == ""
 
 

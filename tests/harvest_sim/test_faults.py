@@ -285,11 +285,12 @@ def test_sigterm_ends_perceive_with_an_interrupted_report(tmp_path, monkeypatch,
 
     monkeypatch.setattr(World, "scan", _signal_self_then_wait)
     out = tmp_path / "p"
+    before = signal.getsignal(signal.SIGTERM)
     assert main(["perceive", "harvest_single_arm", "--out", str(out)]) == EXIT_TERMINATED
     report = json.loads((out / "report.json").read_text())
     assert report["outcome"] == "interrupted" and report["error"] == "terminated by SIGTERM"
     assert "terminated by SIGTERM" in capsys.readouterr().err
-    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # restored after the command
+    assert signal.getsignal(signal.SIGTERM) == before  # restored after the command
 
 
 def test_sigterm_ends_validate_with_exit_143(tmp_path, monkeypatch) -> None:
