@@ -676,6 +676,9 @@ def _run_locked(scenario: str, seeds: list[int], out_dir: Path, name: str, episo
         status = "error"  # e.g. the scheduler could not be reached
         raise
     finally:
+        from harvest_sim.commands.signals import shield
+
+        shield()  # a SIGTERM now must not cut the summary short (under the CLI's handler)
         if stream is not None:
             stream.close()  # stops the workers now if the loop ended early
         if bar is not None:
