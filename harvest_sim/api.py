@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from harvest_sim.commands import signals
 from harvest_sim.report import base_report, write_json
 from harvest_sim.scenario import load_scenario
 
@@ -111,15 +112,17 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
         report["outcome"] = "success" if ok else "failed"
         report["outcome_reasons"] = why
         status = EXIT_OK if ok else EXIT_FAILED
-    except KeyboardInterrupt:
-        report["outcome"], report["error"] = "interrupted", "interrupted by the user (Ctrl-C)"
-        status = EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (signals.Terminated)
+        report["outcome"] = "interrupted"
+        report["error"] = str(exc) or "interrupted by the user (Ctrl-C)"
+        status = signals.exit_status(exc, EXIT_INTERRUPTED)
     except Exception as exc:  # the report must say what happened, whatever it was
         log.debug("episode failed", exc_info=True)
         report["outcome"] = "error"
         report["error"] = f"{type(exc).__name__}: {exc}"
         report["traceback"] = traceback.format_exc(limit=8)
     finally:
+        signals.shield()  # the report and outputs below must be written whole
         bar.close()
         report["wall_time_s"] = time.perf_counter() - wall0
         if recording is not None:

@@ -2,11 +2,11 @@
 
 Runs one harvesting episode and writes the run directory: ``report.json`` (schema
 harvest-sim/report/1), ``timeseries.npz``, ``plots/*.png`` and, with ``--video``, ``video.mp4``.
-Ctrl-C or an error inside the episode still leaves a valid ``report.json`` (``"outcome":
-"interrupted"`` or ``"error"`` with the message) and a playable video up to that point.
+Ctrl-C, SIGTERM or an error inside the episode still leaves a valid ``report.json``
+(``"outcome": "interrupted"`` or ``"error"`` with the message), the timeseries and plots of what
+ran and a playable video up to that point.
 Exit status: 0 when every truly reachable bunch ended in the crate (none dropped, no safety
-violation), 1 otherwise, 2 for bad
-input, 130 when interrupted.
+violation), 1 otherwise, 2 for bad input, 130 when interrupted by Ctrl-C, 143 by SIGTERM.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from harvest_sim.api import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, run_episode
+from harvest_sim.commands.arguments import check_out_dir, check_seed
 from harvest_sim.scenario import DEFAULT_SCENARIO
 
 log = logging.getLogger(__name__)
@@ -54,6 +55,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim run``."""
+    check_seed(args.seed)
+    check_out_dir(args.out if args.out is not None else Path("runs"))
     status, report = run_episode(args.scenario, args.seed, args.out, video=args.video,
                                  gui=args.gui, frames_every=args.frames_every,
                                  progress=not args.no_progress, detector=args.detector,
