@@ -169,6 +169,13 @@ class RecoveryConfig(StrictModel):
         description="A detection from the pre-grasp look refines the bunch's estimate when it is "
         "this close to it [m].",
     )
+    rescan_lift_m: float | None = Field(
+        -0.15, ge=-0.5, le=0.5,
+        description="After the candidates of the scan, scan again with the torso lift moved by "
+        "this much from the ready pose [m] and harvest what is new: from another height the "
+        "camera sees bunches that leaves hid, and the harvested bunches no longer hide others "
+        "(project's choice: 15 cm lower, looking up under the leaves); null: one scan only.",
+    )
 
 
 class TimeoutConfig(StrictModel):

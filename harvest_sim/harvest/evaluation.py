@@ -39,6 +39,7 @@ MATCH_RADIUS_M = 0.03
 KNOCK_DISTANCE_M = 0.03
 #: Per-bunch failure labels of the report, in the order they are decided.
 BUNCH_FAILURES = ("unreachable", "not_detected", "dropped", "knocked_off", "not_attempted",
+                  "not_planned",
                   "grasp_missed", "not_confirmed", "cut_failed", "lost_in_transport", "timeout",
                   "solver_failure", "episode_timeout", "left_on_vine")
 
@@ -177,6 +178,10 @@ class Evaluator:
             return "not_attempted", None
         if cand.outcome == "released":
             return "left_on_vine", "its candidate released another bunch"
+        if cand.outcome == "unreachable":
+            # the robot's plan from its estimate and its posture then found nothing, while the
+            # true cut point has a plan from the ready posture
+            return "not_planned", f"the robot found no plan from its estimate: {cand.reason}"
         return cand.outcome, cand.reason
 
     @staticmethod

@@ -109,17 +109,20 @@ class HarvestPolicy:
 
     # ---- perception -------------------------------------------------------------------------
     def scan(self) -> list:
+        """Every scan view, detected and fused (perception.fuse_detections)."""
         from perception.fusion import fuse_detections
 
         self.s.phase = "look"
         views = [self.s.look(target) for target in self.scan_targets]
         return fuse_detections(views, merge_radius_m=self.fusion_radius_m)
 
-    def make_candidates(self, fused: list) -> list[Candidate]:
+    def make_candidates(self, fused: list, first_index: int = 0,
+                        known: list[np.ndarray] = ()) -> list[Candidate]:
         """Every fused detection with a finite estimate inside the camera's range, the most
         confident first; an estimate within ``sensing.dedupe_radius_m`` of a kept one, or inside
         the estimated body of a kept bunch (a stem cannot hang inside another bunch's berries:
-        a part of that bunch seen apart), is the same bunch."""
+        a part of that bunch seen apart), is the same bunch. ``known``: estimates of earlier
+        candidates (a rescan): a detection near one of them is that bunch again."""
         sensing = self.cfg.sensing
         cam = self.s.model.frame_pose(self.s.model.camera_frame, self.s.robot.joint_state())
         near: list[Any] = []
@@ -136,6 +139,9 @@ class HarvestPolicy:
                    for k in near):
                 self._refuse(fb, "duplicate of a more confident candidate")
                 continue
+            if any(np.linalg.norm(p - k) < sensing.dedupe_radius_m for k in known):
+                self._refuse(fb, "an earlier candidate's bunch, seen again")
+                continue
             near.append(fb)
         kept: list[Any] = []
         # of two estimates one inside the other's bunch, the higher one is the stem
@@ -146,7 +152,7 @@ class HarvestPolicy:
             kept.append(fb)
         kept.sort(key=lambda f: -float(f.confidence))
         out = []
-        for i, fb in enumerate(kept):
+        for i, fb in enumerate(kept, start=first_index):
             length = float(fb.size_m[1]) if np.isfinite(fb.size_m[1]) else None
             out.append(Candidate(i, np.asarray(fb.peduncle_world, float).copy(),
                                  float(fb.confidence), length, int(fb.n_views)))
@@ -180,15 +186,26 @@ class HarvestPolicy:
         s = self.s
         for side in ("left", "right"):
             s.open_fingers(side, wait=False)
-        fused = self.scan()
-        self.candidates = self.make_candidates(fused)
+        self.candidates = self.make_candidates(self.scan())
         for observe in self.scan_observers:
             observe(self.candidates)
         self.on_progress("scanned", {"detections": len(self.candidates)})
+        self._harvest_all(self.candidates)
+        lift = self.s.ctl.profile.lift
+        if self.cfg.recovery.rescan_lift_m is not None and lift is not None:
+            new = self._rescan(lift, self.cfg.recovery.rescan_lift_m)
+            self.on_progress("rescanned", {"detections": len(new)})
+            self._harvest_all(new)
+        s.move_ready()
+        return self.candidates
+
+    def _harvest_all(self, candidates: list[Candidate]) -> None:
+        s = self.s
         start = s.tool_pose(self.side)[:3, 3]
-        order = self.planner.order({str(c.index): c.estimate for c in self.candidates}, start)
+        order = self.planner.order({str(c.index): c.estimate for c in candidates}, start)
+        by_index = {c.index: c for c in candidates}
         for k, (key, reach) in enumerate(order):
-            cand = self.candidates[int(key)]
+            cand = by_index[int(key)]
             if not reach.reachable:
                 cand.outcome, cand.reason = "unreachable", reach.reason
                 continue
@@ -199,8 +216,20 @@ class HarvestPolicy:
             self.on_progress("candidate", {"index": cand.index, "k": k})
             self._attempt(cand)
             self.on_progress("candidate_done", {"index": cand.index, "outcome": cand.outcome})
+
+    def _rescan(self, lift: str, offset_m: float) -> list[Candidate]:
+        """Scan again with the torso lift ``offset_m`` [m] from the ready pose; the candidates
+        whose estimates are new (not the same bunch as an earlier candidate's estimate)."""
+        s, m = self.s, self.s.model
+        i = m.q_index(lift)
+        q = s.ready_q.copy()
+        q[i] = float(np.clip(q[i] + offset_m, m.q_lower[i], m.q_upper[i]))
+        s.move_joints(q, "rescan_posture")
+        fresh = self.make_candidates(self.scan(), first_index=len(self.candidates),
+                                     known=[c.estimate for c in self.candidates])
+        self.candidates.extend(fresh)
         s.move_ready()
-        return self.candidates
+        return fresh
 
     def _attempt(self, cand: Candidate) -> None:
         s = self.s
@@ -264,7 +293,8 @@ class HarvestPolicy:
         watch = self._lost_watch()
         for wp, ref in zip(plan.waypoints[2:], plan.postures[2:]):
             try:
-                s.move_or_recover(wp, ref, watch=watch)
+                # lowering into the crate the bunch may touch down: its weight leaves the wrist
+                s.move_or_recover(wp, ref, watch=None if wp.action == "release" else watch)
             except Abandon as exc:
                 if exc.outcome == "lost_in_transport" and wp.name == "post_grasp":
                     # lost while lifting it off the vine: the stem held, the fingers slipped
@@ -278,19 +308,22 @@ class HarvestPolicy:
                 s.hold(cfg.motion.release_settle_s)
 
     def _lost_watch(self):
-        """``f() -> reason | None``: the wrist carries no load for LOST_TICKS ticks in a row (the
+        """``f() -> reason | None``: the wrists carry no load for LOST_TICKS ticks in a row (the
         bunch is gone). The gap alone does not say it: a squeezed stem can read below a stem's
-        gap while the hand still carries the bunch."""
+        gap while the hand still carries the bunch. Dual arm: the load of both hands (the
+        supporting one may carry most of it)."""
         sensing, robot, side = self.cfg.sensing, self.s.robot, self.side
+        sides = self.s.ctl.active_sides
         count = {"n": 0}
 
         def watch() -> str | None:
             st = robot.gripper(side)
-            empty = st.wrist_load_n < sensing.min_load_n
+            load = sum(robot.gripper(s).wrist_load_n for s in sides)
+            empty = load < sensing.min_load_n
             count["n"] = count["n"] + 1 if empty else 0
             if count["n"] >= LOST_TICKS:
                 return (f"the hand reads empty (gap {1e3 * st.gap_m:.1f} mm, wrist load "
-                        f"{st.wrist_load_n:.2f} N)")
+                        f"{load:.2f} N)")
             return None
 
         return watch

@@ -42,12 +42,16 @@ link kind          collides with
 =================  =====================================================================
 stem (peduncle)    the finger pads only (not the palm, blade, arms, vine, box, ground or
                    other bunches); frictionless (the grip is the hold constraint)
-berries            everything with a collision shape: both arms and hands (the holding
-                   hand's pads included: with the pads on the cut point they clear the top
-                   berries, and the supporting hand carries the bunch from below), the vine,
-                   other bunches, the box, the ground
+berries            everything with a collision shape (both arms, the supporting hand, which
+                   carries the bunch from below, the vine, other bunches, the box, the
+                   ground) except the cutting hand's palm, fingers and blade
+                   (``GraspSettings.cutting_sides``): its pads clamp the stem just above the
+                   top berries, and the berries of a bunch swinging from the pads pressed
+                   on its fingers and turned the wrist roll joint past its speed and
+                   position limits (measured: up to 1.06 of the speed limit, 0.0024 rad past
+                   the limit, on 4 of 10 episodes)
 blade              everything but stems: its plate lies across the jaws' mouth (0.0145 m
-                   above the finger plane, up to 0.005 m past the TCP), so a colliding blade
+                   above the finger plane, up to 0.02 m past the TCP), so a colliding blade
                    would push every stem out of the jaws; it cuts geometrically (above)
 vine               posts, trunks, wires and canes: static (harvest_sim/world/vineyard.py)
 leaves, shoots     nothing (soft foliage and green shoots: no collision shape)
@@ -111,8 +115,13 @@ class GraspSettings:
     cut_tolerance_m: float = 0.002
     touch_min_force_n: float = 0.01
     pad_normal_cos: float = math.cos(math.radians(45.0))
+    #: the hands that cut (their palm, fingers and blade pass through berries, see the table)
+    cutting_sides: tuple[str, ...] = ("right",)
 
     def __post_init__(self) -> None:
+        bad = [side for side in self.cutting_sides if side not in SIDES]
+        if bad:
+            raise HarvestSimError(f"GraspSettings.cutting_sides {bad}; allowed: {list(SIDES)}")
         for name in ("grip_friction", "min_pad_force_fraction", "settle_speed_mps",
                      "slip_distance_m", "release_opening_m", "cut_tolerance_m",
                      "touch_min_force_n", "pad_normal_cos"):
@@ -132,7 +141,8 @@ class Stem:
 
 
 def apply_collision_table(client: int, robot, hands: Sequence[Hand],
-                          bunch_bodies: Sequence[int]) -> None:
+                          bunch_bodies: Sequence[int],
+                          cutting_sides: Sequence[str] = ("right",)) -> None:
     """Set the collision exemptions of the module docstring's table (once, at world build;
     ``robot`` None and no ``hands`` for a world without a robot).
 
@@ -153,6 +163,11 @@ def apply_collision_table(client: int, robot, hands: Sequence[Hand],
     for body in bunch_bodies:
         p.setCollisionFilterGroupMask(body, PEDUNCLE_LINK, STEM_GROUP, PAD_GROUP,
                                       physicsClientId=client)
+        for hand in hands:
+            if hand.side in cutting_sides:
+                for link in hand.links:  # the same rule for every bunch: berries, cutting hand
+                    p.setCollisionFilterPair(robot.body_id, body, link, -1, 0,
+                                             physicsClientId=client)
         p.changeDynamics(body, PEDUNCLE_LINK, lateralFriction=0.0, spinningFriction=0.0,
                          rollingFriction=0.0, physicsClientId=client)
 
@@ -231,7 +246,8 @@ class Grasping:
         self._slipped: dict[str, tuple[int, float]] = {}
         self.events: list[dict] = []
         self.ticks = 0
-        apply_collision_table(self.client, robot, list(self.hands.values()), list(self.stems))
+        apply_collision_table(self.client, robot, list(self.hands.values()), list(self.stems),
+                              self.settings.cutting_sides)
 
     def pad_links(self) -> set[int]:
         """Link indices of every finger pad of the robot."""

@@ -250,7 +250,7 @@ def test_sigterm_ends_a_run_like_ctrl_c(tmp_path) -> None:
          "--frames-every", "10"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
     try:
         seen = b""
-        while b"bunch" not in seen:  # the progress bar appears once the scan is done
+        while b"candidate" not in seen:  # the progress bar appears once the scan is done
             chunk = proc.stderr.read1(256)
             assert chunk, f"run ended before its progress bar: {seen.decode(errors='replace')}"
             seen += chunk
