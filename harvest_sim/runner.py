@@ -507,7 +507,7 @@ class Runner:
         #: the label recorded with each tick (``phase`` of the time series); on_tick may change it
         self.phase = ""
         self._forces = [config.motor_force_scale * plant.motor_force(n) for n in model.q_names]
-        self._vmax = np.asarray(model.qdot_max, dtype=float)
+        self._vmax = config.command_speed_fraction * np.asarray(model.qdot_max, dtype=float)
         self._read_state = getattr(plant, "read_state", None)
         self._contact_count = getattr(plant, "self_contact_count", None)
         self._contact_list = getattr(plant, "self_contacts", None)

@@ -91,6 +91,13 @@ class ControlConfig(StrictModel):
             "the project's choice, K ≤ 1/T)."
         ),
     )
+    command_speed_fraction: float = Field(
+        0.97, gt=0.0, le=1.0,
+        description="The intermediate controller's command q̇_ref is clipped at this fraction of "
+        "each joint's speed limit [-] (project's choice: PyBullet's velocity motors overshoot a "
+        "command at the limit by up to 6 % when a swinging bunch pulls on the wrist; the HQP "
+        "itself plans at harvest.controller.velocity_limit_scale of the limits).",
+    )
     motor_force_scale: float = Field(
         1.0, gt=0.0, le=100.0,
         description="Scale on the URDF effort limits given to PyBullet's velocity motors [-] "

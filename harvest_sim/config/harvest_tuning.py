@@ -142,10 +142,12 @@ class HarvestSensingConfig(StrictModel):
     """How the robot reads its own senses (finger gap, touch, wrist load) and its detections."""
 
     stem_gap_m: tuple[float, float] = Field(
-        (0.005, 0.012),
-        description="Finger gap after closing that means 'a stem is between the fingers' [m]: "
-        "above the farming robot's closed, empty gap (0.004 m) and below a cane (0.016 m); the "
-        "scenario's peduncles are 0.007 m thick (project's choice).")
+        (0.0041, 0.012),
+        description="Finger gap after closing, with touch on the pads, that means 'a stem is "
+        "between the fingers' [m]: above the farming robot's closed, empty gap (0.004 m; closed "
+        "on nothing the pads feel no touch) and below a cane (0.016 m); the scenario's "
+        "peduncles are 0.007 m thick, and one pressed at the pads' edge reads down to 4.2 mm "
+        "(project's choice).")
     min_touch_force_n: float = Field(
         0.5, ge=0.0, le=100.0,
         description="Least normal force on the finger pads that counts as touch [N].")

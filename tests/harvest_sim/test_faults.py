@@ -294,9 +294,9 @@ def test_sigterm_ends_perceive_with_an_interrupted_report(tmp_path, monkeypatch,
 
 
 def test_sigterm_ends_validate_with_exit_143(tmp_path, monkeypatch) -> None:
-    import harvest_sim.validation as validation
+    import harvest_sim.validation.run_cases as run_cases
 
-    monkeypatch.setattr(validation, "run_case", _signal_self_then_wait)
+    monkeypatch.setattr(run_cases, "run_case", _signal_self_then_wait)
     assert main(["validate", "swivel_angle", "--short", "--out", str(tmp_path)]) == \
         EXIT_TERMINATED
 
