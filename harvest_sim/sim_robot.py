@@ -216,6 +216,8 @@ class SimRobot:
             self.joint_velocity_limit[jname] = float(info[11])
         self.movable_joints = [j for j, t in self.joint_types.items() if t != "fixed"]
         self._finger_set = frozenset(self.finger_joints)
+        #: finger joints under grip() or set_fingers(): command_velocities leaves them alone
+        self._gripper_driven: set[str] = set()
         # checked PyBullet indices per tuple of joint names: the loop asks for the same names
         # every tick
         self._index_cache: dict[tuple[str, ...], list[int]] = {}
@@ -337,7 +339,9 @@ class SimRobot:
     ) -> None:
         """Set velocity-motor targets [rad/s or m/s]; they act at the next ``stepSimulation``.
 
-        ``max_forces`` defaults to each joint's URDF effort (``BASE_MOTOR_FORCE`` for the base).
+        ``max_forces`` defaults to :meth:`motor_force`. Finger joints that :meth:`grip` or
+        :meth:`set_fingers` drive are left out: those drives hold until the next grip or
+        opening (a closed loop commanding every joint cannot undo a grip).
         """
         qdot = np.asarray(qdot, dtype=float).ravel()
         if qdot.size != len(names):
@@ -356,11 +360,18 @@ class SimRobot:
             raise HarvestSimError(
                 f"command_velocities: {len(forces)} forces for {len(names)} joints"
             )
+        indices = self._indices(names)
+        targets = qdot.tolist()
+        if self._gripper_driven:
+            keep = [k for k, n in enumerate(names) if n not in self._gripper_driven]
+            indices = [indices[k] for k in keep]
+            targets = [targets[k] for k in keep]
+            forces = [forces[k] for k in keep]
         p.setJointMotorControlArray(
             self.body_id,
-            self._indices(names),
+            indices,
             p.VELOCITY_CONTROL,
-            targetVelocities=qdot.tolist(),
+            targetVelocities=targets,
             forces=forces,
             physicsClientId=self.client,
         )
@@ -373,21 +384,68 @@ class SimRobot:
     def finger_joints(self) -> list[str]:
         return [j for j in self.movable_joints if j.startswith("gripper_") and "finger" in j]
 
+    def _fingers_of(self, side: str | None) -> list[str]:
+        joints = [j for j in self.finger_joints if side is None or j.startswith(f"gripper_{side}_")]
+        if not joints:
+            raise HarvestSimError(
+                f"no finger joints for side {side!r}; allowed: 'left', 'right', None"
+            )
+        return joints
+
+    def grip(self, side: str | None = None, speed: float | None = None) -> None:
+        """Close the fingers at ``speed`` [m/s] (default: their URDF velocity limit) under
+        the finger force limit: they stop on what is between them and squeeze it with that
+        force (a velocity motor stalled at its force bound), or close fully on nothing (pushed
+        against the joint limit, which the solver holds softly: up to ~1 mm past it with the
+        closed loop's 60 iterations, measured).
+
+        The fingers keep this drive until :meth:`set_fingers` (:meth:`command_velocities` leaves
+        them out). ``side`` in {"left", "right"} or None for both hands.
+        """
+        joints = self._fingers_of(side)
+        for j in joints:
+            rate = self.joint_velocity_limit[j] if speed is None else float(speed)
+            if not (np.isfinite(rate) and rate > 0.0):
+                raise HarvestSimError(f"grip speed {speed}; allowed: a finite speed > 0 m/s")
+            p.setJointMotorControl2(
+                self.body_id,
+                self.joint_index(j),
+                p.VELOCITY_CONTROL,
+                targetVelocity=-rate,
+                force=self.motor_force(j),
+                physicsClientId=self.client,
+            )
+        self._gripper_driven.update(joints)
+
+    def hold_fingers(self, side: str | None = None, squeeze_m: float = 0.0) -> None:
+        """Hold the fingers where they are, ``squeeze_m`` [m] further closed (a position motor
+        under the finger force limit); the grip model does this once it holds a stem
+        (harvest_sim/world/grasping.py)."""
+        joints = self._fingers_of(side)
+        for j, q in zip(joints, self.read_q(joints)):
+            p.setJointMotorControl2(
+                self.body_id,
+                self.joint_index(j),
+                p.POSITION_CONTROL,
+                targetPosition=max(float(q) - squeeze_m, self.joint_lower[j]),
+                force=self.motor_force(j),
+                maxVelocity=self.joint_velocity_limit[j],
+                physicsClientId=self.client,
+            )
+        self._gripper_driven.update(joints)
+
     def set_fingers(
         self, opening_m: float, side: str | None = None, speed: float | None = None
     ) -> None:
         """Drive the fingers towards ``opening_m`` per finger (0 closed ... URDF upper, open).
 
         A position-controlled motor holds the fingers there, bounded by the URDF velocity and by
-        the finger force limit (:meth:`motor_force`): closing on something, the fingers stop on it
-        and squeeze it with that force. The application calls this once per grasp phase.
-        ``side`` in {"left", "right"} or None for both hands.
+        the finger force limit (:meth:`motor_force`): closing on something, the fingers stop on
+        it (the squeeze of a position motor near its target is small: grip with :meth:`grip`).
+        The fingers keep this drive until :meth:`grip` (:meth:`command_velocities` leaves them
+        out). ``side`` in {"left", "right"} or None for both hands.
         """
-        joints = [j for j in self.finger_joints if side is None or j.startswith(f"gripper_{side}_")]
-        if not joints:
-            raise HarvestSimError(
-                f"no finger joints for side {side!r}; allowed: 'left', 'right', None"
-            )
+        joints = self._fingers_of(side)
         for j in joints:
             lo, hi = self.joint_lower[j], self.joint_upper[j]
             if not lo - 1e-9 <= opening_m <= hi + 1e-9:
@@ -401,6 +459,7 @@ class SimRobot:
                 maxVelocity=speed if speed is not None else self.joint_velocity_limit[j],
                 physicsClientId=self.client,
             )
+        self._gripper_driven.update(joints)
 
     def rigid_links(self, link_name: str) -> list[int]:
         """PyBullet indices of the links rigidly attached to ``link_name`` (itself included):

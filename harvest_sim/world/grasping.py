@@ -6,11 +6,15 @@ World side: this module knows bodies and links; what it gives the robot is only 
 API (``world.grasping`` is built by :meth:`harvest_sim.world.World.build` with the robot; the
 episode calls it by hand side, "left" or "right", never by a bunch id):
 
-- ``close(side)`` / ``open(side)``: drive the fingers through :meth:`SimRobot.set_fingers` (a
-  force-limited position motor). Under :class:`harvest_sim.runner.Runner` the fingers are the
-  runner's application joints instead (their velocity motors get the same force limit from
-  :meth:`SimRobot.motor_force`); the hold below follows the physics whoever drives the fingers,
-  and ``open(side)`` (or the fingers opening) releases.
+- ``close(side)`` / ``open(side)``: grip with :meth:`SimRobot.grip` (the fingers close at their
+  speed limit under the finger force limit and squeeze what stops them with that force) / open
+  with :meth:`SimRobot.set_fingers`. From then on the simulated robot leaves those joints out of
+  the closed loop's velocity commands (:meth:`SimRobot.command_velocities`), so
+  :class:`harvest_sim.runner.Runner` cannot undo a grip. Measured: driven instead as the
+  runner's application joints (q̇ = q̇_d + K (q_d − q), K = 5 /s, q_d at 0), the fingers stop on
+  a 7 mm stem 1.5 mm short of their target and press it with 3.5-6 N in all, too little for the
+  grip below; gripping, the stalled pads press with 35-40 N in all (2 × 20 N).
+  ``open(side)`` (or the fingers opening by ``release_opening_m``) releases.
 - ``update()``: once per control tick, after physics: makes, keeps and removes holds.
 - ``cut(side) -> bool``: the blade cuts the stems its edge crosses (True when one was cut).
 - ``gripper_state(side) -> GripperState``: what the hand senses.
@@ -22,12 +26,15 @@ The grip (project's choices, :class:`GraspSettings`): a stem's contacts carry no
 (its friction is zero); the tangential grip is a point-to-point constraint from the palm (the
 fingers' parent link) to the stem at the pads' contact point. It is made when both pads of a hand
 press on the same stem (found from the contacts, whichever bunch it belongs to) with at least
-``min_pad_force_fraction`` of the finger force and the fingers have stopped. Its force cap models
+``min_pad_force_fraction`` of the finger force and the closing has stopped. Its force cap models
 friction: ``grip_friction × 2 × finger force`` per constraint axis (two pads; 0.5 × 2 × 20 N =
-20 N, twice the weight of the heaviest 1 kg bunch). A bunch the cap cannot hold pulls the stem
-away from the fingers; each :meth:`Grasping.update` removes a hold whose stem has moved more than
-``slip_distance_m`` from its anchor on the hand (the bunch slipped out), and the fingers then
-close on what is left. A hold also ends when the fingers open by ``release_opening_m``.
+20 N, twice the weight of the heaviest 1 kg bunch). While it holds, the fingers are held where
+they stopped by position motors with a small preload (``hold_squeeze_m``), so the pads stay on
+the stem without pushing it against the constraint, and ``touch_force_n`` reads that preload
+(a few N), not the grip. A bunch the cap cannot hold pulls the stem away from the fingers; each
+:meth:`Grasping.update` removes a hold whose stem has moved more than ``slip_distance_m`` from
+its anchor on the hand (the bunch slipped out), and the fingers grip again, closing on what is
+left. A hold also ends when the fingers open by ``release_opening_m``.
 
 The cut: the blade's edge is the mid-line of its plate along its longest side (in the farming
 robot's tool, the approach axis across the jaws' mouth): a stem whose axis passes within its
@@ -90,11 +97,15 @@ class GraspSettings:
             the hold's force cap is ``grip_friction × 2 × finger force`` [N].
         min_pad_force_fraction: each pad must press with at least this fraction of the finger
             force before a hold is made [-] (the squeeze has built up).
-        settle_speed_mps: the fingers count as stopped below this joint speed [m/s].
+        settle_speed_mps: the fingers count as stopped when the gap changes slower than this
+            [m/s].
         slip_distance_m: a hold whose stem moved this far from its anchor on the hand is
             removed: the bunch slipped out [m].
         release_opening_m: a hold ends when the finger gap grows this much beyond its value
             when the hold was made (the fingers open) [m].
+        hold_squeeze_m: while a hold exists the fingers are held by position motors this much
+            closer than where they stopped [m]: a preload that keeps the pads on the stem
+            (0.002 m: 3.5 N on a stem, the gap reads its diameter; 0: the pads lift off and on)
         cut_tolerance_m: the blade cuts a stem whose axis passes within its radius plus this
             of the blade's edge [m].
         touch_min_force_n: least normal force of a pad contact that the touch sensor feels [N].
@@ -107,13 +118,14 @@ class GraspSettings:
     settle_speed_mps: float = 0.005
     slip_distance_m: float = 0.01
     release_opening_m: float = 0.002
+    hold_squeeze_m: float = 0.002
     cut_tolerance_m: float = 0.002
     touch_min_force_n: float = 0.01
     pad_normal_cos: float = math.cos(math.radians(45.0))
 
     def __post_init__(self) -> None:
         for name in ("grip_friction", "min_pad_force_fraction", "settle_speed_mps",
-                     "slip_distance_m", "release_opening_m", "cut_tolerance_m",
+                     "slip_distance_m", "release_opening_m", "hold_squeeze_m", "cut_tolerance_m",
                      "touch_min_force_n", "pad_normal_cos"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -246,7 +258,7 @@ class Grasping:
     def close(self, side: str, speed_mps: float | None = None) -> None:
         """Close the fingers of ``side`` (force-limited: they stop on what is between them)."""
         hand = self._hand(side)
-        self.robot.set_fingers(0.0, side=side, speed=speed_mps)
+        self.robot.grip(side=side, speed=speed_mps)
         self._slipped.pop(hand.side, None)
 
     def open(self, side: str, opening_m: float | None = None) -> None:
@@ -269,9 +281,13 @@ class Grasping:
 
     # ---- sensing --------------------------------------------------------------------------
     def gap(self, side: str) -> float:
-        """Finger pad gap [m] from the finger joint positions (encoders)."""
+        """Finger pad gap [m] from the finger joint positions (encoders). A finger below its
+        closed stop reads as closed: a gripping finger's velocity motor pushes it up to ~1 mm
+        past the joint limit, which the solver holds softly (measured with the closed loop's
+        60 solver iterations), and a real finger rests on its stop."""
         hand = self._hand(side)
-        return float(hand.closed_gap_m + np.sum(self.robot.read_q(hand.finger_joints)))
+        q = self.robot.read_q(hand.finger_joints)
+        return float(hand.closed_gap_m + sum(max(float(v), 0.0) for v in q))
 
     def _robot_contacts(self) -> list:
         """The robot's contact points with other bodies from the last physics step (one query;
@@ -389,6 +405,8 @@ class Grasping:
         if slip > self.settings.slip_distance_m:
             self.release(side, "slip", slip_m=slip)
             self._slipped[side] = (hold.bunch, self.gap(side))
+            # the gripper keeps closing: on what is left between the pads, or on nothing
+            self.robot.grip(side)
             logger.info("%s hand: bunch %d slipped out of the grip (%.3f m)", side, hold.bunch,
                         slip)
             return
@@ -412,8 +430,10 @@ class Grasping:
         if not any(c[3] == hand.pads[0].link for c in points) or \
                 not any(c[3] == hand.pads[1].link for c in points):
             return
+        # closing has stopped: the gap's rate, not each finger's (two stalled fingers squeezing a
+        # stem follow the bunch's sideways swing together, at centimetres a second, measured)
         speeds = self.robot.read_qdot(hand.finger_joints)
-        if max(abs(float(v)) for v in speeds) > s.settle_speed_mps:
+        if abs(float(speeds[0]) + float(speeds[1])) > s.settle_speed_mps:
             return
         a, b = self._pad_contacts(hand, points)
         need = s.min_pad_force_fraction * self._finger_force(hand)
@@ -429,12 +449,14 @@ class Grasping:
         if best is None or (slipped is not None and self.stems[best[0]].index == slipped[0]):
             return
         point = 0.5 * (a.point[best] + b.point[best])
-        self._make_hold(side, hand, self.stems[best[0]], point)
+        self._make_hold(side, hand, self.stems[best[0]], point,
+                        a.force[best] + b.force[best])
 
     def _finger_force(self, hand: Hand) -> float:
         return float(min(self.robot.motor_force(j) for j in hand.finger_joints))
 
-    def _make_hold(self, side: str, hand: Hand, stem: Stem, point: np.ndarray) -> None:
+    def _make_hold(self, side: str, hand: Hand, stem: Stem, point: np.ndarray,
+                   squeeze_n: float) -> None:
         pos, rot = com_frame(self.client, self.robot.body_id, hand.palm)
         spos, srot = com_frame(self.client, stem.body, PEDUNCLE_LINK)
         on_palm = rot.T @ (point - pos)
@@ -447,7 +469,11 @@ class Grasping:
         p.changeConstraint(constraint, maxForce=cap, physicsClientId=self.client)
         self._holds[side] = Hold(bunch=stem.index, constraint=constraint, on_palm=on_palm,
                                  on_stem=on_stem, gap_m=self.gap(side), cap_n=cap)
-        self._event("hold", side, stem.index, gap_m=self._holds[side].gap_m)
+        # the constraint carries the grip now: hold the fingers where they stopped, with a
+        # preload (two stalled velocity motors pushing the pinned stem against the constraint
+        # set the bunch swinging at ±0.2 m/s, measured)
+        self.robot.hold_fingers(side, self.settings.hold_squeeze_m)
+        self._event("hold", side, stem.index, gap_m=self._holds[side].gap_m, squeeze_n=squeeze_n)
         logger.debug("%s hand holds bunch %d (cap %.1f N)", side, stem.index, cap)
 
     # ---- the blade --------------------------------------------------------------------------

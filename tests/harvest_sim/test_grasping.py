@@ -2,15 +2,15 @@
 the stem it crosses, and what the hand senses (harvest_sim/world/grasping.py, sensing.py).
 
 Every test runs on the real world of ``harvest_single_arm`` (seed 0) with the farming robot, at
-the harvest scenarios' physics step (10 ms). The hand is put in place by resetting the joints to
+the harvest scenarios' physics step (10 ms) and the closed loop's solver settings, every joint
+held as the loop holds it (:class:`Scene`). The hand is put in place by resetting the joints to
 an IK solution (control.ik.solve_ik) with the torso lift at home, so the head stays under the
-pergola; the fingers are driven as the closed loop drives them (velocity motors at the finger
-force limit) or through ``world.grasping.close``.
+pergola; the fingers grip and open through ``world.grasping``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as p
@@ -21,6 +21,7 @@ from control.ik import solve_ik
 from harvest_sim.config.camera import CameraConfig
 from harvest_sim.scenario import load_scenario
 from harvest_sim.sensing import GripperState, SensingThresholds, is_holding, is_loaded
+from harvest_sim.sim_robot import LOOP_SOLVER, configure_solver
 from harvest_sim.world import World
 from harvest_sim.world.grapes import PEDUNCLE_LINK
 from harvest_sim.world.grasping import GraspSettings, _segment_distance
@@ -40,11 +41,26 @@ def model() -> RobotModel:
     return RobotModel.load("farming_robot")
 
 
+#: the harvest scenarios' intermediate gain K of q_ref = q_d_dot + K (q_d - q) [1/s]
+GAIN = 5.0
+
+
 @dataclass
 class Scene:
+    """The world, with its joints held as the closed loop holds them (harvest_sim.runner):
+    before each physics step the velocity motors (at their force limits) get K (q_d - q); the
+    fingers are the grasp model's (world.grasping.close / open: the simulated robot leaves them
+    out of those commands)."""
+
     client: int
     world: World
     model: RobotModel
+    q_d: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        configure_solver(self.client, LOOP_SOLVER)
+        joints = self.robot.movable_joints
+        self.q_d = dict(zip(joints, self.robot.read_q(joints)))
 
     @property
     def robot(self):
@@ -54,8 +70,15 @@ class Scene:
     def grasping(self):
         return self.world.grasping
 
+    def _drive(self) -> None:
+        names = list(self.q_d)
+        q = self.robot.read_q(names)
+        self.robot.command_velocities(names, [GAIN * (self.q_d[n] - qi)
+                                              for n, qi in zip(names, q)])
+
     def step(self, n: int) -> None:
         for _ in range(n):
+            self._drive()
             p.stepSimulation(physicsClientId=self.client)
             self.grasping.update()
             self.world.contacts.update()
@@ -73,22 +96,18 @@ class Scene:
         return {name: float(res.q[model.q_index(name)]) for name in joints}
 
     def set_joints(self, solved: dict[str, float]) -> None:
-        """Reset these joints and hold them there; the others keep their state and commands."""
+        """Reset these joints and hold them there (before the loop runs on, as
+        ``Runner.reset`` does)."""
         self.robot.reset(solved)
-        self.robot.command_velocities(list(solved), np.zeros(len(solved)))
+        self.q_d.update(solved)
 
     def place_hand(self, side: str, pose: np.ndarray) -> None:
         """Reset the arm of ``side`` and the torso yaw to an IK solution for its TCP."""
         self.set_joints(self.solve({side: pose}))
 
-    def close(self, side: str, drive: str = "loop") -> None:
-        """Close the fingers: "loop" as the closed loop does (velocity motors at the force
-        limit), "grasping" through world.grasping.close; then let them settle."""
-        if drive == "loop":
-            joints = self.grasping.hands[side].finger_joints
-            self.robot.command_velocities(joints, [-0.1, -0.1])
-        else:
-            self.grasping.close(side)
+    def close(self, side: str) -> None:
+        """Grip with the fingers of ``side`` and let them settle (0.8 s)."""
+        self.grasping.close(side)
         self.step(80)
 
     def state(self, side: str = "right") -> GripperState:
@@ -132,21 +151,22 @@ def _stem_contacts_off_the_pads(scene: Scene, index: int) -> list[str]:
         if c[4] == PEDUNCLE_LINK and c[3] not in pads]
 
 
-@pytest.mark.parametrize("drive", ["loop", "grasping"])
-def test_stem_between_the_fingers_is_sensed_held_cut_and_carried(scene: Scene, drive: str) -> None:
+def test_stem_between_the_fingers_is_sensed_held_cut_and_carried(scene: Scene) -> None:
     world, grasping = scene.world, scene.grasping
     scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
     scene.step(5)
     assert not scene.state().touch
-    scene.close("right", drive)
+    scene.close("right")
     state = scene.state()
     diameter = 2.0 * world.bunches[TARGET].geometry.peduncle_radius
     assert abs(state.gap_m - diameter) < 1.0e-3, state
-    # both pads press (the loop's velocity motors with the full 20 N each)
-    least = GraspSettings().min_pad_force_fraction * 2 * scene.robot.finger_force_n
-    assert state.touch and state.touch_force_n > least
-    if drive == "loop":
-        assert state.touch_force_n == pytest.approx(2 * scene.robot.finger_force_n, rel=0.05)
+    # the grip was made when both pads pressed with the finger force limit (stalled motors);
+    # holding, the pads keep a preload on the stem
+    hold = [e for e in grasping.events if e["event"] == "hold"]
+    assert len(hold) == 1
+    limit = 2 * scene.robot.finger_force_n
+    assert 0.75 * limit < hold[0]["squeeze_n"] < 1.05 * limit
+    assert state.touch and state.touch_force_n > SENSE.min_touch_force_n
     assert is_holding(state, SENSE)
     assert grasping.held_bunch("right") == TARGET
     # the stem touches the pads only, though the blade plate crosses it
@@ -406,3 +426,21 @@ def test_sensing_thresholds() -> None:
     assert not is_holding(cane, SENSE)
     with pytest.raises(ValueError, match="gap_m"):
         GripperState(gap_m=float("nan"), touch=False, touch_force_n=0.0, wrist_load_n=0.0)
+
+
+def test_the_loops_velocity_commands_do_not_undo_a_grip(scene: Scene) -> None:
+    """The runner commands every joint each tick; a grip keeps the fingers it drives, and the
+    finger motors' force bound is the finger force limit (20 N), not the URDF effort (40 N)."""
+    robot = scene.robot
+    joints = scene.grasping.hands["right"].finger_joints
+    assert [robot.motor_force(j) for j in joints] == [robot.finger_force_n] * 2
+    assert robot.finger_force_n < robot.joint_effort[joints[0]]
+    scene.close("right")
+    closed = robot.read_q(joints)
+    for _ in range(30):
+        robot.command_velocities(joints, [0.1, 0.1])   # "open" from a loop that still drives them
+        scene.step(1)
+    np.testing.assert_allclose(robot.read_q(joints), closed, atol=1e-4)
+    scene.grasping.open("right")
+    scene.step(60)
+    assert scene.state().gap_m > 0.08
