@@ -216,8 +216,9 @@ class SimRobot:
             self.joint_velocity_limit[jname] = float(info[11])
         self.movable_joints = [j for j, t in self.joint_types.items() if t != "fixed"]
         self._finger_set = frozenset(self.finger_joints)
-        #: finger joints under grip() or set_fingers(): command_velocities leaves them alone
-        self._gripper_driven: set[str] = set()
+        #: finger joint -> its drive: "grip", "hold" or "position" (grip(), hold_fingers(),
+        #: set_fingers()); command_velocities leaves these joints alone
+        self._gripper_driven: dict[str, str] = {}
         # checked PyBullet indices per tuple of joint names: the loop asks for the same names
         # every tick
         self._index_cache: dict[tuple[str, ...], list[int]] = {}
@@ -384,6 +385,11 @@ class SimRobot:
     def finger_joints(self) -> list[str]:
         return [j for j in self.movable_joints if j.startswith("gripper_") and "finger" in j]
 
+    def finger_drive(self, joint: str) -> str | None:
+        """How a finger joint is driven: "grip", "hold", "position" (:meth:`grip`,
+        :meth:`hold_fingers`, :meth:`set_fingers`) or None (by :meth:`command_velocities`)."""
+        return self._gripper_driven.get(joint)
+
     def _fingers_of(self, side: str | None) -> list[str]:
         joints = [j for j in self.finger_joints if side is None or j.startswith(f"gripper_{side}_")]
         if not joints:
@@ -415,7 +421,7 @@ class SimRobot:
                 force=self.motor_force(j),
                 physicsClientId=self.client,
             )
-        self._gripper_driven.update(joints)
+        self._gripper_driven.update(dict.fromkeys(joints, "grip"))
 
     def hold_fingers(self, side: str | None = None, squeeze_m: float = 0.0) -> None:
         """Hold the fingers where they are, ``squeeze_m`` [m] further closed (a position motor
@@ -432,7 +438,7 @@ class SimRobot:
                 maxVelocity=self.joint_velocity_limit[j],
                 physicsClientId=self.client,
             )
-        self._gripper_driven.update(joints)
+        self._gripper_driven.update(dict.fromkeys(joints, "hold"))
 
     def set_fingers(
         self, opening_m: float, side: str | None = None, speed: float | None = None
@@ -459,7 +465,7 @@ class SimRobot:
                 maxVelocity=speed if speed is not None else self.joint_velocity_limit[j],
                 physicsClientId=self.client,
             )
-        self._gripper_driven.update(joints)
+        self._gripper_driven.update(dict.fromkeys(joints, "position"))
 
     def rigid_links(self, link_name: str) -> list[int]:
         """PyBullet indices of the links rigidly attached to ``link_name`` (itself included):

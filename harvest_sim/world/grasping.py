@@ -14,7 +14,7 @@ episode calls it by hand side, "left" or "right", never by a bunch id):
   runner's application joints (q̇ = q̇_d + K (q_d − q), K = 5 /s, q_d at 0), the fingers stop on
   a 7 mm stem 1.5 mm short of their target and press it with 3.5-6 N in all, too little for the
   grip below; gripping, the stalled pads press with 35-40 N in all (2 × 20 N).
-  ``open(side)`` (or the fingers opening by ``release_opening_m``) releases.
+  ``open(side)`` releases.
 - ``update()``: once per control tick, after physics: makes, keeps and removes holds.
 - ``cut(side) -> bool``: the blade cuts the stems its edge crosses (True when one was cut).
 - ``gripper_state(side) -> GripperState``: what the hand senses.
@@ -34,7 +34,9 @@ the stem without pushing it against the constraint, and ``touch_force_n`` reads 
 (a few N), not the grip. A bunch the cap cannot hold pulls the stem away from the fingers; each
 :meth:`Grasping.update` removes a hold whose stem has moved more than ``slip_distance_m`` from
 its anchor on the hand (the bunch slipped out), and the fingers grip again, closing on what is
-left. A hold also ends when the fingers open by ``release_opening_m``.
+left. A hold also ends when the fingers are commanded elsewhere (``open``, or any other finger
+drive of the simulated robot) or are forced open by ``release_opening_m`` (the hand pushed into
+something: measured when a torso turn swept the hand into a trunk).
 
 The cut: the blade's edge is the mid-line of its plate along its longest side (in the farming
 robot's tool, the approach axis across the jaws' mouth): a stem whose axis passes within its
@@ -102,7 +104,7 @@ class GraspSettings:
         slip_distance_m: a hold whose stem moved this far from its anchor on the hand is
             removed: the bunch slipped out [m].
         release_opening_m: a hold ends when the finger gap grows this much beyond its value
-            when the hold was made (the fingers open) [m].
+            when the hold was made (the fingers forced open) [m].
         hold_squeeze_m: while a hold exists the fingers are held by position motors this much
             closer than where they stopped [m]: a preload that keeps the pads on the stem
             (0.002 m: 3.5 N on a stem, the gap reads its diameter; 0: the pads lift off and on)
@@ -410,8 +412,11 @@ class Grasping:
             logger.info("%s hand: bunch %d slipped out of the grip (%.3f m)", side, hold.bunch,
                         slip)
             return
-        if self.gap(side) > hold.gap_m + self.settings.release_opening_m:
-            self.release(side)
+        if any(self.robot.finger_drive(j) != "hold" for j in hand.finger_joints):
+            self.release(side)   # the fingers were commanded elsewhere (opened, say)
+        elif self.gap(side) > hold.gap_m + self.settings.release_opening_m:
+            # forced open (the hand pushed into something): no squeeze, no grip
+            self.release(side, "forced_open", gap_m=self.gap(side))
 
     def _maybe_hold(self, side: str, hand: Hand, points: list) -> None:
         s = self.settings

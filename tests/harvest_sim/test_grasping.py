@@ -444,3 +444,18 @@ def test_the_loops_velocity_commands_do_not_undo_a_grip(scene: Scene) -> None:
     scene.grasping.open("right")
     scene.step(60)
     assert scene.state().gap_m > 0.08
+
+
+def test_fingers_opened_by_the_robot_directly_let_go(scene: Scene) -> None:
+    """A hold lasts while the grasp model holds the fingers: opened by any other command (the
+    simulated robot's own set_fingers here), the grip ends and the cut bunch falls."""
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    scene.close("right")
+    scene.grasping.cut("right")
+    scene.step(10)
+    assert scene.grasping.held_bunch("right") == TARGET
+    scene.robot.set_fingers(0.04, side="right")
+    scene.step(60)
+    assert scene.grasping.held_bunch("right") is None
+    assert scene.grasping.events[-1]["event"] == "release"
+    assert scene.cut_point(TARGET)[2] < scene.tcp()[2] - 0.2
