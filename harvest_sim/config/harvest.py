@@ -201,15 +201,8 @@ class GripperConfig(StrictModel):
     """Finger commands (project's choices; fingers are prismatic, 0 = closed)."""
 
     open_m: float = Field(0.04, gt=0.0, le=0.2, description="Open finger position [m].")
-    closed_m: float = Field(0.0, ge=0.0, le=0.1, description="Closed finger position [m].")
     actuation_s: float = Field(
         0.5, gt=0.0, le=5.0, description="Time to close or open the fingers [s]."
-    )
-    squeeze_m: float = Field(
-        0.01, ge=0.0, le=0.05,
-        description="A close commands the fingers this far past closed, so their motors push at "
-        "the force limit on whatever is between them (a force-limited gripper's usual command; "
-        "project's choice) [m].",
     )
     force_n: float = Field(
         20.0, gt=0.0, le=200.0,
@@ -322,11 +315,6 @@ class HarvestConfig(StrictModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> HarvestConfig:
-        if self.gripper.closed_m >= self.gripper.open_m:
-            raise ValueError(
-                f"gripper.closed_m {self.gripper.closed_m:g} must be below gripper.open_m "
-                f"{self.gripper.open_m:g}; allowed: 0 ≤ closed_m < open_m"
-            )
         if self.video.inset_width >= self.video.width:
             raise ValueError(
                 f"video.inset_width {self.video.inset_width} must be below video.width "

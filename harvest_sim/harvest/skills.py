@@ -393,7 +393,7 @@ class Skills:
         between them, or closed), and read what they hold."""
         self.phase = "grasp"
         g = self.cfg.gripper
-        self.robot.set_fingers(side, g.closed_m, g.squeeze_m)
+        self.robot.close_fingers(side)
         gaps = [self.robot.gripper(side).gap_m]
 
         def stopped(ctx) -> bool:
@@ -405,7 +405,7 @@ class Skills:
         return self.robot.gripper(side)
 
     def open_fingers(self, side: str, wait: bool = True) -> None:
-        self.robot.set_fingers(side, self.cfg.gripper.open_m)
+        self.robot.open_fingers(side, self.cfg.gripper.open_m)
         if wait:
             self.hold(self.cfg.gripper.actuation_s)
 

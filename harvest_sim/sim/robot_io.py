@@ -101,11 +101,14 @@ class RobotIO:
         self._runner.set_app_joint_target(self.profile.head_pan, pan)
         self._runner.set_app_joint_target(self.profile.head_tilt, tilt)
 
-    def set_fingers(self, side: str, opening_m: float, squeeze_m: float = 0.0) -> None:
-        """Drive one hand's fingers to ``opening_m`` [m] (0 = closed) under their force limit;
-        ``squeeze_m`` [m] past it, so the motors push at the limit on what is between them."""
-        for name in self.profile.hands[side].fingers:
-            self._runner.set_app_joint_target(name, opening_m - squeeze_m)
+    def close_fingers(self, side: str) -> None:
+        """Close one hand's fingers under their force limit: they stop on what is between them
+        and squeeze it with that force (the gripper's own drive, outside the whole-body loop)."""
+        self._world.grasping.close(side)
+
+    def open_fingers(self, side: str, opening_m: float) -> None:
+        """Open one hand's fingers to ``opening_m`` [m] per finger (0 = closed)."""
+        self._world.grasping.open(side, opening_m)
 
     def actuate_blade(self, side: str) -> None:
         """Close the blade of one hand (it cuts whatever stem it crosses)."""
