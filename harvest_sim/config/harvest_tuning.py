@@ -58,6 +58,11 @@ class HarvestControllerConfig(StrictModel):
         10.0, gt=0.0, le=1000.0,
         description="Largest change of a torso or arm joint's velocity command per second "
         "[rad/s², m/s²] (0.1 rad/s per 100 Hz tick, several times what the segments need).")
+    joint_limit_margin: float = Field(
+        0.01, ge=0.0, le=0.2,
+        description="The HQP keeps every torso and arm joint this far inside its URDF limits "
+        "[rad or m] (the measured wrist lags q_d by up to 3 mrad while a bunch swings from it, "
+        "which read as a joint-limit violation with q_d on the limit).")
     use_swivel: bool = Field(True, description="The swivel level (lowest task priority, seed §2.3).")
     solver_failure_ticks: int = Field(
         20, ge=1, le=10_000,
@@ -132,6 +137,13 @@ class HarvestMotionConfig(StrictModel):
     settle_hold_s: float = Field(
         0.3, gt=0.0, le=10.0,
         description="A released bunch must stay below settle_speed_mps this long to rest [s].")
+    release_steady_s: float = Field(
+        0.2, gt=0.0, le=5.0,
+        description="Over the crate the fingers open once the wrist load has been steady this "
+        "long [s] (a swinging bunch, let go, flew over the crate's wall).")
+    release_steady_timeout_s: float = Field(
+        1.5, ge=0.0, le=10.0,
+        description="The longest wait for a steady wrist load before the fingers open [s].")
     release_settle_s: float = Field(
         0.25, ge=0.0, le=10.0,
         description="Wait after a release before the arm moves on [s] (the bunch clears the "
@@ -155,6 +167,10 @@ class HarvestSensingConfig(StrictModel):
         1.0, ge=0.0, le=100.0,
         description="Least wrist load of a cut, held bunch [N] (the lightest bunch weighs ~3 N): "
         "below it after the cut the stem was not cut, in transport the bunch is lost.")
+    steady_load_fraction: float = Field(
+        0.1, gt=0.0, le=1.0,
+        description="The wrist load is steady when it stays within this fraction of its mean "
+        "[-] (a bunch swinging 0.2 rad changes it by ~4 %, one swinging 0.6 rad by ~35 %).")
     dedupe_radius_m: float = Field(
         0.04, gt=0.0, le=0.5,
         description="Two candidates whose estimates are this close are one [m].")

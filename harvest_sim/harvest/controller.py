@@ -135,7 +135,7 @@ class HarvestController:
         self.joint_idx = np.array([model.q_index(n) for n in self.joints])
         self.accel_idx = np.array([model.zeta_index(n) for n in self.joints])
         levels = [
-            Level([JointPositionLimits(gain=gains.joint_limit),
+            Level([JointPositionLimits(gain=gains.joint_limit, margin=ctl.joint_limit_margin),
                    JointVelocityLimits(scale=ctl.velocity_limit_scale),
                    DofSwitch(locked=("base",))], name="limits"),
             Level([wall, self_col], name="safety"),

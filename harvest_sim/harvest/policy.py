@@ -303,9 +303,29 @@ class HarvestPolicy:
                 raise
             if wp.action == "release":
                 s.phase = "release"
+                self._wait_steady_load()
                 s.open_fingers(side)
                 self.releases += 1
                 s.hold(cfg.motion.release_settle_s)
+
+    def _wait_steady_load(self) -> None:
+        """Hold over the crate until the wrist load is steady (a swinging bunch pulls on the
+        wrist with a varying force: m (g cos θ + L θ̇²)), so it drops where it hangs: at most
+        ``motion.release_steady_timeout_s``, steady when the load stayed within
+        ``sensing.steady_load_fraction`` of its mean over ``motion.release_steady_s``."""
+        s, m, sensing = self.s, self.cfg.motion, self.cfg.sensing
+        need = max(2, int(round(m.release_steady_s / s.dt)))
+        loads: list[float] = []
+
+        def steady(ctx) -> bool:
+            loads.append(s.robot.gripper(self.side).wrist_load_n)
+            recent = np.asarray(loads[-need:])
+            if recent.size < need or recent.mean() <= 0.0:
+                return False
+            return float(np.max(np.abs(recent - recent.mean()))) <= \
+                sensing.steady_load_fraction * float(recent.mean())
+
+        s.hold(m.release_steady_timeout_s, steady)
 
     def _lost_watch(self):
         """``f() -> reason | None``: the wrists carry no load for LOST_TICKS ticks in a row (the

@@ -87,6 +87,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["ContactMonitor", "GraspSettings", "Grasping", "Hand", "apply_collision_table"]
 
+#: PyBullet's default angular damping of a body [-], restored when a hold ends.
+FREE_ANGULAR_DAMPING = 0.04
 #: Collision filter bits (Bullet's DefaultFilter is 1, StaticFilter 2; bits 6 and 7 are free):
 #: pads get PAD_GROUP added to their group; a stem's mask is PAD_GROUP only.
 PAD_GROUP = 1 << 6
@@ -128,6 +130,12 @@ class GraspSettings:
     cut_tolerance_m: float = 0.002
     touch_min_force_n: float = 0.01
     pad_normal_cos: float = math.cos(math.radians(45.0))
+    #: angular damping of a held bunch [-] (PyBullet's per-body damping; its default is 0.04):
+    #: the friction of a stem pinched between two pads resists its swing, which the hold's
+    #: point-to-point constraint, a frictionless ball joint, does not (project's choice: a bunch
+    #: carried at the tool's speeds swung ±15 cm and was flung over the crate's wall at the
+    #: release, measured)
+    held_angular_damping: float = 0.9
     #: the hands that cut (their palm, fingers and blade pass through berries, see the table)
     cutting_sides: tuple[str, ...] = ("right",)
 
@@ -136,6 +144,7 @@ class GraspSettings:
         if bad:
             raise HarvestSimError(f"GraspSettings.cutting_sides {bad}; allowed: {list(SIDES)}")
         for name in ("grip_friction", "min_pad_force_fraction", "settle_speed_mps",
+                     "held_angular_damping",
                      "slip_distance_m", "release_opening_m", "hold_squeeze_m", "cut_tolerance_m",
                      "touch_min_force_n", "pad_normal_cos"):
             value = getattr(self, name)
@@ -294,6 +303,9 @@ class Grasping:
         if hold is None:
             return None
         p.removeConstraint(hold.constraint, physicsClientId=self.client)
+        body = next(b.body for b in self.bunches if b.index == hold.bunch)
+        p.changeDynamics(body, -1, angularDamping=FREE_ANGULAR_DAMPING,
+                         physicsClientId=self.client)
         self._event(reason, side, hold.bunch, **extra)
         return hold.bunch
 
@@ -488,6 +500,8 @@ class Grasping:
             [0.0, 0.0, 0.0], parentFramePosition=on_palm.tolist(),
             childFramePosition=on_stem.tolist(), physicsClientId=self.client))
         p.changeConstraint(constraint, maxForce=cap, physicsClientId=self.client)
+        p.changeDynamics(stem.body, -1, angularDamping=self.settings.held_angular_damping,
+                         physicsClientId=self.client)
         self._holds[side] = Hold(bunch=stem.index, constraint=constraint, on_palm=on_palm,
                                  on_stem=on_stem, gap_m=self.gap(side), cap_n=cap)
         # the constraint carries the grip now: hold the fingers where they stopped, with a
