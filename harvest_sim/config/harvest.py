@@ -150,6 +150,36 @@ class DualArmConfig(StrictModel):
         description="Horizontal offset of the left (support) tool along the approach direction "
         "[m] (project's choice).",
     )
+    support_share: float = Field(
+        0.2, ge=0.0, le=0.9,
+        description="While the tools carry a cut bunch together, the supporting tool's height "
+        "follows its wrist load towards this share of the load of both hands [-] (an "
+        "admittance: the bunch's stiff berries make the share depend on the height to the "
+        "millimetre; project's choice).",
+    )
+    support_admittance_m_per_ns: float = Field(
+        0.0005, ge=0.0, le=0.1,
+        description="Once it has felt the bunch, rate of the supporting tool's height per newton "
+        "of load error [m/(N·s)] (project's choice: 10 N of error moves it 5 mm/s; the berries "
+        "are stiff, ~4000 N/m, and a faster one pushed bunches out of the pinch).",
+    )
+    support_travel_m: tuple[float, float] = Field(
+        (-0.05, 0.15),
+        description="How far the support's height may move from its plan, down and up [m] (the "
+        "plan puts it a planned hang length plus support_extra_m under the right tool, below "
+        "the bunch: it rises until it feels the bunch).",
+    )
+    support_approach_mps: float = Field(
+        0.02, ge=0.0, le=0.5,
+        description="Rate at which the supporting tool rises while its wrist feels nothing [m/s] "
+        "(project's choice).",
+    )
+    support_drop_m: float = Field(
+        0.06, ge=0.0, le=0.3,
+        description="Over the crate the supporting tool first drops this far straight down, "
+        "away from the bunch, before it leaves for its park pose [m] (leaving sideways from "
+        "under the bunch it dragged it out of the pinch; project's choice).",
+    )
     left_park_offset: vector(3, -1.5, 1.5) = Field(
         (0.0, 0.35, 0.0),
         description="Where the left TCP goes while the right releases, from its pre-release "

@@ -23,7 +23,7 @@ import numpy as np
 
 from harvest_sim.harvest.planning import PlanCache, Unreachable
 from harvest_sim.harvest.skills import Abandon
-from harvest_sim.planner import BoxTarget
+from harvest_sim.planner import BoxTarget, Pose, Waypoint
 from harvest_sim.sensing import is_holding
 
 log = logging.getLogger(__name__)
@@ -291,7 +291,19 @@ class HarvestPolicy:
             raise Abandon("cut_failed", f"no load on the wrist after the cut "
                           f"({state.wrist_load_n:.2f} N < {cfg.sensing.min_load_n} N)")
         watch = self._lost_watch()
+        if self.s.ctl.dual:
+            s.regulator = self._support_regulator()
+        try:
+            self._carry(plan, watch)
+        finally:
+            s.regulator = None
+
+    def _carry(self, plan, watch) -> None:
+        """The cut bunch from the vine to the crate and let go over it."""
+        s, cfg, side = self.s, self.cfg, self.side
         for wp, ref in zip(plan.waypoints[2:], plan.postures[2:]):
+            if wp.action == "release" and s.ctl.dual:
+                self._support_away()
             try:
                 # lowering into the crate the bunch may touch down: its weight leaves the wrist
                 s.move_or_recover(wp, ref, watch=None if wp.action == "release" else watch)
@@ -307,6 +319,51 @@ class HarvestPolicy:
                 s.open_fingers(side)
                 self.releases += 1
                 s.hold(cfg.motion.release_settle_s)
+
+    def _support_away(self) -> None:
+        """Dual arm, over the crate: the supporting tool drops straight down from under the bunch
+        (the right tool holds), so it leaves for its park pose without dragging the bunch."""
+        s = self.s
+        th = self.cfg.thresholds
+        pose = s.tool_pose("left")
+        below = Pose.from_matrix(pose[:3, :3], pose[:3, 3] - [0.0, 0.0, self.cfg.dual_arm.support_drop_m])
+        regulator, s.regulator = s.regulator, None
+        try:
+            s.move(Waypoint("support_away", None, below, False, 3 * th.transit_position_m,
+                            th.transit_orientation), timeout_s=self.cfg.motion.transit_stall_s)
+        except Abandon as exc:
+            if exc.outcome != "timeout":
+                raise
+        finally:
+            s.regulator = regulator
+
+    def _support_regulator(self):
+        """``f(u)``: while both tools carry the bunch (coordinated), the supporting tool's height
+        follows its wrist load towards ``dual_arm.support_share`` of the load of both hands (it
+        carries part of the weight without pushing the bunch out of the pinch)."""
+        d, robot, dt = self.cfg.dual_arm, self.s.robot, self.s.dt
+        lo, hi = d.support_travel_m
+        state = {"dz": 0.0, "applied": 0.0, "pose": None, "touched": False}
+
+        def regulate(u) -> None:
+            if not u.coordinated:
+                return
+            left = robot.gripper("left").wrist_load_n
+            total = left + robot.gripper(self.side).wrist_load_n
+            state["touched"] |= left >= self.cfg.sensing.min_touch_force_n
+            if not state["touched"]:  # not under the bunch yet: rise until it feels it
+                rate = d.support_approach_mps
+            else:
+                rate = -d.support_admittance_m_per_ns * (left - d.support_share * total)
+            state["dz"] = float(np.clip(state["dz"] + rate * dt, lo, hi))
+            # a pose the segment did not set afresh this tick carries the last offset already
+            already = state["applied"] if u.poses["left"] is state["pose"] else 0.0
+            pose = u.poses["left"].copy()
+            pose[2, 3] += state["dz"] - already
+            u.poses["left"] = state["pose"] = pose
+            state["applied"] = state["dz"]
+
+        return regulate
 
     def _wait_steady_load(self) -> None:
         """Hold over the crate until the wrist load is steady (a swinging bunch pulls on the

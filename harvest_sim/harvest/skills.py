@@ -109,6 +109,9 @@ class Skills:
         self._tool_poses: dict[str, np.ndarray] | None = None
         #: called after every tick with (skills, ctx): recording, video, observers
         self.observers: list[Callable[[Skills, TickContext], None]] = []
+        #: while set, ``f(u)`` adjusts the input before every step (force-following skills);
+        #: the transits then step live (a rollout cannot know the forces ahead)
+        self.regulator: Callable[[ControlInput], None] | None = None
         #: called with (rgb, detections) after every head view (video inset, recordings)
         self.view_observers: list[Callable[[np.ndarray, list], None]] = []
 
@@ -225,6 +228,8 @@ class Skills:
         while True:
             tau = self.t - t0
             seg.apply(self.u, tau)
+            if self.regulator is not None:
+                self.regulator(self.u)
             self.tick()
             if watch is not None:
                 lost = watch()
@@ -280,8 +285,8 @@ class Skills:
             self.move(wp, ref, watch=watch)
             return
         motion = self.cfg.motion
-        rollout = self.roll_out(wp, ref)
-        if not rollout.arrives:
+        rollout = self.roll_out(wp, ref) if self.regulator is None else None
+        if rollout is not None and not rollout.arrives:
             self.stalls_predicted += 1
             log.info("%s: the controller's rollout stalls; joint-space motion to its IK posture "
                      "%.1f s away", wp.name, self.ctl.joint_time(self.robot.q_d, ref))
