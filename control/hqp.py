@@ -42,10 +42,37 @@ Speed-ups that keep the same solution:
   as bounds of ζ for the levels below (``l ∧ ζ* <= ζ <= u ∨ ζ*``, the same set as its relaxed
   rows), not as constraint rows.
 
-Singularity handling (math.md §B.10): per level, ``W_k`` is the selective damping of the level's
-equality Jacobian, computed in the graph as a rational matrix function of A_e A_eᵀ
-(:func:`control.dls.rational_damping_matrix_expr`): the per-singular-value law of the seed
-replaced by a smooth one that needs only two linear solves (no SVD of symbolic matrices).
+Singularity handling (math.md §B.10): a level with a :class:`Damping` adds ½ ζᵀ W ζ to its
+objective, W = Σ_i λ_i² v_i v_iᵀ of the seed's singular-value-dependent law over the singular
+directions of the level's equality Jacobian A_e (λ_i² = 0 at σ_i >= ε, (1 − (σ_i/ε)²) λ_max²
+below; :func:`control.dls.damping_matrix`). The graph takes the exact SVD of the numeric A_e
+through a callback (:func:`control.dls.damping_matrix_function`), which first checks with one
+Cholesky factorisation whether every σ_i >= ε (then W = 0 and no SVD is taken). ε and λ_max are
+parameters ``<level>.damping_epsilon`` and ``<level>.damping_lambda_max`` (λ_max = 0: off).
+
+Three details keep the lower levels solvable (measured on the harvest: before them DAQP failed
+the swivel or posture level on 4.9 % of single-arm and 5-6 % of dual-arm ticks; see
+:data:`DEFAULT_PROX`):
+
+* Fixed variables leave the frozen rows. Where the box leaves a ζ entry no freedom (lo = hi: a
+  locked DoF), its column is removed from every frozen row (its constant contribution moves into
+  the row's bounds), and a row left without free columns (e.g. the swivel row of a locked arm)
+  is dropped. Such rows are linearly dependent on the active bounds, a degenerate active set.
+* Nested bands. A level's solution is accepted when it meets its constraints within the
+  solver's accuracy (``fail_tol``), which can exceed ``band``; the frozen equality bands are
+  widened to contain every accepted solution, so each level's solution is feasible for the next
+  (otherwise a solution 1e-5 outside a 1e-7 band leaves the next level no feasible point).
+* Proximal regularisation. Every equality level below the first one adds ½ ρ ‖ζ − ζ*_{k−1}‖²
+  (ρ = ``prox``; ζ*_{k−1}: the solution of the level above): among the motions the levels above
+  leave, prefer the one closest to their solution. The Hessian AᵀA + μI of a low-rank task (the
+  swivel: rank 2 in 17 variables) has eigenvalues μ = 1e-6 beside σ² ~ 1-20; a dual active-set
+  solver (DAQP) works with its inverse and, at the near-degenerate vertices that the frozen
+  rows and active bounds make, reported feasible QPs as infeasible. ρ lifts those eigenvalues.
+  Like μ, it costs the level some optimality, O(ρ/σ²) of its correction for a singular value σ
+  of its task restricted to what the levels above leave (the harvest's swivel and posture
+  residuals: at most 1.3e-4 rad/s more); it never changes a level above, and leaves inequality
+  levels and the levels down to the first equality level (limits, safety, the first task
+  level) exactly as before. ``prox = 0`` turns it off.
 
 The whole step — kinematics from q_d, every task, every level, all QP solves — is ONE
 ``casadi.Function`` (``casadi.conic`` plugins called inside an MX graph), built once, called once
@@ -69,7 +96,12 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from control.dls import DEFAULT_EPSILON, DEFAULT_LAMBDA_MAX, rational_damping_matrix_expr
+from control.dls import (
+    DEFAULT_EPSILON,
+    DEFAULT_LAMBDA_MAX,
+    damping_matrix,
+    damping_matrix_function,
+)
 from control.exceptions import ControlError, TaskDefinitionError
 from control.kinematics import _FastFunction
 from control.native import compile_function
@@ -89,7 +121,13 @@ log = logging.getLogger(__name__)
 SOLVERS = ("daqp", "qpoases", "osqp", "proxqp")
 
 # Numerical settings: all the project's own choices, kept here.
-DEFAULT_MU = 1e-6  # Tikhonov weight μ on ‖ζ‖² (strict convexity), and the damping floor δ
+DEFAULT_MU = 1e-6  # Tikhonov weight μ on ‖ζ‖² (strict convexity)
+#: Proximal weight ρ of the equality levels below the first one (module docstring). With the
+#: three details and ρ = 1e-4, DAQP solved 246 of the 247 failing steps captured on
+#: harvest_single_arm seed 0 and all 308 of harvest_dual_arm seed 0 (ρ = 1e-5: 237 of 247) and
+#: the swivel and posture residuals grew by at most 1.3e-4 [task units/s] (ρ = 1e-3: 1.3e-3).
+#: Project's choice.
+DEFAULT_PROX = 1e-4
 DEFAULT_BAND = 1e-9  # tolerance band on frozen higher-level equality rows [task units/s]
 # (1e-7 before: see the module docstring for the measured effect of the band)
 DEFAULT_ACTIVE_TOL = 1e-6  # A ζ − b >= −tol counts as an active inequality row
@@ -202,6 +240,11 @@ class _LevelPlan:
     # every row of the level is a bound on ζ (e.g. the joint acceleration limits): it is
     # solved in closed form when it can be met, and frozen as bounds for the levels below
     bound_level: bool = False
+    # an equality level below the first one: the proximal term ½ρ‖ζ − ζ*_{k−1}‖² is added
+    prox: bool = False
+    # the seed's damping on the level's equality rows; parameter slices of ε and λ_max
+    damped: bool = False
+    damping_slices: tuple = ()
     blocks: list = field(default_factory=list)
     out_slot: dict = field(default_factory=dict)  # SX output name -> index
 
@@ -239,8 +282,13 @@ class HqpController:
             ``nzeta``; ``q_d`` is an empty array).
         hierarchy: :class:`Hierarchy` (or a list of levels).
         solver: casadi conic plugin: ``"daqp"`` (default), ``"qpoases"``, ``"osqp"``, ``"proxqp"``.
-        mu: Tikhonov weight μ on ‖ζ‖² in every level (also the damping floor δ).
+        mu: Tikhonov weight μ on ‖ζ‖² in every level.
         band: tolerance band on the frozen rows of higher levels.
+        prox: proximal weight ρ of the equality levels below the first one (module docstring;
+            0 turns it off).
+        damping: level name → :class:`Damping`, set on those levels (overrides
+            ``Level.damping``): how an application switches the seed's damping on for a level
+            of a hierarchy it did not build.
         dt: control period [s] (tasks check their discrete-time gains against it).
         solver_options: extra options merged into the plugin options.
         best_effort_from: index of the first level that is best effort: when it or a level
@@ -266,6 +314,8 @@ class HqpController:
         solver: str = "daqp",
         mu: float = DEFAULT_MU,
         band: float = DEFAULT_BAND,
+        prox: float = DEFAULT_PROX,
+        damping: dict[str, Damping] | None = None,
         dt: float = 0.01,
         active_tol: float = DEFAULT_ACTIVE_TOL,
         fail_tol: float = DEFAULT_FAIL_TOL,
@@ -284,19 +334,25 @@ class HqpController:
             raise ControlError(f"mu must be > 0 (strict convexity), got {mu}")
         if band < 0:
             raise ControlError(f"band must be >= 0, got {band}")
+        if not prox >= 0:
+            raise ControlError(f"prox must be >= 0, got {prox}")
         self.hierarchy = hierarchy if isinstance(hierarchy, Hierarchy) else Hierarchy(hierarchy)
+        self._apply_damping(damping)
         n_levels = len(self.hierarchy.levels)
         if best_effort_from is not None and not 1 <= best_effort_from < n_levels:
             raise ControlError(f"best_effort_from must be a level index in 1..{n_levels - 1} "
                                f"(level 0 is never best effort), got {best_effort_from}")
         self.best_effort_from = best_effort_from
         self.best_effort_steps = 0
+        #: per level: steps whose returned ζ skipped that level (the first level that failed,
+        #: best effort or safe stop), over every :meth:`step` call (and replayed ones)
+        self.level_failures = np.zeros(n_levels, dtype=int)
         #: False: :attr:`HqpResult.active_rows` stays empty (a caller that never reads it saves
         #: the per-step bookkeeping)
         self.track_active_rows = True
         self.model = model
         self.solver = solver
-        self.mu, self.band = float(mu), float(band)
+        self.mu, self.band, self.prox = float(mu), float(band), float(prox)
         self.active_tol, self.fail_tol = float(active_tol), float(fail_tol)
         self.dt = float(dt)
         self._opts = {"error_on_fail": False, **_PLUGIN_OPTIONS[solver], **(solver_options or {})}
@@ -307,6 +363,9 @@ class HqpController:
         self._build_problem()
         if self.native:
             self._problem = compile_function(self._problem)
+        # the damping callbacks of every step graph built (primary and fallback): Python objects
+        # that the graphs call, so they must live as long as the controller
+        self._damping_funs: list = []
         with _quiet_stdout():  # qpOASES prints its licence banner when a solver is made
             self._build_step()
         self._p = self.ctx.params.defaults()
@@ -372,18 +431,61 @@ class HqpController:
         """Steps taken inside leave no trace: the stored parameters and the best-effort and
         fallback counters are restored on exit (a look-ahead rollout of the controller)."""
         saved = self._p.copy()
-        counters = (self.best_effort_steps, self.fallback_steps)
+        counters = (self.best_effort_steps, self.fallback_steps, self.level_failures.copy())
         try:
             yield self
         finally:
             self._p[:] = saved
-            self.best_effort_steps, self.fallback_steps = counters
+            self.best_effort_steps, self.fallback_steps, self.level_failures = counters
 
-    def count_replayed(self, best_effort: int, fallback: int) -> None:
+    def count_replayed(self, best_effort: int, fallback: int,
+                       failed_level: int | None = None) -> None:
         """Add the best-effort and fallback counts of a step computed inside :meth:`scratch`
-        and used now as this tick's step."""
+        and used now as this tick's step, and its :attr:`HqpResult.failed_level`."""
         self.best_effort_steps += int(best_effort)
         self.fallback_steps += int(fallback)
+        if failed_level is not None:
+            self.level_failures[int(failed_level)] += 1
+
+    def level_failure_counts(self) -> dict[str, int]:
+        """Level name → steps whose returned ζ skipped that level (:attr:`level_failures`)."""
+        return {name: int(c) for name, c in zip(self.level_names, self.level_failures)}
+
+    def set_damping(self, level: str, epsilon: float | None = None,
+                    lambda_max: float | None = None) -> None:
+        """Change the damping ε and λ_max of a damped level (λ_max = 0 switches it off)."""
+        plan = next((pl for pl in self._plans if pl.name == level and pl.damped), None)
+        if plan is None:
+            damped = [pl.name for pl in self._plans if pl.damped]
+            raise ControlError(f"level {level!r} has no damping; damped levels: "
+                               f"{', '.join(damped) or 'none'} (give Level.damping or the "
+                               "damping= argument when building the controller)")
+        values = {}
+        if epsilon is not None:
+            values[f"{level}.damping_epsilon"] = epsilon
+        if lambda_max is not None:
+            values[f"{level}.damping_lambda_max"] = lambda_max
+        vals = np.array([epsilon if epsilon is not None else 1.0,
+                         lambda_max if lambda_max is not None else 0.0], dtype=float)
+        if not (np.all(np.isfinite(vals)) and vals[0] > 0 and vals[1] >= 0):
+            raise ControlError(f"damping of level {level!r} needs finite epsilon > 0 and "
+                               f"lambda_max >= 0, got {epsilon}, {lambda_max}")
+        self.set_params(values)
+
+    def _apply_damping(self, damping: dict | None) -> None:
+        if not damping:
+            return
+        names = [lv.name for lv in self.hierarchy.levels]
+        for name, value in damping.items():
+            if name not in names:
+                raise ControlError(f"damping for unknown level {name!r}; levels: "
+                                   f"{', '.join(names)}")
+            if not isinstance(value, Damping):
+                raise ControlError(f"damping of level {name!r} must be a control.Damping, "
+                                   f"got {type(value).__name__}")
+        for lv in self.hierarchy.levels:
+            if lv.name in damping:
+                lv.damping = damping[lv.name]
 
     # --------------------------------------------------------------------- problem build
 
@@ -396,6 +498,7 @@ class HqpController:
         self._ineq_blocks: list[tuple[str, int, int]] = []  # (task, offset in active vec, m)
         n_active = 0
         general_seen = False
+        eq_seen = False
         n_frozen = 0
 
         def add(name, expr):
@@ -451,11 +554,16 @@ class HqpController:
                 ae, be = _stack(eq_a, n), _stack(eq_b, 1)
                 ai, bi = _stack(in_a, n), _stack(in_b, 1)
                 plan.n_eq, plan.n_ineq, plan.n_frozen = ae.shape[0], ai.shape[0], n_frozen
-                h = ae.T @ ae + self.mu * ca.SX.eye(n)
-                if level.damping is not None and ae.shape[0] > 0:
-                    h = h + rational_damping_matrix_expr(
-                        ae, level.damping.epsilon, level.damping.lambda_max, self.mu
-                    )
+                plan.prox = eq_seen and plan.n_eq > 0 and self.prox > 0
+                eq_seen = eq_seen or plan.n_eq > 0
+                h = ae.T @ ae + (self.mu + (self.prox if plan.prox else 0.0)) * ca.SX.eye(n)
+                if level.damping is not None and plan.n_eq > 0:
+                    plan.damped = True
+                    for fld, value in (("epsilon", level.damping.epsilon),
+                                       ("lambda_max", level.damping.lambda_max)):
+                        ctx.params.add(f"{level.name}.damping_{fld}", 1, value)
+                    plan.damping_slices = tuple(ctx.params.slice(f"{level.name}.damping_{f}")
+                                                for f in ("epsilon", "lambda_max"))
                 plan.out_slot["H"] = add(f"L{k}_H", h)
                 plan.out_slot["g"] = add(f"L{k}_g", -(ae.T @ be) if ae.shape[0] else ca.SX.zeros(n))
                 plan.out_slot["Ae"] = add(f"L{k}_Ae", ae)
@@ -516,7 +624,9 @@ class HqpController:
         outs = self._problem(q, p)
         lo = ca.MX(ca.DM(np.full((n, 1), -np.inf)))
         hi = ca.MX(ca.DM(np.full((n, 1), np.inf)))
-        frozen_a, frozen_lb, frozen_ub = [], [], []
+        # every frozen block: [A, lb, ub, is_equality, (box, rows of A without the fixed ζ)]
+        frozen: list[list] = []
+        box = object()  # identity of the current (lo, hi): a new one whenever they change
         oks, viols = [], []
         level_rows = []  # per level: callable(z) -> slack vector
         z = None
@@ -531,6 +641,7 @@ class HqpController:
                 feasible = a_lo <= a_hi
                 lo = ca.if_else(feasible, a_lo, point)
                 hi = ca.if_else(feasible, a_hi, point)
+                box = object()
                 level_rows.append((k, l_k, u_k))
                 oks.append(ca.MX(1))
                 viols.append(ca.MX(0))
@@ -543,9 +654,23 @@ class HqpController:
             h_z, g_z = outs[plan.out_slot["H"]], outs[plan.out_slot["g"]]
             ae, be = outs[plan.out_slot["Ae"]], outs[plan.out_slot["be"]]
             ai, bi = outs[plan.out_slot["Ai"]], outs[plan.out_slot["bi"]]
+            if plan.damped:
+                damp = damping_matrix_function(f"hqp_damping{k}", plan.n_eq, n)
+                self._damping_funs.append(damp)
+                eps_s, lam_s = plan.damping_slices
+                h_z = h_z + damp(ae, p[eps_s], p[lam_s])
+            if plan.prox:  # ½ρ‖ζ − z‖²: ρI is in h_z already
+                g_z = g_z - self.prox * z
             h = ca.diagcat(h_z, ca.MX.eye(mi)) if mi else h_z
             g = ca.vertcat(g_z, ca.MX.zeros(mi, 1))
-            rows_a, rows_lb, rows_ub = list(frozen_a), list(frozen_lb), list(frozen_ub)
+            rows_a, rows_lb, rows_ub = [], [], []
+            for block in frozen:
+                if block[4] is None or block[4][0] is not box:  # the box changed: eliminate anew
+                    block[4] = (box, *_eliminate_fixed(block[0], lo, hi))
+                _, a_safe, shift, live = block[4]
+                rows_a.append(a_safe)
+                rows_lb.append(ca.if_else(live, block[1] - shift, -ca.inf))
+                rows_ub.append(ca.if_else(live, block[2] - shift, ca.inf))
             if mi:
                 rows_a = [ca.horzcat(a, ca.MX.zeros(a.shape[0], mi)) for a in rows_a]
                 rows_a.append(ca.horzcat(ai, -ca.MX.eye(mi)))
@@ -576,10 +701,10 @@ class HqpController:
                     trivial = ca.logic_and(trivial, ca.logic_and(ca.mmin(ax0 - lba) >= 0,
                                                                  ca.mmin(uba - ax0) >= 0))
                 x = ca.if_else(trivial, x0, x, True)
-            z = x[:n]
             # NaN in the level's data (a task fed a NaN target) must fail it, whatever the
             # backend returns; NaN compares false, so the sums below catch NaN and inf
-            data = ca.fabs(ca.sum1(g_z)) + ca.fabs(ca.sum1(ca.vertcat(be, bi, ca.MX(0))))
+            data = (ca.fabs(ca.sum1(g_z)) + ca.fabs(ca.sum1(ca.vertcat(be, bi, ca.MX(0))))
+                    + ca.fabs(ca.sum1(ca.sum2(h_z))))
             finite = ca.logic_and(ca.fabs(ca.sum1(x)) < _FINITE_LIMIT, data < _FINITE_LIMIT)
             viol = ca.MX(0)
             if a_con.shape[0]:
@@ -591,23 +716,23 @@ class HqpController:
             # freeze this level for the levels below, at the solution clipped to the bounds:
             # a locked DoF (lo = hi) solved to 1e-7 would otherwise freeze rows that the bounds
             # make unsatisfiable within the band
-            z = ca.fmin(ca.fmax(z, lo), hi)
+            z = ca.fmin(ca.fmax(x[:n], lo), hi)
             level_z.append(z)
+            for block in frozen:  # nested bands: z stays feasible for the level below
+                if block[3]:
+                    az = block[0] @ z
+                    block[1], block[2] = ca.fmin(block[1], az), ca.fmax(block[2], az)
             if plan.n_eq:
                 aez = ae @ z
-                a_safe, live = _nonzero_rows(ae)
-                frozen_a.append(a_safe)
-                frozen_lb.append(ca.if_else(live, aez - self.band, -ca.inf))
-                frozen_ub.append(ca.if_else(live, aez + self.band, ca.inf))
+                frozen.append([ae, aez - self.band, aez + self.band, True, None])
             if plan.bound_level:
                 # its rows relaxed by their slacks are bounds again: l ∧ z ≤ ζ ≤ u ∨ z
                 lo = ca.fmax(lo, ca.fmin(outs[plan.out_slot["blo"]], z))
                 hi = ca.fmin(hi, ca.fmax(outs[plan.out_slot["bhi"]], z))
+                box = object()
             elif mi:
-                a_safe, live = _nonzero_rows(ai)
-                frozen_a.append(a_safe)
-                frozen_lb.append(ca.MX(ca.DM(np.full((mi, 1), -np.inf))))
-                frozen_ub.append(ca.if_else(live, bi + ca.fmax(ai @ z - bi, 0), ca.inf))
+                frozen.append([ai, ca.MX(ca.DM(np.full((mi, 1), -np.inf))),
+                               bi + ca.fmax(ai @ z - bi, 0), False, None])
             level_rows.append((k, ae, be, ai, bi))
         if z is None:  # only bound levels: the least-norm point of the box
             z = ca.fmin(ca.fmax(ca.MX.zeros(n, 1), lo), hi)
@@ -671,6 +796,14 @@ class HqpController:
         # a failed evaluation reads as a failed step, never as the previous step's answer
         self._out_buf[:] = np.nan
         _evaluate(self._eval)
+        return self._counted(self._solve_with_fallback(t0))
+
+    def _counted(self, result: HqpResult) -> HqpResult:
+        if result.failed_level is not None:
+            self.level_failures[result.failed_level] += 1
+        return result
+
+    def _solve_with_fallback(self, t0: float) -> HqpResult:
         elapsed = time.perf_counter() - t0
         result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
         if result.ok or self._fallback_eval is None:
@@ -684,11 +817,11 @@ class HqpController:
             log.debug("HQP %s; solved with the fallback %s", result.status, self.fallback_solver)
             return HqpResult(retry.zeta, retry.level_slack_norms, retry.active_rows,
                              f"ok ({self.fallback_solver} fallback)", True, elapsed,
-                             self.level_names)
+                             self.level_names, retry.failed_level)
         status = f"{result.status} (the {self.fallback_solver} fallback failed too)"
         log.warning("HQP %s", status)
         return HqpResult(result.zeta, result.level_slack_norms, result.active_rows, status, False,
-                         elapsed, self.level_names)
+                         elapsed, self.level_names, result.failed_level)
 
     def _unpack(self, out: np.ndarray, elapsed: float, warn: bool = True) -> HqpResult:
         n, nl = self.nzeta, len(self._plans)
@@ -719,11 +852,13 @@ class HqpController:
                 self.best_effort_steps += 1
                 status = (f"ok (best effort: level {bad} ({self._plans[bad].name!r}) failed: "
                           f"{why}; the solution of level {bad - 1} used)")
-                return HqpResult(zeta, norms, active, status, True, elapsed, self.level_names)
+                return HqpResult(zeta, norms, active, status, True, elapsed, self.level_names,
+                                 bad)
             status = f"level {bad} ({self._plans[bad].name!r}) failed: {why}; safe stop (zeta = 0)"
             zeta = np.zeros(n)
             if warn:
                 log.warning("HQP %s", status)
+            return HqpResult(zeta, norms, active, status, ok, elapsed, self.level_names, bad)
         return HqpResult(zeta, norms, active, status, ok, elapsed, self.level_names)
 
     # ----------------------------------------------------------------- per-level path
@@ -785,7 +920,7 @@ class HqpController:
         vals = [np.asarray(v) for v in vals]
         n = self.nzeta
         lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
-        fa, flb, fub = [], [], []
+        frozen: list[list] = []  # [A, lb, ub, is_equality], as in the compiled step
         oks, viols = [], []
         z = None
         slack_fns = []
@@ -808,11 +943,21 @@ class HqpController:
             ae, be = vals[s["Ae"]], vals[s["be"]].ravel()
             ai, bi = vals[s["Ai"]], vals[s["bi"]].ravel()
             h = vals[s["H"]]
+            g_z = vals[s["g"]].ravel()
+            if plan.damped:
+                eps_s, lam_s = plan.damping_slices
+                h = h + damping_matrix(ae, float(self._p[eps_s][0]), float(self._p[lam_s][0]))
+            if plan.prox:
+                g_z = g_z - self.prox * z
+            h_z = h
             if mi:
                 h = np.block([[h, np.zeros((n, mi))], [np.zeros((mi, n)), np.eye(mi)]])
-            g = np.concatenate([vals[s["g"]].ravel(), np.zeros(mi)])
-            ra = [np.hstack([a, np.zeros((a.shape[0], mi))]) for a in fa]
-            rl, ru = list(flb), list(fub)
+            g = np.concatenate([g_z, np.zeros(mi)])
+            ra, rl, ru = [], [], []
+            if frozen:
+                fa, flb, fub = _eliminate_fixed_np(*(np.concatenate([f[i] for f in frozen])
+                                                     for i in range(3)), lo, hi)
+                ra, rl, ru = [np.hstack([fa, np.zeros((fa.shape[0], mi))])], [flb], [fub]
             if mi:
                 ra.append(np.hstack([ai, -np.eye(mi)]))
                 rl.append(np.full(mi, -np.inf))
@@ -839,8 +984,7 @@ class HqpController:
                 sol = self._level_solvers[k](h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx,
                                              ubx=ubx)
                 x = np.asarray(sol["x"]).ravel()
-            z = x[:n]
-            data_ok = all(np.all(np.isfinite(v)) for v in (vals[s["g"]], be, bi))
+            data_ok = all(np.all(np.isfinite(v)) for v in (g_z, be, bi, h_z))
             finite = bool(np.all(np.isfinite(x))) and data_ok
             viol = 0.0
             if finite:
@@ -851,20 +995,19 @@ class HqpController:
                 )
             oks.append(finite and viol < self.fail_tol)
             viols.append(viol if finite else np.inf)
-            z = np.clip(z, lo, hi)  # as in the compiled step: freeze at the clipped solution
+            z = np.clip(x[:n], lo, hi)  # as in the compiled step: freeze at the clipped solution
+            for block in frozen:
+                if block[3]:
+                    az = block[0] @ z
+                    block[1], block[2] = np.minimum(block[1], az), np.maximum(block[2], az)
             if plan.n_eq:
-                a_safe, live = _nonzero_rows_np(ae)
-                fa.append(a_safe)
-                flb.append(np.where(live, ae @ z - self.band, -np.inf))
-                fub.append(np.where(live, ae @ z + self.band, np.inf))
+                frozen.append([ae, ae @ z - self.band, ae @ z + self.band, True])
             if plan.bound_level:
                 lo = np.maximum(lo, np.minimum(vals[s["blo"]].ravel(), z))
                 hi = np.minimum(hi, np.maximum(vals[s["bhi"]].ravel(), z))
             elif mi:
-                a_safe, live = _nonzero_rows_np(ai)
-                fa.append(a_safe)
-                flb.append(np.full(mi, -np.inf))
-                fub.append(np.where(live, bi + np.maximum(ai @ z - bi, 0.0), np.inf))
+                frozen.append([ai, np.full(mi, -np.inf), bi + np.maximum(ai @ z - bi, 0.0),
+                               False])
             slack_fns.append(("g", ae, be, ai, bi))
         if z is None:
             z = np.clip(np.zeros(n), lo, hi)
@@ -898,27 +1041,35 @@ class HqpController:
         return np.concatenate(parts).astype(float) if parts else np.zeros(0)
 
 
-def _nonzero_rows(a: ca.MX) -> tuple[ca.MX, ca.MX]:
-    """Rows of ``a`` that are all zero (a switched-off task) replaced by a unit row, and the mask
-    of the live rows.
+def _eliminate_fixed(a, lo, hi):
+    """Frozen rows ``a`` (MX) without the fixed entries of ζ (box ``lo = hi``): the rows with the
+    fixed columns zeroed (a row left with none gets a unit row), their constant ``shift`` (to
+    subtract from the rows' bounds) and the mask of rows left with a free column.
 
-    A frozen constraint ``0·ζ ∈ [l, u]`` is vacuous, but active-set solvers that normalise their
-    rows (DAQP) divide by its zero norm and return garbage; the caller gives the replaced rows
-    infinite bounds, so they constrain nothing.
+    A fixed entry's column moves into the bounds (ζ_i = lo_i exactly); a row left with no free
+    column (a switched-off task, or one that only involves locked DoFs) must get infinite bounds,
+    so it constrains nothing: active-set solvers that normalise their rows (DAQP) divide by a
+    zero norm, and a row that only restates active bounds is a degenerate active set.
     """
-    n = a.shape[1]
-    live = ca.sum2(a * a) > _ZERO_ROW_NORM2
-    first_column = ca.DM.zeros(1, n)
+    fixed = hi - lo <= 0
+    shift = a @ ca.if_else(fixed, lo, 0)
+    a_free = a * ca.repmat((1 - fixed).T, a.shape[0], 1)
+    live = ca.sum2(a_free * a_free) > _ZERO_ROW_NORM2
+    first_column = ca.DM.zeros(1, a.shape[1])
     first_column[0, 0] = 1.0
-    return a + (1 - live) @ ca.MX(first_column), live
+    return a_free + (1 - live) @ ca.MX(first_column), shift, live
 
 
-def _nonzero_rows_np(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Numpy twin of :func:`_nonzero_rows` for the per-level path."""
-    live = np.sum(a * a, axis=1) > _ZERO_ROW_NORM2
-    safe = a.copy()
-    safe[~live, 0] = 1.0
-    return safe, live
+def _eliminate_fixed_np(a: np.ndarray, lb: np.ndarray, ub: np.ndarray, lo: np.ndarray,
+                        hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Numpy twin of :func:`_eliminate_fixed` for the per-level path."""
+    fixed = hi - lo <= 0
+    shift = a[:, fixed] @ lo[fixed]
+    a_free = a.copy()
+    a_free[:, fixed] = 0.0
+    live = np.sum(a_free * a_free, axis=1) > _ZERO_ROW_NORM2
+    a_free[~live, 0] = 1.0
+    return a_free, np.where(live, lb - shift, -np.inf), np.where(live, ub - shift, np.inf)
 
 
 @contextlib.contextmanager

@@ -25,6 +25,9 @@ class HqpResult:
         solve_time_s: wall-clock time of the step [s] (the single compiled call, or the whole
             per-level path).
         level_names: name of every level, in priority order.
+        failed_level: index of the first level that failed (its solver missed its constraints
+            or gave a non-finite point): ``zeta`` then meets only the levels above it (best
+            effort) or is the safe stop; ``None`` when every level was solved.
     """
 
     zeta: np.ndarray
@@ -34,6 +37,7 @@ class HqpResult:
     ok: bool = True
     solve_time_s: float = 0.0
     level_names: list[str] = field(default_factory=list)
+    failed_level: int | None = None
 
     def __post_init__(self) -> None:
         self.zeta = np.asarray(self.zeta, dtype=float)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import quadprog
 
-from control.dls import damped_pinv
+from control.dls import damped_pinv, damping_matrix
 from control.exceptions import ControlError, TaskDefinitionError
 from control.hqp import Damping, Hierarchy, HqpController, Level
 from control.tasks.base import Bounds, BuildContext, LinearTask, Task, TaskOutput
@@ -67,15 +67,19 @@ def daqp_hierarchical(levels):
     return x
 
 
-def quadprog_cascade(levels, mu=1e-9):
-    """Plain cascade with explicit slack variables (math.md §B.8), quadprog per level."""
+def quadprog_cascade(levels, mu=1e-9, prox=0.0):
+    """Plain cascade with explicit slack variables (math.md §B.8), quadprog per level; every
+    equality level below the first one adds ½ prox ‖ζ − ζ_above‖² (the HQP's proximal term)."""
     fa, fb = [], []  # frozen rows as  fa ζ <= fb  (equalities as two inequalities)
     z = np.zeros(N)
+    eq_seen = False
     for kind, a, b in levels:
         m = a.shape[0]
         if kind == "equality":
-            h = a.T @ a + mu * np.eye(N)
-            g = a.T @ b
+            rho = prox if eq_seen else 0.0
+            eq_seen = True
+            h = a.T @ a + (mu + rho) * np.eye(N)
+            g = a.T @ b + rho * z
             cons = (np.vstack(fa), np.concatenate(fb)) if fa else (np.zeros((0, N)), np.zeros(0))
             cg, ch = cons
             sol = quadprog.solve_qp(h, g, -cg.T, -ch) if len(ch) else quadprog.solve_qp(h, g)
@@ -103,10 +107,11 @@ def test_random_hierarchies_match_daqp_and_quadprog(seed):
     ctrl = make_controller(levels)  # default mu = 1e-6, band = 1e-9
     res = ctrl.step(np.zeros(0))
     assert res.ok, res.status
-    # The per-level optima depend on the Tikhonov weight mu by O(mu |b| / sigma^2) (sigma: the
-    # smallest singular value of a level's task restricted to what the levels above leave), so
-    # an independent solver must solve the same regularised hierarchy: quadprog with our mu.
-    ref_qp = slack_norms(levels, quadprog_cascade(levels, mu=ctrl.mu))
+    # The per-level optima depend on the Tikhonov weight mu and the proximal weight prox by
+    # O((mu + prox) |b| / sigma^2) (sigma: the smallest singular value of a level's task
+    # restricted to what the levels above leave), so an independent solver must solve the same
+    # regularised hierarchy: quadprog with our mu and prox.
+    ref_qp = slack_norms(levels, quadprog_cascade(levels, mu=ctrl.mu, prox=ctrl.prox))
     np.testing.assert_allclose(res.level_slack_norms, ref_qp, atol=1e-6)
     # DAQP's hierarchical mode regularises internally (its own soft-constraint weight), so it
     # is compared with the nearly unregularised cascade; this validates the reference cascade.
@@ -166,7 +171,7 @@ def test_bounds_level_below_a_general_level_matches_the_cascade(case):
     assert res.ok, res.status
     box_rows = ("inequality", np.vstack([np.eye(N), -np.eye(N)]), np.r_[upper, -lower])
     levels = [("inequality", a0, b0), box_rows, ("equality", a2, b2)]
-    reference = slack_norms(levels, quadprog_cascade(levels, mu=ctrl.mu))
+    reference = slack_norms(levels, quadprog_cascade(levels, mu=ctrl.mu, prox=ctrl.prox))
     np.testing.assert_allclose(slack_norms(levels, res.zeta), reference, atol=2e-5)
     assert np.max(a0 @ res.zeta - b0) <= 1e-6 or case == "box against level 0"
     if case != "box against level 0":
@@ -183,22 +188,120 @@ def test_fulfilled_task_gives_zero_velocity():
     np.testing.assert_allclose(res.zeta, 0.0, atol=1e-9)
 
 
-def test_damped_level_equals_selective_dls_and_pinv_away_from_singularity():
+def _with_singular_values(rng, sv, m=4):
+    u, _, vt = np.linalg.svd(rng.normal(size=(m, N)), full_matrices=False)
+    return (u * np.asarray(sv, float)) @ vt
+
+
+def test_damping_matrix_is_the_seeds_law_on_the_row_space_only():
+    rng = np.random.default_rng(3)
+    sv = np.array([2.0, 0.5, 0.04, 1e-3])
+    a = _with_singular_values(rng, sv)
+    _, s, vt = np.linalg.svd(a, full_matrices=False)
+    lam2 = np.where(s < 0.05, (1 - (s / 0.05) ** 2) * 0.05**2, 0.0)
+    np.testing.assert_allclose(damping_matrix(a, 0.05, 0.05), (vt.T * lam2) @ vt, atol=1e-15)
+    # the null space of a (N - 4 directions) and directions with sigma >= eps: not damped
+    w = damping_matrix(np.vstack([a, np.zeros((2, N))]), 0.05, 0.05)  # zero rows: switched off
+    null = np.linalg.svd(a)[2][4:]
+    np.testing.assert_allclose(w @ null.T, 0.0, atol=1e-15)
+    np.testing.assert_allclose(w @ vt[:2].T, 0.0, atol=1e-15)
+    assert w @ vt[3] @ vt[3] == pytest.approx((1 - (1e-3 / 0.05) ** 2) * 0.05**2, rel=1e-9)
+    np.testing.assert_array_equal(damping_matrix(_with_singular_values(rng, [2, 1, 0.5, 0.06]),
+                                                 0.05, 0.05), 0.0)
+    np.testing.assert_array_equal(damping_matrix(a, 0.05, 0.0), 0.0)  # lambda_max = 0: off
+
+
+SEED_DAMPING = Damping(0.05, 0.05)
+
+
+def damped_controller(a, b, damping=SEED_DAMPING, **kw):
+    ctrl = HqpController(None, [Level([LinearTask("t", a.shape[0])], name="task",
+                                      damping=damping)], nzeta=N, **kw)
+    ctrl.set_params({"t.A": LinearTask.pack_matrix(a), "t.b": b})
+    return ctrl
+
+
+def test_damped_level_equals_undamped_away_from_singularity_and_selective_dls_near_it():
     rng = np.random.default_rng(7)
-    u, _, vt = np.linalg.svd(rng.normal(size=(4, N)), full_matrices=False)
     b = rng.normal(size=4)
-    for sv in ([2.0, 1.0, 0.5, 0.3], [2.0, 1.0, 0.04, 1e-4], [1.0, 0.5, 0.2, 0.0]):
-        a = (u * np.array(sv)) @ vt
-        task = LinearTask("t", 4)
-        ctrl = HqpController(None, [Level([task], damping=Damping(0.05, 0.05))], nzeta=N,
-                             mu=1e-6)
-        ctrl.set_params({"t.A": LinearTask.pack_matrix(a), "t.b": b})
-        z = ctrl.step(np.zeros(0)).zeta
-        ref = damped_pinv(a, 0.05, 0.05, law="rational", mu=1e-6, delta=1e-6) @ b
-        np.testing.assert_allclose(z, ref, atol=1e-6)
+    for sv in ([2.0, 1.0, 0.5, 0.3], [2.0, 1.0, 0.5, 0.05], [2.0, 1.0, 0.04, 1e-4],
+               [1.0, 0.5, 0.2, 0.0], [0.03, 0.02, 1e-6, 1e-9]):
+        a = _with_singular_values(rng, sv)
+        z = damped_controller(a, b).step(np.zeros(0)).zeta
+        z_plain = damped_controller(a, b, damping=None).step(np.zeros(0)).zeta
+        np.testing.assert_allclose(z, damped_pinv(a, 0.05, 0.05, mu=1e-6) @ b, atol=1e-9)
+        if min(sv) >= 0.05:  # no sigma below epsilon: exactly the undamped level
+            np.testing.assert_allclose(z, z_plain, atol=1e-9)
         if min(sv) >= 0.3:
-            np.testing.assert_allclose(z, np.linalg.pinv(a) @ b, atol=1e-4)
-        assert np.linalg.norm(z) < 1.0 / (2 * 0.05) * np.linalg.norm(b) * 1.01 + 10
+            np.testing.assert_allclose(z, np.linalg.pinv(a) @ b, atol=1e-4)  # up to O(mu / s²)
+        # bounded: sigma / (sigma² + lambda²) <= 1 / (2 lambda_max sqrt(1 - ...)) ~ 10.4
+        assert np.linalg.norm(z) <= 1.0 / (2 * 0.05) * 1.05 * np.linalg.norm(b) + 1.0 / 0.3 * 2
+    # the compiled step and the per-level path agree, and set_damping switches it
+    a = _with_singular_values(rng, [1.0, 0.5, 0.04, 1e-3])
+    ctrl = damped_controller(a, b)
+    damped = ctrl.step(np.zeros(0)).zeta
+    np.testing.assert_allclose(ctrl.step_per_level_calls(np.zeros(0)).zeta, damped, atol=1e-9)
+    ctrl.set_damping("task", lambda_max=0.0)
+    np.testing.assert_allclose(ctrl.step(np.zeros(0)).zeta,
+                               damped_controller(a, b, damping=None).step(np.zeros(0)).zeta,
+                               atol=1e-9)
+    ctrl.set_damping("task", epsilon=0.05, lambda_max=0.05)
+    np.testing.assert_allclose(ctrl.step(np.zeros(0)).zeta, damped, atol=1e-12)
+
+
+def test_near_a_singularity_zeta_stays_bounded_and_the_levels_above_and_below_hold():
+    """limits (box) > a wall-like inequality > the damped task > a posture: as the task's last
+    singular value goes to 0, |ζ| stays bounded (the undamped task asks |b|/σ along it), the
+    inequality holds, and the posture level keeps the damped task's residual (strict priority)."""
+    rng = np.random.default_rng(4)
+    wall = rng.normal(size=(2, N))
+    wall /= np.linalg.norm(wall, axis=1, keepdims=True)
+    tasks = [_BoxTask("box"), LinearTask("wall", 2, "inequality"), LinearTask("t", 3),
+             LinearTask("posture", N)]
+    b = np.array([0.3, -0.2, 0.4])
+
+    damped = HqpController(None, [Level([tasks[0]]), Level([tasks[1]]),
+                                  Level([tasks[2]], name="task", damping=Damping(0.05, 0.05)),
+                                  Level([tasks[3]])], nzeta=N)
+    for sigma in (1e-1, 1e-2, 1e-3, 1e-5, 1e-8):
+        a = _with_singular_values(rng, [1.0, 0.6, sigma], m=3)
+        params = {"box.lower": np.full(N, -1e3), "box.upper": np.full(N, 1e3),
+                  "wall.A": LinearTask.pack_matrix(wall), "wall.b": np.full(2, 0.2),
+                  "t.A": LinearTask.pack_matrix(a), "t.b": b,
+                  "posture.A": LinearTask.pack_matrix(np.eye(N)), "posture.b": rng.normal(size=N)}
+        res = damped.step(np.zeros(0), params)
+        assert res.ok, res.status
+        z = res.zeta
+        assert np.linalg.norm(z) < 15.0
+        assert np.max(wall @ z - 0.2) <= 1e-6
+        # the task level alone (no posture below): the posture level keeps its residual
+        alone = HqpController(None, [Level([LinearTask("box2", 1, "inequality")]),
+                                     Level([LinearTask("wall", 2, "inequality")]),
+                                     Level([LinearTask("t", 3)], damping=Damping(0.05, 0.05))],
+                              nzeta=N)
+        alone.set_params({"box2.A": LinearTask.pack_matrix(np.zeros((1, N))), "box2.b": [1.0],
+                          "wall.A": params["wall.A"], "wall.b": params["wall.b"],
+                          "t.A": params["t.A"], "t.b": b})
+        z_alone = alone.step(np.zeros(0)).zeta
+        np.testing.assert_allclose(a @ z, a @ z_alone, atol=1e-6)
+
+
+def test_damping_argument_switches_a_level_on_and_checks_its_name():
+    rng = np.random.default_rng(2)
+    a, b = _with_singular_values(rng, [1.0, 0.5, 0.01, 1e-3]), rng.normal(size=4)
+    task = LinearTask("t", 4)
+    ctrl = HqpController(None, [Level([task], name="operational")], nzeta=N,
+                         damping={"operational": Damping(0.05, 0.05)})
+    ctrl.set_params({"t.A": LinearTask.pack_matrix(a), "t.b": b})
+    np.testing.assert_allclose(ctrl.step(np.zeros(0)).zeta,
+                               damped_pinv(a, 0.05, 0.05, mu=1e-6) @ b, atol=1e-9)
+    with pytest.raises(ControlError, match="damping for unknown level 'ops'; levels: operational"):
+        HqpController(None, [Level([LinearTask("t", 4)], name="operational")], nzeta=N,
+                      damping={"ops": Damping()})
+    with pytest.raises(ControlError, match="level 'x' has no damping; damped levels: operational"):
+        ctrl.set_damping("x", lambda_max=0.1)
+    with pytest.raises(ControlError, match="lambda_max >= 0"):
+        ctrl.set_damping("operational", lambda_max=-1.0)
 
 
 def test_safe_stop_on_nan_names_the_level():
@@ -226,10 +329,13 @@ def test_best_effort_level_failure_returns_the_solution_of_the_levels_above():
     assert res.ok and "best effort" in res.status and "level 2" in res.status
     np.testing.assert_allclose(res.zeta, alone.zeta, atol=1e-9)
     assert ctrl.best_effort_steps == 1
+    assert res.failed_level == 2 and ctrl.level_failure_counts() == {"t0": 0, "t1": 0, "t2": 1}
     ctrl.set_params({"t1.b": np.full(3, np.nan)})  # NaN bounds for level 2: casadi raises
     res = ctrl.step(np.zeros(0))
     assert not res.ok and "safe stop" in res.status
+    assert f"level {res.failed_level} " in res.status  # the whole graph raised: level 0
     np.testing.assert_array_equal(res.zeta, 0.0)
+    assert ctrl.level_failures.sum() == 2 and ctrl.level_failures[2] == 1
     with pytest.raises(ControlError, match="best_effort_from"):
         make_controller(lv, best_effort_from=0)
 
@@ -245,10 +351,13 @@ def test_scratch_steps_leave_parameters_and_counters_as_they_were():
     before = ctrl.step(np.zeros(0)).zeta
     with ctrl.scratch():
         ctrl.set_params({"t2.b": np.full(N, np.nan), "t1.b": np.zeros(3)})
-        assert "best effort" in ctrl.step(np.zeros(0)).status
-        assert ctrl.best_effort_steps == 1
-    assert ctrl.best_effort_steps == 0
+        ahead = ctrl.step(np.zeros(0))
+        assert "best effort" in ahead.status
+        assert ctrl.best_effort_steps == 1 and ctrl.level_failures[2] == 1
+    assert ctrl.best_effort_steps == 0 and not ctrl.level_failures.any()
     np.testing.assert_array_equal(ctrl.step(np.zeros(0)).zeta, before)
+    ctrl.count_replayed(1, 0, failed_level=ahead.failed_level)  # the look-ahead step used now
+    assert ctrl.best_effort_steps == 1 and ctrl.level_failures.tolist() == [0, 0, 1]
 
 
 @pytest.mark.parametrize("solver,tol", [("qpoases", 1e-5), ("osqp", 1e-3), ("proxqp", 1e-4)])
@@ -277,7 +386,8 @@ def test_bad_inputs_raise_clear_errors():
 
 
 def robot_quadprog_cascade(ctrl, q):
-    """quadprog cascade (same mu) of ``ctrl``'s levels at q; returns ζ and the general levels."""
+    """quadprog cascade (same mu and prox) of ``ctrl``'s levels at q; returns ζ and the general
+    levels."""
     vals = list(ctrl.evaluate_problem(q).values())  # output order = plan slots
     n, mu = ctrl.nzeta, ctrl.mu
     lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
@@ -291,13 +401,14 @@ def robot_quadprog_cascade(ctrl, q):
         levels.append((ae, be, ai, bi))
         mi = len(bi)
         h = np.zeros((n + mi, n + mi))
-        h[:n, :n], h[n:, n:] = ae.T @ ae + mu * np.eye(n), np.eye(mi)
+        rho = ctrl.prox if plan.prox else 0.0
+        h[:n, :n], h[n:, n:] = ae.T @ ae + (mu + rho) * np.eye(n), np.eye(mi)
         box = np.hstack([np.eye(n), np.zeros((n, mi))])
         up, dn = np.isfinite(hi), np.isfinite(lo)
         rows = [np.hstack([f, np.zeros((f.shape[0], mi))]) for f in fa]
         rows += [np.hstack([ai, -np.eye(mi)]), box[up], -box[dn]]
         rhs = [*fb, bi, hi[up], -lo[dn]]
-        x = quadprog.solve_qp(h, np.r_[ae.T @ be, np.zeros(mi)], -np.vstack(rows).T,
+        x = quadprog.solve_qp(h, np.r_[ae.T @ be + rho * z, np.zeros(mi)], -np.vstack(rows).T,
                               -np.concatenate(rhs))[0]
         z = x[:n]
         if len(be):
