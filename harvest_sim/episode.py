@@ -482,7 +482,7 @@ class HarvestEpisode:
             self._rollout = None
             return None
         rollout.used += 1
-        self.hqp.count_replayed(*rollout.counts[k])
+        self.hqp.count_replayed(*rollout.counts[k], failed_level=rollout.results[k].failed_level)
         return rollout.results[k]
 
     def _on_tick(self, ctx: TickContext) -> None:
@@ -1393,7 +1393,9 @@ class HarvestEpisode:
                       # ticks whose lowest levels failed and used the level above, and ticks
                       # solved by the fallback backend
                       "hqp_best_effort_steps": self.hqp.best_effort_steps,
-                      "hqp_fallback_steps": self.hqp.fallback_steps}
+                      "hqp_fallback_steps": self.hqp.fallback_steps,
+                      # level name -> ticks whose ζ skipped that level (it failed)
+                      "hqp_level_failures": self.hqp.level_failure_counts()}
         return {"bunches": rows, "summary": summary, "safety": self.safety(),
                 "controller": controller, "mode": self.cfg.mode}
 

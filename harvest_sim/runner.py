@@ -6,7 +6,8 @@ One control tick of period T (100 Hz by default):
 2. the per-tick callback (harvesting loop, validation case) sets task parameters, moves the head
    and fingers, acts on the world;
 3. the high-level controller computes ζ from its OWN state q_d (never from the measured q);
-4. the intermediate controller sends q̇_ref = q̇_d + K (q_d − q) to PyBullet's velocity motors,
+4. the intermediate controller sends q̇_ref = q̇_d + K (q_d − q) to PyBullet's velocity motors
+   (K diagonal: one gain per q entry, ``control.intermediate_gain``),
    with q̇_d = S(q_d) ζ for the base and the ζ joints and the application's rates for head/fingers;
 5. physics steps ``physics_substeps`` times (T / substeps each);
 6. q_d ← integrate(q_d, ζ, T) (exact unicycle or omnidirectional base step);
@@ -424,6 +425,10 @@ class RunStats:
     self_contact_ticks: int = 0
     solve_times_s: list[float] = field(default_factory=list)
     wall_time_s: float = 0.0     # inside Runner.tick (callbacks included) [s]
+    #: largest change of the commanded ζ from one tick to the next: max_i |Δζ_i| and ‖Δζ‖₂
+    #: [m/s, rad/s per tick] (the first tick is measured from rest)
+    zeta_step_max_abs: float = 0.0
+    zeta_step_max_norm: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready numbers: counts and solve-time statistics [s]."""
@@ -438,6 +443,8 @@ class RunStats:
             "solve_time_p95_s": float(np.percentile(times, 95)) if times.size else None,
             "solve_time_max_s": float(times.max()) if times.size else None,
             "wall_time_s": self.wall_time_s,
+            "zeta_step_max_abs": self.zeta_step_max_abs,
+            "zeta_step_max_norm": self.zeta_step_max_norm,
         }
 
 
@@ -447,7 +454,7 @@ class Runner:
     Args:
         plant: the simulated robot (its PyBullet client is stepped by the runner).
         model: the kinematic model (``q_names`` order is shared with the plant).
-        config: rates and the intermediate gain.
+        config: rates and the intermediate gain (one K, or K per joint).
         controller: ``controller(q_d, ctx) -> ControlStep``.
         recorder: where ticks go (one is made if omitted).
         safety: what to measure on the simulated robot.
@@ -504,6 +511,12 @@ class Runner:
         self._app_vmax = [float(model.qdot_max[i]) for i in self._app_idx]
         self.q_d = np.zeros(nq)
         self.k = 0
+        self._zeta_prev = np.zeros(len(model.zeta_names))  # the last commanded ζ (at rest)
+        try:
+            #: K of q̇_ref = q̇_d + K (q_d − q) per q entry [1/s] (the diagonal of seed Eq. 6)
+            self.intermediate_gains = config.intermediate_gains(model.q_names)
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from exc
         self._forces = [config.motor_force_scale * plant.motor_force(n) for n in model.q_names]
         self._vmax = np.asarray(model.qdot_max, dtype=float)
         self._read_state = getattr(plant, "read_state", None)
@@ -626,11 +639,12 @@ class Runner:
             self.stats.qp_failures += 1
             log.warning("t = %.2f s: controller status %r; safe stop (ζ = 0)", self.t, step.status)
             zeta = np.zeros_like(zeta)
+        self._count_zeta_step(zeta)
         s = np.asarray(model.zeta_to_qdot(self.q_d), dtype=float)
         qdot_d = s @ zeta
         app_rates = self._app_rates()
         qdot_d[self._app_idx] = app_rates
-        qdot_ref = qdot_d + self.config.intermediate_gain * (self.q_d - q)
+        qdot_ref = qdot_d + self.intermediate_gains * (self.q_d - q)
         vmax = self._vmax
         clipped = np.clip(qdot_ref, -vmax, vmax)   # ±inf bounds leave unbounded joints alone
         if np.abs(clipped - qdot_ref).max(initial=0.0) > 1e-9:
@@ -682,6 +696,13 @@ class Runner:
         self.timing.ticks += 1
         self.stats.wall_time_s += t9 - t0
         return ctx
+
+    def _count_zeta_step(self, zeta: np.ndarray) -> None:
+        step = zeta - self._zeta_prev
+        self._zeta_prev = zeta.copy()
+        stats = self.stats
+        stats.zeta_step_max_abs = max(stats.zeta_step_max_abs, float(np.abs(step).max(initial=0)))
+        stats.zeta_step_max_norm = max(stats.zeta_step_max_norm, float(np.linalg.norm(step)))
 
     def _self_contacts(self) -> int:
         if self._contact_count is not None:

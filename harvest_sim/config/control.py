@@ -8,9 +8,11 @@ Every default below is the project's own choice unless its description names a s
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Literal
 
-from pydantic import Field, model_validator
+import numpy as np
+from pydantic import Field, field_validator, model_validator
 
 from harvest_sim.config.base import StrictModel
 
@@ -22,6 +24,9 @@ SEED_CONTROL_RATE_HZ = 100.0
 #: rate is up to 0.5 % in the stretched-arm test, but the wrist roll carrying a bunch reached
 #: 1.027 × its limit for 3 ticks (below 1.01 at 400 Hz); harvest_sim.sim_robot.LOOP_SOLVER).
 DEFAULT_PHYSICS_SUBSTEPS = 2
+#: K of the intermediate controller for every joint a per-joint mapping does not name [1/s]
+#: (project's choice).
+DEFAULT_INTERMEDIATE_GAIN = 5.0
 
 
 class GainsConfig(StrictModel):
@@ -79,12 +84,13 @@ class ControlConfig(StrictModel):
         None, gt=0.0,
         description="Optional physics rate [Hz]; must equal rate_hz × physics_substeps when given.",
     )
-    intermediate_gain: float = Field(
-        5.0, ge=0.0,
+    intermediate_gain: float | dict[str, float] = Field(
+        DEFAULT_INTERMEDIATE_GAIN,
         description=(
-            "K of the intermediate controller q̇_ref = q̇_d + K (q_d − q) [1/s] (seed Eq. 6; value "
-            "is "
-            "the project's choice, K ≤ 1/T)."
+            "K of the intermediate controller q̇_ref = q̇_d + K (q_d − q) [1/s]: one gain for "
+            "every joint, or a mapping joint name → gain, the diagonal of the seed's gain matrix "
+            "(Eq. 6; joints it does not name keep 5.0; names: the robot's q entries, base_x, "
+            "base_y, base_yaw and URDF joints). Values are the project's choice, 0 ≤ K ≤ 1/T."
         ),
     )
     motor_force_scale: float = Field(
@@ -115,6 +121,17 @@ class ControlConfig(StrictModel):
         description="Singularity damping.",
     )
 
+    @field_validator("intermediate_gain", mode="before")
+    @classmethod
+    def _gain_shape(cls, value):
+        def number(x) -> bool:
+            return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+        if number(value) or (isinstance(value, dict) and all(
+                isinstance(k, str) and number(v) for k, v in value.items())):
+            return value
+        raise ValueError("not a gain; allowed: a number [1/s] or a mapping joint name → number")
+
     @model_validator(mode="after")
     def _rates_consistent(self) -> ControlConfig:
         if self.physics_rate_hz is not None:
@@ -133,13 +150,28 @@ class ControlConfig(StrictModel):
                     f"gains.{name} = {value:g} 1/s exceeds 1/T = {gain_limit:g} 1/s; "
                     f"allowed: 0 < gain ≤ {gain_limit:g}"
                 )
-        if self.intermediate_gain > gain_limit:
-            raise ValueError(
-                f"intermediate_gain = {self.intermediate_gain:g} 1/s exceeds 1/T = "
-                f"{gain_limit:g} 1/s; "
-                f"allowed: 0 ≤ K ≤ {gain_limit:g}"
-            )
+        gains = self.intermediate_gain
+        for name, value in (gains.items() if isinstance(gains, dict) else [(None, gains)]):
+            field = "intermediate_gain" + (f".{name}" if name is not None else "")
+            if not (math.isfinite(value) and 0.0 <= value <= gain_limit):
+                raise ValueError(
+                    f"{field} = {value:g} 1/s; allowed: 0 ≤ K ≤ 1/T = {gain_limit:g} 1/s"
+                )
         return self
+
+    def intermediate_gains(self, joint_names: Sequence[str]) -> np.ndarray:
+        """K of the intermediate controller for each of ``joint_names`` (the robot's q entries)
+        [1/s]. Raises ValueError naming the field when the mapping names a joint not in it."""
+        gains = self.intermediate_gain
+        if not isinstance(gains, dict):
+            return np.full(len(joint_names), float(gains))
+        unknown = sorted(set(gains) - set(joint_names))
+        if unknown:
+            raise ValueError(
+                f"control.intermediate_gain: unknown joint{'s' if len(unknown) > 1 else ''} "
+                f"{', '.join(unknown)}; allowed: {', '.join(joint_names)}"
+            )
+        return np.array([float(gains.get(n, DEFAULT_INTERMEDIATE_GAIN)) for n in joint_names])
 
     @property
     def dt(self) -> float:
