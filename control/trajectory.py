@@ -1,13 +1,16 @@
 """Straight-line Cartesian trajectories with trapezoidal velocity (Ruckig, offline).
 
-One pose-to-pose segment of the harvesting motion (math.md §B.12, seed §3.2): 4 DoF for Ruckig
-(3 positions + the angle ϑ about the fixed axis r of R_Aᵀ R_B = Rot(r, ϑ_f)), following the
-Ruckig maintainer's advice for Cartesian poses with zero end velocities (pantor/ruckig#150).
-``max_jerk`` stays infinite, so the profile is a trapezoid (acceleration in {0, ±a_max});
-``Synchronization.Phase`` makes all four DoFs proportional, i.e. a straight line in position and
-a rotation about the fixed axis. The trajectory is calculated once (``Ruckig(4)`` without a
-control period). ``intermediate_positions`` is never set: in the pip (Community) version it
-would call Ruckig's remote server. Chain segments for waypoints.
+One pose-to-pose segment of the harvesting motion (math.md §B.12, seed §3.2): p(t) = p_A +
+s(t) u along the unit direction u of the segment, R(t) = R_A Rot(r, ϑ(t)) about the fixed axis r
+of R_Aᵀ R_B = Rot(r, ϑ_f). Ruckig gets 2 DoFs, the path length s ∈ [0, L] [m] and the angle
+ϑ ∈ [0, ϑ_f] [rad] (math.md §B.12's s(t) and ϑ(t)), so the limits hold for the tool's speed along
+its path: ‖ṗ‖ = ṡ <= v_max, ‖ω‖ = ϑ̇ <= ω_max, and likewise the accelerations (per-axis limits
+on x, y, z would let a diagonal segment reach √3 v_max). ``max_jerk`` stays infinite, so each
+profile is a trapezoid (acceleration in {0, ±a_max}); ``Synchronization.Phase`` makes the two
+proportional, s(t)/L = ϑ(t)/ϑ_f, so position and orientation arrive together. The trajectory is
+calculated once (``Ruckig(2)`` without a control period). ``intermediate_positions`` is never
+set: in the pip (Community) version it would call Ruckig's remote server. Chain segments for
+waypoints.
 
 Frames: poses are ``frame_to_world`` for a TCP or for the absolute/relative frames; ``sample``
 returns the world position [m], rotation, linear velocity [m/s] and angular velocity [rad/s].
@@ -26,6 +29,7 @@ from control.spatial import log_so3
 __all__ = ["CartesianTrajectory"]
 
 _SMALL_ANGLE = 1e-12  # below this [rad] the rotation axis is undefined and ϑ_f = 0
+_SMALL_LENGTH = 1e-12  # below this [m] the segment is a pure rotation (L = 0)
 
 
 class CartesianTrajectory:
@@ -33,8 +37,10 @@ class CartesianTrajectory:
 
     Args:
         pose_a, pose_b: 4×4 ``frame_to_world`` transforms [m].
-        max_velocity: linear [m/s] (scalar, per axis) and ``max_angular_velocity`` [rad/s].
-        max_acceleration: linear [m/s²] and ``max_angular_acceleration`` [rad/s²].
+        max_velocity: the tool's linear speed along the path [m/s] and
+            ``max_angular_velocity`` its angular speed [rad/s].
+        max_acceleration: linear [m/s²] and ``max_angular_acceleration`` [rad/s²], along the
+            path and about the rotation axis.
 
     Raises:
         TrajectoryError: invalid limits or poses, or when Ruckig rejects the input.
@@ -62,19 +68,24 @@ class CartesianTrajectory:
         # axis r in the A frame; any axis when there is no rotation
         self.axis = rotvec / angle if angle > _SMALL_ANGLE else np.array([0.0, 0.0, 1.0])
         self.angle = angle if angle > _SMALL_ANGLE else 0.0
-        inp = InputParameter(4)
-        inp.current_position = [*self.pose_a[:3, 3], 0.0]
-        inp.current_velocity = [0.0] * 4
-        inp.current_acceleration = [0.0] * 4
-        inp.target_position = [*self.pose_b[:3, 3], self.angle]
-        inp.target_velocity = [0.0] * 4
-        inp.target_acceleration = [0.0] * 4
-        inp.max_velocity = [max_velocity] * 3 + [max_angular_velocity]
-        inp.max_acceleration = [max_acceleration] * 3 + [max_angular_acceleration]
+        line = self.pose_b[:3, 3] - self.pose_a[:3, 3]
+        length = float(np.linalg.norm(line))
+        #: straight-line length L [m] and unit direction u (any unit vector when L = 0)
+        self.length = length if length > _SMALL_LENGTH else 0.0
+        self.direction = line / length if self.length else np.array([1.0, 0.0, 0.0])
+        inp = InputParameter(2)
+        inp.current_position = [0.0, 0.0]
+        inp.current_velocity = [0.0, 0.0]
+        inp.current_acceleration = [0.0, 0.0]
+        inp.target_position = [self.length, self.angle]
+        inp.target_velocity = [0.0, 0.0]
+        inp.target_acceleration = [0.0, 0.0]
+        inp.max_velocity = [max_velocity, max_angular_velocity]
+        inp.max_acceleration = [max_acceleration, max_angular_acceleration]
         inp.synchronization = Synchronization.Phase
-        self._traj = Trajectory(4)
+        self._traj = Trajectory(2)
         try:
-            result = Ruckig(4).calculate(inp, self._traj)
+            result = Ruckig(2).calculate(inp, self._traj)
         except RuntimeError as e:  # Ruckig raises on invalid input in Python
             raise TrajectoryError(f"Ruckig rejected the trajectory: {e}") from e
         if result not in (Result.Working, Result.Finished):
@@ -102,11 +113,19 @@ class CartesianTrajectory:
         """Total time [s]."""
         return self._duration
 
-    def sample_dofs(self, t: float):
-        """Ruckig's (position, velocity, acceleration) of the 4 DoFs at ``t`` [s] (clamped)."""
+    def sample_path(self, t: float):
+        """Ruckig's (position, velocity, acceleration) of the 2 DoFs (s [m], ϑ [rad]) at ``t``
+        [s] (clamped)."""
         t = min(max(float(t), 0.0), self._duration)
         pos, vel, acc = self._traj.at_time(t)
         return np.asarray(pos), np.asarray(vel), np.asarray(acc)
+
+    def sample_dofs(self, t: float):
+        """(position, velocity, acceleration) of (x, y, z [m], ϑ [rad]) at ``t`` [s] (clamped)."""
+        pos, vel, acc = self.sample_path(t)
+        u = self.direction
+        return (np.r_[self.pose_a[:3, 3] + pos[0] * u, pos[1]], np.r_[vel[0] * u, vel[1]],
+                np.r_[acc[0] * u, acc[1]])
 
     def sample(self, t: float):
         """``(p, R, v, ω)`` at time ``t`` [s]: world position, rotation, twist (t clamped)."""
