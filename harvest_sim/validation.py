@@ -964,7 +964,7 @@ def _point_kind(spec: Any) -> str:
             return "EE"
         parts = name.split("_")
         if len(parts) >= 4 and parts[0] == "arm" and parts[2].isdigit():
-            return f"joint {int(parts[2]) + 1}"  # seed numbering: torso = joint 1 (A.5)
+            return f"joint {int(parts[2]) + 2}"  # seed numbering: torso lift, yaw = 1, 2 (A.5)
         return name
     return str(spec)
 
@@ -981,24 +981,29 @@ def pair_label(a: Any, b: Any) -> str:
 
 
 def seed_pair_groups(pairs: Sequence[PairSpec]) -> dict[str, list[int]]:
-    """The 12 panels of the seed's Fig. 16: each arm point against head/torso, against the other
-    arm's points (joint 6, mid 6–8, joint 8, EE) and against its mid-points (3–4, 4–6)."""
+    """The 12 panels a)–n) of the seed's Fig. 16, in its order: each arm point (EE, mid 6–8,
+    joint 6, joint 8) against the head and torso, against the other arm's joint 6, joint 8 and EE,
+    and against its mid-points 3–4, 4–6 and 6–8 (an arm–arm pair, listed once, is in the panels
+    of both its points)."""
     from control.tasks import SegmentPoint
 
     arm_kinds = ("EE", "mid 6–8", "joint 6", "joint 8")
-    groups: dict[str, list[int]] = {}
+    partners = ("head and torso", "other arm's joint 6, joint 8, EE",
+                "other arm's mid 3–4, 4–6, 6–8")
+    panels = [(a, b) for a in arm_kinds for b in partners]
+    groups: dict[str, list[int]] = {f"{letter}) {a} vs {b}": [] for letter, (a, b)
+                                    in zip("abcdefghilmn", panels)}
+    keys = dict(zip(panels, groups))
     for i, pair in enumerate(pairs):
-        ka = _point_kind(pair.a)
-        if isinstance(pair.b, SegmentPoint):
-            partner = "head and torso"
-        elif _point_kind(pair.b) in arm_kinds:
-            partner = "other arm's joint 6 / mid 6–8 / joint 8 / EE"
-        else:
-            partner = "other arm's mid-points"
-        groups.setdefault(f"{ka} vs {partner}", []).append(i)
-    order = {k: n for n, k in enumerate(arm_kinds)}
-    return dict(sorted(groups.items(), key=lambda kv: (order.get(kv[0].split(" vs ")[0], 9),
-                                                       kv[0])))
+        ka, kb = _point_kind(pair.a), _point_kind(pair.b)
+        for own, other, spec in ((ka, kb, pair.b), (kb, ka, pair.a)):
+            if own not in arm_kinds:  # a head/torso capsule or a partner mid-point
+                continue
+            partner = (partners[0] if isinstance(spec, SegmentPoint)
+                       else partners[2] if other.startswith("mid") else partners[1])
+            if i not in groups[keys[(own, partner)]]:
+                groups[keys[(own, partner)]].append(i)
+    return {k: v for k, v in groups.items() if v}
 
 
 # ------------------------------------------------------------------------------------------------

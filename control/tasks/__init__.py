@@ -30,15 +30,19 @@ from control.tasks.limits import (
 )
 from control.tasks.posture import Posture
 from control.tasks.self_collision import (
+    SEED_JOINT_TO_ARM_JOINT,
     SelfCollision,
     forearm_capsule,
     forearm_pairs,
+    seed_arm_points,
+    seed_point,
     seed_self_collision_pairs,
 )
 from control.tasks.swivel import Swivel, swivel_angle, swivel_point_gradients
 from control.tasks.walls import VirtualWall
 
 __all__ = [
+    "SEED_JOINT_TO_ARM_JOINT",
     "Bounds",
     "BuildContext",
     "Coordinated",
@@ -66,6 +70,8 @@ __all__ = [
     "coordinated_targets",
     "forearm_capsule",
     "forearm_pairs",
+    "seed_arm_points",
+    "seed_point",
     "seed_self_collision_pairs",
     "swivel_angle",
     "swivel_point_gradients",

@@ -26,7 +26,8 @@ from control.tasks.base import (
     scalar_jacobian,
 )
 
-__all__ = ["SelfCollision", "forearm_capsule", "forearm_pairs", "seed_self_collision_pairs"]
+__all__ = ["SEED_JOINT_TO_ARM_JOINT", "SelfCollision", "forearm_capsule", "forearm_pairs",
+           "seed_arm_points", "seed_point", "seed_self_collision_pairs"]
 
 DEFAULT_COLLISION_GAIN = 5.0  # k_c [1/s]; project's choice (seed-scenarios.md suggestion)
 DEFAULT_COLLISION_DMIN = 0.10  # d_min [m]; project's choice (seed value lost)
@@ -77,36 +78,56 @@ class SelfCollision(Task):
                           set_based=SetBased(d, jac, d_min, ca.inf * ca.DM.ones(k)))
 
 
+#: The seed's joint numbers (§3.1.2.1, Fig. 16) → our arm joints (robots.md §A.5 [INF]): the
+#: prototype's two torso joints come first (1 = lift, 2 = yaw), so seed joint j is arm_{j − 2};
+#: its collision points are the joints' origins (joint 6 = arm_4, the elbow; joint 8 = arm_6,
+#: the wrist centre), which is also how the seed words the walls ("elbows, wrists").
+SEED_JOINT_TO_ARM_JOINT = {3: 1, 4: 2, 6: 4, 8: 6}
+
+
+def seed_point(side: str, joint: int) -> Point:
+    """The origin of the seed's ``joint`` (3, 4, 6 or 8) on arm ``side``: a :class:`Point` at
+    the ``arm_<side>_<k>_link`` frame, k = joint − 2 (:data:`SEED_JOINT_TO_ARM_JOINT`)."""
+    if joint not in SEED_JOINT_TO_ARM_JOINT:
+        raise TaskDefinitionError(f"seed joint {joint!r} is not a collision point; allowed: "
+                                  f"{', '.join(map(str, SEED_JOINT_TO_ARM_JOINT))}")
+    return Point(f"arm_{side}_{SEED_JOINT_TO_ARM_JOINT[joint]}_link")
+
+
+def seed_arm_points(model, side: str) -> list:
+    """The seed's four points of one arm: joint 6 (elbow), mid 6–8, joint 8 (wrist), EE (TCP)."""
+    elbow, wrist = seed_point(side, 6), seed_point(side, 8)
+    return [elbow, Midpoint(elbow, wrist), wrist, Point(model.tcp_frame(side))]
+
+
 def seed_self_collision_pairs(model) -> list[tuple]:
-    """The seed's §3.1.2.1 pair set, mapped to our frames [INF].
+    """The seed's §3.1.2.1 pair set (Fig. 16), with robots.md §A.5's joint mapping [INF].
 
-    The seed numbers joints from the torso (joint 1), so its arm joints 2..8 are our
-    ``arm_<side>_1..7``: joint 6 = arm_5, joint 8 = arm_7. Points of each arm:
-    {arm_5, mid(arm_5, arm_7), arm_7, tcp}; partners: the head and torso capsules, and of the
-    other arm {mid(arm_2, arm_3), mid(arm_3, arm_5), mid(arm_5, arm_7), arm_5, arm_7, tcp}.
-    Symmetric arm–arm pairs are listed once.
+    Each arm's four points {joint 6, mid 6–8, joint 8, EE} (:func:`seed_arm_points`) against the
+    closest points of the head and torso capsules (``model.self_collision_primitives``), against
+    the other arm's same four points, and against the other arm's mid-points 3–4 and 4–6 (its
+    mid 6–8 is one of the four). Symmetric arm–arm pairs are listed once: 48 pairs with a head
+    and a torso.
     """
+    for side in ("left", "right"):
+        for joint in SEED_JOINT_TO_ARM_JOINT:
+            frame = seed_point(side, joint).frame
+            if frame not in model.frame_names:
+                raise TaskDefinitionError(f"self-collision points: robot {model.name!r} has no "
+                                          f"frame {frame!r}; allowed: arms with arm_<side>_1..6 "
+                                          "links")
 
-    def link(side, k):
-        return Point(f"arm_{side}_{k}_link")
-
-    def arm_points(side):
-        return [link(side, 5), Midpoint(link(side, 5), link(side, 7)), link(side, 7),
-                Point(model.tcp_frame(side))]
-
-    def partner_points(side):
-        return [Midpoint(link(side, 2), link(side, 3)), Midpoint(link(side, 3), link(side, 5))]
+    def partner_mids(side):
+        return [Midpoint(seed_point(side, 3), seed_point(side, 4)),
+                Midpoint(seed_point(side, 4), seed_point(side, 6))]
 
     prims = [SegmentPoint.from_primitive(model, n) for n in ("head", "torso")
              if n in model.self_collision_primitives]
-    pairs = []
-    for side in ("left", "right"):
-        for p in arm_points(side):
-            pairs += [(p, c) for c in prims]
-    left, right = arm_points("left"), arm_points("right")
-    pairs += [(a, b) for a in left for b in right]  # joint6/mid6-8/joint8/EE vs the same
-    pairs += [(a, b) for a in left for b in partner_points("right")]
-    pairs += [(a, b) for a in right for b in partner_points("left")]
+    left, right = seed_arm_points(model, "left"), seed_arm_points(model, "right")
+    pairs = [(p, c) for points in (left, right) for p in points for c in prims]
+    pairs += [(a, b) for a in left for b in right]  # joint 6/mid 6–8/joint 8/EE vs the same
+    pairs += [(a, b) for a in left for b in partner_mids("right")]
+    pairs += [(a, b) for a in right for b in partner_mids("left")]
     return pairs
 
 
@@ -114,8 +135,8 @@ def forearm_capsule(model, side: str, radius: float) -> SegmentPoint:
     """The forearm of one arm as a capsule: the axis from the ``arm_<side>_4`` joint (elbow) to
     the ``arm_<side>_5`` joint, in ``arm_<side>_4_link`` coordinates [m], of ``radius`` [m].
 
-    The seed's points sit on the joints, so a forearm passing beside the other arm's wrist or
-    tool is not seen between them (our dual-arm harvest lifts one arm under the other)."""
+    The seed's points sit on the joints and at mid 6–8, so a forearm passing beside the other
+    arm's wrist or tool between them is seen only through those points."""
     link, child = f"arm_{side}_4_link", f"arm_{side}_5_link"
     for frame in (link, child):
         if frame not in model.frame_names:
@@ -129,13 +150,9 @@ def forearm_capsule(model, side: str, radius: float) -> SegmentPoint:
 
 
 def forearm_pairs(model, radius: float) -> list[tuple]:
-    """Each arm's forearm capsule against the other arm's wrist points and tool: the point
-    set of :func:`seed_self_collision_pairs`' arm points, {arm_5, mid(arm_5, arm_7), arm_7,
-    tcp}, as ``(point, capsule)`` pairs (a capsule is a pair's second member)."""
-
-    def arm_points(side):
-        p5, p7 = Point(f"arm_{side}_5_link"), Point(f"arm_{side}_7_link")
-        return [p5, Midpoint(p5, p7), p7, Point(model.tcp_frame(side))]
-
+    """Each arm's forearm capsule against the other arm's seed points (:func:`seed_arm_points`:
+    joint 6, mid 6–8, joint 8, EE), as ``(point, capsule)`` pairs (a capsule is a pair's second
+    member)."""
     return [(p, forearm_capsule(model, other, radius))
-            for side, other in (("left", "right"), ("right", "left")) for p in arm_points(side)]
+            for side, other in (("left", "right"), ("right", "left"))
+            for p in seed_arm_points(model, side)]

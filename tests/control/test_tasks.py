@@ -27,6 +27,7 @@ from control.tasks import (
     coordinated_targets,
     forearm_capsule,
     forearm_pairs,
+    seed_point,
     seed_self_collision_pairs,
     swivel_angle,
     swivel_point_gradients,
@@ -256,6 +257,35 @@ def test_acceleration_limits_bound_the_change_of_the_command(model):
         assert abs(res.zeta[i] - prev[0]) <= a_max * dt + 1e-9
         prev = np.array([res.zeta[i]])
     np.testing.assert_allclose(np.diff([1.5, *commands]), -a_max * dt, atol=1e-6)
+
+
+@pytest.mark.parametrize("robot", ["farming_robot", "tiago_farming", "movo"])
+def test_seed_self_collision_points_are_elbow_wrist_and_their_midpoint(robot):
+    """robots.md §A.5: the seed's joints 3, 4, 6, 8 are the origins of arm_1, arm_2, arm_4 (the
+    elbow) and arm_6 (the wrist centre); each arm's points are joint 6, mid 6–8, joint 8, EE."""
+    m = RobotModel.load(robot)
+    q = m.home_q()
+    pairs = seed_self_collision_pairs(m)
+    assert len(pairs) == 48 and len(set(pairs)) == 48
+    pos = lambda f: m.frame_pose(f, q)[:3, 3]  # noqa: E731
+    for side in ("left", "right"):
+        np.testing.assert_allclose(pos(seed_point(side, 6).frame), pos(m.elbow_frame(side)))
+        np.testing.assert_allclose(pos(seed_point(side, 8).frame), pos(m.wrist_frame(side)))
+        np.testing.assert_allclose(pos(seed_point(side, 3).frame), pos(m.mount_frame(side)))
+    labels = {p.label for pair in pairs for p in pair}
+    assert labels == {"head", "torso"} | {
+        f"{kind}" for s in ("left", "right") for kind in (
+            f"arm_{s}_4_link", f"arm_{s}_6_link", f"mid(arm_{s}_4_link,arm_{s}_6_link)",
+            m.tcp_frame(s), f"mid(arm_{s}_1_link,arm_{s}_2_link)",
+            f"mid(arm_{s}_2_link,arm_{s}_4_link)")}
+    # the mid 6–8 point lies on the forearm, halfway from the elbow to the wrist
+    mid = Midpoint(seed_point("left", 6), seed_point("left", 8))
+    fun, p = compiled(m, SelfCollision("one", [(mid, Point(m.tcp_frame("right")))]))
+    expected = np.linalg.norm(0.5 * (pos(m.elbow_frame("left")) + pos(m.wrist_frame("left")))
+                              - pos(m.tcp_frame("right")))
+    assert float(fun(q, p)[0]) == pytest.approx(expected, abs=1e-9)
+    with pytest.raises(TaskDefinitionError, match="seed joint 5 is not a collision point"):
+        seed_point("left", 5)
 
 
 def test_forearm_capsule_runs_from_the_elbow_to_the_wrist_roll_joint(model):

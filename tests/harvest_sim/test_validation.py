@@ -178,14 +178,25 @@ def test_stretched_arm_singularity_gives_bounded_zeta():
     assert checks["joint_velocity_limits"].passed and checks["solver_failures"].passed
 
 
-def test_pair_labels_follow_the_seed_numbering():
-    from control.tasks import Midpoint, Point
+def test_pair_labels_and_panels_follow_the_seed_numbering():
+    """robots.md §A.5: seed joint j is arm_{j-2} (joint 6 = elbow arm_4, joint 8 = wrist arm_6);
+    the panels are Fig. 16's a)-n), an arm-arm pair in the panels of both its points."""
+    from control.kinematics import RobotModel
+    from control.tasks import Midpoint, Point, seed_self_collision_pairs
+    from harvest_sim.runner import PairSpec
+    from harvest_sim.validation import seed_pair_groups
 
-    a = Point("arm_left_5_link")
-    b = Midpoint(Point("arm_right_2_link"), Point("arm_right_3_link"))
+    a = Point("arm_left_4_link")
+    b = Midpoint(Point("arm_right_1_link"), Point("arm_right_2_link"))
     assert pair_label(a, b) == "left joint 6 | right mid 3–4"
-    assert pair_label(Point("arm_right_tcp_link"), Point("arm_left_7_link")) == (
+    assert pair_label(Point("arm_right_tcp_link"), Point("arm_left_6_link")) == (
         "right EE | left joint 8")
+    pairs = seed_self_collision_pairs(RobotModel.load("farming_robot"))
+    groups = seed_pair_groups([PairSpec(pair_label(p, q), p, q, 0.1) for p, q in pairs])
+    assert [k.split(")")[0] for k in groups] == list("abcdefghilmn")
+    assert list(groups)[1] == "b) EE vs other arm's joint 6, joint 8, EE"
+    # a) 2 EEs x head/torso; b) L EE-R {6, 8, EE} and R EE-L {6, 8} (EE-EE once); c) 3 mids x 2
+    assert [len(v) for v in groups.values()][:3] == [4, 5, 6]
 
 
 def test_a_failed_check_exits_1_and_says_so(tmp_path, capsys):
