@@ -45,9 +45,12 @@ Speed-ups that keep the same solution:
 Singularity handling (math.md §B.10): a level with a :class:`Damping` adds ½ ζᵀ W ζ to its
 objective, W = Σ_i λ_i² v_i v_iᵀ of the seed's singular-value-dependent law over the singular
 directions of the level's equality Jacobian A_e (λ_i² = 0 at σ_i >= ε, (1 − (σ_i/ε)²) λ_max²
-below; :func:`control.dls.damping_matrix`). The graph takes the exact SVD of the numeric A_e
-through a callback (:func:`control.dls.damping_matrix_function`), which first checks with one
-Cholesky factorisation whether every σ_i >= ε (then W = 0 and no SVD is taken). ε and λ_max are
+below; :func:`control.dls.damping_matrix`). A_e is taken on the ζ entries the box leaves free
+(a locked DoF's column is zero, as the CLIK zeroes it), so a task that is singular for the DoFs
+that may move is damped even when a locked one (the base) would have kept it regular. The graph
+takes the exact SVD of the numeric A_e through a callback
+(:func:`control.dls.damping_matrix_function`), which first checks with one Cholesky
+factorisation whether every σ_i >= ε (then W = 0 and no SVD is taken). ε and λ_max are
 parameters ``<level>.damping_epsilon`` and ``<level>.damping_lambda_max`` (λ_max = 0: off).
 
 Three details keep the lower levels solvable (measured on the harvest: before them DAQP failed
@@ -654,11 +657,12 @@ class HqpController:
             h_z, g_z = outs[plan.out_slot["H"]], outs[plan.out_slot["g"]]
             ae, be = outs[plan.out_slot["Ae"]], outs[plan.out_slot["be"]]
             ai, bi = outs[plan.out_slot["Ai"]], outs[plan.out_slot["bi"]]
-            if plan.damped:
+            if plan.damped:  # the singular values of the rows on the ζ entries free to move
                 damp = damping_matrix_function(f"hqp_damping{k}", plan.n_eq, n)
                 self._damping_funs.append(damp)
                 eps_s, lam_s = plan.damping_slices
-                h_z = h_z + damp(ae, p[eps_s], p[lam_s])
+                free = ca.repmat((1 - (hi - lo <= 0)).T, plan.n_eq, 1)
+                h_z = h_z + damp(ae * free, p[eps_s], p[lam_s])
             if plan.prox:  # ½ρ‖ζ − z‖²: ρI is in h_z already
                 g_z = g_z - self.prox * z
             h = ca.diagcat(h_z, ca.MX.eye(mi)) if mi else h_z
@@ -946,7 +950,9 @@ class HqpController:
             g_z = vals[s["g"]].ravel()
             if plan.damped:
                 eps_s, lam_s = plan.damping_slices
-                h = h + damping_matrix(ae, float(self._p[eps_s][0]), float(self._p[lam_s][0]))
+                a_free = np.where(hi - lo <= 0, 0.0, ae)
+                h = h + damping_matrix(a_free, float(self._p[eps_s][0]),
+                                       float(self._p[lam_s][0]))
             if plan.prox:
                 g_z = g_z - self.prox * z
             h_z = h

@@ -286,6 +286,29 @@ def test_near_a_singularity_zeta_stays_bounded_and_the_levels_above_and_below_ho
         np.testing.assert_allclose(a @ z, a @ z_alone, atol=1e-6)
 
 
+def test_damping_sees_the_rows_on_the_free_dofs_only():
+    """A locked DoF (box lo = hi) cannot help: with column 0 locked, a task regular only through
+    that column is damped as the CLIK damps its zeroed-column Jacobian."""
+    rng = np.random.default_rng(6)
+    u, _, vt = np.linalg.svd(rng.normal(size=(3, N - 1)), full_matrices=False)
+    a = np.zeros((3, N))
+    a[:, 1:] = (u * [1.0, 0.5, 1e-3]) @ vt
+    a[:, 0] = u[:, 2]  # regular through the locked column: sigma_min(a) ~ 1
+    b = rng.normal(size=3)
+    lower, upper = np.full(N, -1e3), np.full(N, 1e3)
+    lower[0] = upper[0] = 0.0
+    ctrl = HqpController(None, [Level([_BoxTask("box")]),
+                                Level([LinearTask("t", 3)], name="task", damping=SEED_DAMPING)],
+                         nzeta=N)
+    ctrl.set_params({"box.lower": lower, "box.upper": upper,
+                     "t.A": LinearTask.pack_matrix(a), "t.b": b})
+    z = ctrl.step(np.zeros(0)).zeta
+    expected = np.r_[0.0, damped_pinv(a[:, 1:], 0.05, 0.05, mu=1e-6) @ b]
+    np.testing.assert_allclose(z, expected, atol=1e-9)
+    np.testing.assert_allclose(ctrl.step_per_level_calls(np.zeros(0)).zeta, z, atol=1e-9)
+    assert np.linalg.norm(z) < 15.0  # undamped: |b_3| / 1e-3 along the weak direction
+
+
 def test_damping_argument_switches_a_level_on_and_checks_its_name():
     rng = np.random.default_rng(2)
     a, b = _with_singular_values(rng, [1.0, 0.5, 0.01, 1e-3]), rng.normal(size=4)
