@@ -36,8 +36,11 @@ def random_levels(rng, n_levels):
     return levels
 
 
-def make_controller(levels, **kw):
-    tasks = [LinearTask(f"t{k}", a.shape[0], kind) for k, (kind, a, b) in enumerate(levels)]
+def make_controller(levels, damping=None, **kw):
+    """One level per (kind, A, b); ``damping``: {level index: Damping}."""
+    damping = damping or {}
+    tasks = [Level([LinearTask(f"t{k}", a.shape[0], kind)], damping=damping.get(k))
+             for k, (kind, a, b) in enumerate(levels)]
     ctrl = HqpController(None, Hierarchy(tasks), nzeta=N, **kw)
     for k, (_, a, b) in enumerate(levels):
         ctrl.set_params({f"t{k}.A": LinearTask.pack_matrix(a), f"t{k}.b": b})
@@ -67,18 +70,22 @@ def daqp_hierarchical(levels):
     return x
 
 
-def quadprog_cascade(levels, mu=1e-9, prox=0.0):
+def quadprog_cascade(levels, mu=1e-9, prox=0.0, damping=None):
     """Plain cascade with explicit slack variables (math.md §B.8), quadprog per level; every
-    equality level below the first one adds ½ prox ‖ζ − ζ_above‖² (the HQP's proximal term)."""
+    equality level below the first one adds ½ prox ‖ζ − ζ_above‖² (the HQP's proximal term), a
+    damped one (``damping``: {level index: Damping}) ½ ζᵀWζ of the seed's law."""
     fa, fb = [], []  # frozen rows as  fa ζ <= fb  (equalities as two inequalities)
     z = np.zeros(N)
     eq_seen = False
-    for kind, a, b in levels:
+    damping = damping or {}
+    for k, (kind, a, b) in enumerate(levels):
         m = a.shape[0]
         if kind == "equality":
             rho = prox if eq_seen else 0.0
             eq_seen = True
             h = a.T @ a + (mu + rho) * np.eye(N)
+            if k in damping:
+                h += damping_matrix(a, damping[k].epsilon, damping[k].lambda_max)
             g = a.T @ b + rho * z
             cons = (np.vstack(fa), np.concatenate(fb)) if fa else (np.zeros((0, N)), np.zeros(0))
             cg, ch = cons
@@ -118,6 +125,31 @@ def test_random_hierarchies_match_daqp_and_quadprog(seed):
     np.testing.assert_allclose(slack_norms(levels, daqp_hierarchical(levels)),
                                slack_norms(levels, quadprog_cascade(levels)), atol=1e-6)
     np.testing.assert_allclose(slack_norms(levels, res.zeta), res.level_slack_norms, atol=1e-9)
+    per_level = ctrl.step_per_level_calls(np.zeros(0))
+    np.testing.assert_allclose(per_level.level_slack_norms, res.level_slack_norms, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_random_hierarchies_with_a_damped_near_singular_level_match_quadprog(seed):
+    """The cross-check with the seed's damping on: one equality level gets singular values below
+    ε (and the damping), the others as before; quadprog solves the same cascade with W."""
+    rng = np.random.default_rng(100 + seed)
+    levels = random_levels(rng, int(rng.integers(2, 5)))
+    eq = [k for k, lv in enumerate(levels) if lv[0] == "equality"]
+    if not eq:
+        levels.append(("equality", rng.normal(size=(3, N)), rng.normal(size=3)))
+        eq = [len(levels) - 1]
+    k = int(rng.choice(eq))
+    kind, a, b = levels[k]
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    s[-1] = 10.0 ** rng.uniform(-6, -1.5)  # below ε = 0.05
+    levels[k] = (kind, (u * s) @ vt, b)
+    damping = {k: SEED_DAMPING}
+    ctrl = make_controller(levels, damping=damping)
+    res = ctrl.step(np.zeros(0))
+    assert res.ok, res.status
+    ref = quadprog_cascade(levels, mu=ctrl.mu, prox=ctrl.prox, damping=damping)
+    np.testing.assert_allclose(res.level_slack_norms, slack_norms(levels, ref), atol=1e-6)
     per_level = ctrl.step_per_level_calls(np.zeros(0))
     np.testing.assert_allclose(per_level.level_slack_norms, res.level_slack_norms, atol=1e-9)
 
