@@ -82,26 +82,26 @@ def damping_matrix(jac, epsilon: float = DEFAULT_EPSILON,
     _check(epsilon, lambda_max)
     j = np.atleast_2d(np.asarray(jac, dtype=float))
     n = j.shape[1]
-    w = np.zeros((n, n))
     if lambda_max == 0.0 or j.size == 0:
-        return w
+        return np.zeros((n, n))
+    # this runs every control tick inside the HQP: few numpy calls on the live rows only
     live = j[np.einsum("ij,ij->i", j, j) > _ZERO_ROW_NORM2]
     if live.shape[0] == 0:
-        return w
+        return np.zeros((n, n))
     if live.shape[0] <= n:
         # every σ_i >= ε  <=>  J Jᵀ − ε² I is positive definite: no damping, no SVD needed
         gram = live @ live.T
         gram.flat[:: gram.shape[0] + 1] -= epsilon**2
         try:
             np.linalg.cholesky(gram)
-            return w
+            return np.zeros((n, n))
         except np.linalg.LinAlgError:
             pass
     _, s, vt = np.linalg.svd(live, full_matrices=False)
     row_space = s > max(live.shape) * np.finfo(float).eps * s[0]
     lam2 = np.where(row_space, damping_law(s, epsilon, lambda_max), 0.0)
     if not np.any(lam2 > 0.0):
-        return w
+        return np.zeros((n, n))
     w = (vt.T * lam2) @ vt
     return 0.5 * (w + w.T)
 

@@ -45,12 +45,13 @@ Speed-ups that keep the same solution:
 Singularity handling (math.md §B.10): a level with a :class:`Damping` adds ½ ζᵀ W ζ to its
 objective, W = Σ_i λ_i² v_i v_iᵀ of the seed's singular-value-dependent law over the singular
 directions of the level's equality Jacobian A_e (λ_i² = 0 at σ_i >= ε, (1 − (σ_i/ε)²) λ_max²
-below; :func:`control.dls.damping_matrix`). A_e is taken on the ζ entries the box leaves free
-(a locked DoF's column is zero, as the CLIK zeroes it), so a task that is singular for the DoFs
-that may move is damped even when a locked one (the base) would have kept it regular. The graph
-takes the exact SVD of the numeric A_e through a callback
-(:func:`control.dls.damping_matrix_function`), which first checks with one Cholesky
-factorisation whether every σ_i >= ε (then W = 0 and no SVD is taken). ε and λ_max are
+below; :func:`control.dls.damping_matrix`). A_e is taken on the ζ entries that the top
+bounds-only levels (limits, DoF switching) leave free: a locked DoF's column is zero, as the
+CLIK zeroes it, so a task that is singular for the DoFs that may move is damped even when a
+locked one (the base) would have kept it regular. The compiled
+problem function tests whether surely every σ_i >= ε (the inertia of A_eᵀA_e − ε² I from its
+LDLᵀ pivots: then W = 0); only when not does the step take the exact SVD of the numeric A_e, in
+a callback (:func:`control.dls.damping_matrix_function`). ε and λ_max are
 parameters ``<level>.damping_epsilon`` and ``<level>.damping_lambda_max`` (λ_max = 0: off).
 
 Three details keep the lower levels solvable (measured on the harvest: before them DAQP failed
@@ -503,6 +504,10 @@ class HqpController:
         general_seen = False
         eq_seen = False
         n_frozen = 0
+        # the box of the top bounds-only levels, combined as the step does (SX): the damping
+        # takes its free ζ entries
+        top_lo = ca.SX(np.full((n, 1), -np.inf))
+        top_hi = ca.SX(np.full((n, 1), np.inf))
 
         def add(name, expr):
             names.append(name)
@@ -542,6 +547,11 @@ class HqpController:
                     )
                 plan.out_slot["lo"] = add(f"L{k}_lo", lo)
                 plan.out_slot["hi"] = add(f"L{k}_hi", hi)
+                a_lo, a_hi = ca.fmax(lo, top_lo), ca.fmin(hi, top_hi)
+                point = ca.fmin(ca.fmax(0.5 * (lo + hi), top_lo), top_hi)
+                feasible = a_lo <= a_hi
+                top_lo = ca.if_else(feasible, a_lo, point)
+                top_hi = ca.if_else(feasible, a_hi, point)
             else:
                 general_seen = True
                 if bnd and not eq_a and not in_a:
@@ -562,11 +572,19 @@ class HqpController:
                 h = ae.T @ ae + (self.mu + (self.prox if plan.prox else 0.0)) * ca.SX.eye(n)
                 if level.damping is not None and plan.n_eq > 0:
                     plan.damped = True
-                    for fld, value in (("epsilon", level.damping.epsilon),
-                                       ("lambda_max", level.damping.lambda_max)):
-                        ctx.params.add(f"{level.name}.damping_{fld}", 1, value)
+                    eps, lam = (ctx.params.add(f"{level.name}.damping_{fld}", 1, value)[0]
+                                for fld, value in (("epsilon", level.damping.epsilon),
+                                                   ("lambda_max", level.damping.lambda_max)))
                     plan.damping_slices = tuple(ctx.params.slice(f"{level.name}.damping_{f}")
                                                 for f in ("epsilon", "lambda_max"))
+                    free = 1 - (top_hi - top_lo <= 0)
+                    a_free = ae * ca.repmat(free.T, ae.shape[0], 1)
+                    n_live = ca.sum1(ca.sum2(a_free * a_free) > _ZERO_ROW_NORM2)
+                    ata = (ae.T @ ae) * (free @ free.T)  # (A diag(free))ᵀ (A diag(free))
+                    plan.out_slot["dfree"] = add(f"L{k}_damping_free", free)
+                    # 1 when the damping is surely zero: every σ_i >= ε, or λ_max = 0
+                    plan.out_slot["dzero"] = add(f"L{k}_damping_zero", ca.logic_or(
+                        _no_singular_value_below(ata, n_live, eps), lam <= 0))
                 plan.out_slot["H"] = add(f"L{k}_H", h)
                 plan.out_slot["g"] = add(f"L{k}_g", -(ae.T @ be) if ae.shape[0] else ca.SX.zeros(n))
                 plan.out_slot["Ae"] = add(f"L{k}_Ae", ae)
@@ -661,8 +679,11 @@ class HqpController:
                 damp = damping_matrix_function(f"hqp_damping{k}", plan.n_eq, n)
                 self._damping_funs.append(damp)
                 eps_s, lam_s = plan.damping_slices
-                free = ca.repmat((1 - (hi - lo <= 0)).T, plan.n_eq, 1)
-                h_z = h_z + damp(ae * free, p[eps_s], p[lam_s])
+                free = ca.repmat(outs[plan.out_slot["dfree"]].T, plan.n_eq, 1)
+                # the callback (an SVD) runs only when some σ_i < ε: the graph tested it
+                w = ca.if_else(outs[plan.out_slot["dzero"]], ca.MX.zeros(n, n),
+                               damp(ae * free, p[eps_s], p[lam_s]), True)
+                h_z = h_z + w
             if plan.prox:  # ½ρ‖ζ − z‖²: ρI is in h_z already
                 g_z = g_z - self.prox * z
             h = ca.diagcat(h_z, ca.MX.eye(mi)) if mi else h_z
@@ -950,7 +971,7 @@ class HqpController:
             g_z = vals[s["g"]].ravel()
             if plan.damped:
                 eps_s, lam_s = plan.damping_slices
-                a_free = np.where(hi - lo <= 0, 0.0, ae)
+                a_free = ae * vals[s["dfree"]].ravel()[None, :]
                 h = h + damping_matrix(a_free, float(self._p[eps_s][0]),
                                        float(self._p[lam_s][0]))
             if plan.prox:
@@ -1045,6 +1066,34 @@ class HqpController:
                 ai, bi = vals[plan.out_slot["Ai"]], vals[plan.out_slot["bi"]].ravel()
                 parts.append(ai @ zeta - bi >= -self.active_tol)
         return np.concatenate(parts).astype(float) if parts else np.zeros(0)
+
+
+def _no_singular_value_below(ata: ca.SX, n_live: ca.SX, epsilon) -> ca.SX:
+    """1 when surely every singular value of A is >= ``epsilon``, from ``ata`` = AᵀA (SX, n × n)
+    and the number ``n_live`` of A's nonzero rows; 0 when one may be below (the caller then
+    takes the SVD, which decides exactly).
+
+    AᵀA − ε² I has one negative eigenvalue per singular value below ε and per null direction
+    (n − rank ones); with rank = n_live (independent rows) and none below ε, exactly n − n_live.
+    The signs of the LDLᵀ pivots (no pivoting) count them (Sylvester's law of inertia); a pivot
+    within 1e-3 ε² of zero (a σ near ε, or a breakdown) answers 0. n³/6 multiply-adds.
+    """
+    n = ata.shape[0]
+    mat = [[ata[i, j] - (epsilon**2 if i == j else 0.0) for j in range(i + 1)] for i in range(n)]
+    tiny = 1e-3 * epsilon**2
+    sure, negative = ca.SX(1), ca.SX(0)
+    low = [[None] * n for _ in range(n)]
+    pivots = []
+    for j in range(n):
+        d_j = mat[j][j] - sum((low[j][k] * low[j][k] * pivots[k] for k in range(j)), ca.SX(0))
+        sure = ca.logic_and(sure, ca.fabs(d_j) > tiny)
+        negative = negative + (d_j < 0)
+        pivots.append(d_j)
+        for i in range(j + 1, n):
+            acc = mat[i][j] - sum((low[i][k] * low[j][k] * pivots[k] for k in range(j)),
+                                  ca.SX(0))
+            low[i][j] = acc / d_j
+    return ca.logic_and(sure, negative == n - n_live)
 
 
 def _eliminate_fixed(a, lo, hi):
