@@ -54,9 +54,10 @@ LDLᵀ pivots: then W = 0); only when not does the step take the exact SVD of th
 a callback (:func:`control.dls.damping_matrix_function`). ε and λ_max are
 parameters ``<level>.damping_epsilon`` and ``<level>.damping_lambda_max`` (λ_max = 0: off).
 
-Three details keep the lower levels solvable (measured on the harvest: before them DAQP failed
-the swivel or posture level on 4.9 % of single-arm and 5-6 % of dual-arm ticks; see
-:data:`DEFAULT_PROX`):
+Three details keep the lower levels solvable. Measured on harvest_single_arm and
+harvest_dual_arm seeds 0-4: before them DAQP failed the swivel or posture level on 4.3 % and
+6.4 % of the ticks (each such tick kept the operational level's answer, with a median
+‖Δζ‖ of 0.14-0.19 against 0.03-0.10 elsewhere); with them on 0.015 % and 0.057 %:
 
 * Fixed variables leave the frozen rows. Where the box leaves a ζ entry no freedom (lo = hi: a
   locked DoF), its column is removed from every frozen row (its constant contribution moves into
