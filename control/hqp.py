@@ -728,8 +728,11 @@ class HqpController:
                                                                  ca.mmin(uba - ax0) >= 0))
                 x = ca.if_else(trivial, x0, x, True)
             # NaN in the level's data (a task fed a NaN target) must fail it, whatever the
-            # backend returns; NaN compares false, so the sums below catch NaN and inf
-            data = (ca.fabs(ca.sum1(g_z)) + ca.fabs(ca.sum1(ca.vertcat(be, bi, ca.MX(0))))
+            # backend returns; NaN compares false, so the sums below catch NaN and inf. An
+            # inequality bound b = +inf is no constraint (a switched-off bounds task), not bad
+            # data.
+            bi_data = ca.if_else(bi == ca.inf, 0, bi) if mi else ca.MX(0)
+            data = (ca.fabs(ca.sum1(g_z)) + ca.fabs(ca.sum1(ca.vertcat(be, bi_data, ca.MX(0))))
                     + ca.fabs(ca.sum1(ca.sum2(h_z))))
             finite = ca.logic_and(ca.fabs(ca.sum1(x)) < _FINITE_LIMIT, data < _FINITE_LIMIT)
             viol = ca.MX(0)
@@ -1012,7 +1015,8 @@ class HqpController:
                 sol = self._level_solvers[k](h=h, g=g, a=a_con, lba=lba, uba=uba, lbx=lbx,
                                              ubx=ubx)
                 x = np.asarray(sol["x"]).ravel()
-            data_ok = all(np.all(np.isfinite(v)) for v in (g_z, be, bi, h_z))
+            data_ok = (all(np.all(np.isfinite(v)) for v in (g_z, be, h_z))
+                       and bool(np.all(np.isfinite(bi) | (bi == np.inf))))
             finite = bool(np.all(np.isfinite(x))) and data_ok
             viol = 0.0
             if finite:

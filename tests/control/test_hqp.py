@@ -212,6 +212,24 @@ def test_bounds_level_below_a_general_level_matches_the_cascade(case):
     np.testing.assert_allclose(per_level.zeta, res.zeta, atol=1e-9)
 
 
+def test_a_switched_off_bounds_level_below_a_general_level_is_no_constraint():
+    """Disabling the acceleration-limit shape (bounds of ±inf, b = +inf rows) leaves the step
+    as if the level were absent, instead of failing it as non-finite data."""
+    rng = np.random.default_rng(9)
+    a0, a2, b2 = rng.normal(size=(3, N)), rng.normal(size=(N, N)), rng.normal(size=N)
+    tasks = [LinearTask("t0", 3, "inequality"), _BoxTask("box"), LinearTask("t2", N)]
+    ctrl = HqpController(None, Hierarchy(tasks), nzeta=N)
+    ctrl.set_params({"t0.A": LinearTask.pack_matrix(a0), "t0.b": np.ones(3), "box.enabled": 0.0,
+                     "box.lower": np.full(N, -0.01), "box.upper": np.full(N, 0.01),
+                     "t2.A": LinearTask.pack_matrix(a2), "t2.b": b2})
+    res = ctrl.step(np.zeros(0))
+    assert res.ok, res.status
+    without = make_controller([("inequality", a0, np.ones(3)), ("equality", a2, b2)])
+    np.testing.assert_allclose(res.zeta, without.step(np.zeros(0)).zeta, atol=1e-9)
+    np.testing.assert_allclose(ctrl.step_per_level_calls(np.zeros(0)).zeta, res.zeta, atol=1e-9)
+    assert np.abs(res.zeta).max() > 0.01  # the switched-off box did not hold it
+
+
 def test_fulfilled_task_gives_zero_velocity():
     rng = np.random.default_rng(5)
     lv = [("inequality", rng.normal(size=(4, N)), np.ones(4)), ("equality", rng.normal(size=(6, N)),
