@@ -815,6 +815,14 @@ class HqpController:
         return arr
 
     def step(self, q_d, params: dict | None = None, **kwargs) -> HqpResult:
+        """One compiled call: every task and level at ``q_d`` (nq,) with the stored parameters
+        (a step whose ζ skips a level is counted in :attr:`level_failures`)."""
+        result = self._step(q_d, params, **kwargs)
+        if result.failed_level is not None:
+            self.level_failures[result.failed_level] += 1
+        return result
+
+    def _step(self, q_d, params: dict | None = None, **kwargs) -> HqpResult:
         """One compiled call: every task and level at ``q_d`` (nq,) with the stored parameters."""
         q_arr = self._check_q(q_d)
         if params or kwargs:
@@ -825,14 +833,6 @@ class HqpController:
         # a failed evaluation reads as a failed step, never as the previous step's answer
         self._out_buf[:] = np.nan
         _evaluate(self._eval)
-        return self._counted(self._solve_with_fallback(t0))
-
-    def _counted(self, result: HqpResult) -> HqpResult:
-        if result.failed_level is not None:
-            self.level_failures[result.failed_level] += 1
-        return result
-
-    def _solve_with_fallback(self, t0: float) -> HqpResult:
         elapsed = time.perf_counter() - t0
         result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
         if result.ok or self._fallback_eval is None:
