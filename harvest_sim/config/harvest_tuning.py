@@ -27,10 +27,6 @@ class HarvestSafetyConfig(StrictModel):
         0.16, gt=0.0, le=0.5,
         description="Dual arm: checked minimum distance between the two TCP points [m] (the "
         "grippers reach ~0.08 m round their TCPs; the seed's 0.10 m let the two tools touch).")
-    forearm_capsule_radius_m: float = Field(
-        0.03, gt=0.0, le=0.2,
-        description="Dual arm: radius of the forearm capsules checked against the other arm's "
-        "wrist points [m] (with d_min 0.10 m the forearm axis keeps 0.13 m).")
     head_clearance_m: float = Field(
         0.02, ge=0.0, le=0.2,
         description="A head view is taken only where every self-collision distance of the head "

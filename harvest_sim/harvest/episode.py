@@ -203,7 +203,8 @@ class HarvestEpisode:
         controller = {**self.runner.stats.summary(),
                       "hqp_steps": ctl.steps,
                       "hqp_best_effort_steps": ctl.best_effort_steps,
-                      "hqp_fallback_steps": ctl.fallback_steps}
+                      "hqp_fallback_steps": ctl.fallback_steps,
+                      "hqp_level_failures": dict(ctl.level_failures)}
         safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor,
                                 self.world.contacts.summary())
         detector = self.detector.stats()
