@@ -67,16 +67,3 @@ def seed_pair_groups(pairs: Sequence[PairSpec]) -> dict[str, list[int]]:
             if i not in groups[keys[(own, partner)]]:
                 groups[keys[(own, partner)]].append(i)
     return {k: v for k, v in groups.items() if v}
-
-
-# ------------------------------------------------------------------------------------------------
-# Running cases
-# ------------------------------------------------------------------------------------------------
-VALIDATION_CASES: dict[str, type[ValidationCase]] = {
-    "safety_tasks_hqp": SafetyTasksCase,
-    "uncoordinated_motion": UncoordinatedCase,
-    "coordinated_motion": CoordinatedCase,
-    "swivel_angle": SwivelCase,
-    "movo_tray_clik": MovoTrayCase,
-}
-"""Case name (= scenario file stem and ``validation.case``) → implementation."""
