@@ -4,6 +4,7 @@ The application layer: it owns the PyBullet world, scenarios, the episode loop, 
 recording and reports, and composes :mod:`control` and :mod:`perception`.
 """
 
+from harvest_sim.api import run_episode
 from harvest_sim.exceptions import AssetNotFound, HarvestSimError, ScenarioError, SimulationError
 from harvest_sim.scenario import Scenario, list_scenarios, load_scenario
 
@@ -18,4 +19,5 @@ __all__ = [
     "__version__",
     "list_scenarios",
     "load_scenario",
+    "run_episode",
 ]
