@@ -63,10 +63,7 @@ PALM_START, PALM_END = 0.010, 0.080  # m along x
 PALM_SIZE_YZ = (0.10, 0.06)
 FINGER_LENGTH, FINGER_THICK, FINGER_HEIGHT = 0.10, 0.012, 0.022
 FINGER_CLOSED_GAP = 0.001  # m between each finger's inner face and the TCP plane when closed
-# m, thin cutting plate above the fingers (farming_robot), as long as the fingers: a stem held
-# between the pads of a pitched tool (approach tilt up to 40 deg) crosses the plane 1.45 cm above
-# them up to 1.3 cm past the TCP (project's choice; 8.5 cm, ending 5 mm past the TCP, missed it)
-BLADE_SIZE = (FINGER_LENGTH, 0.030, 0.003)
+BLADE_SIZE = (0.085, 0.030, 0.003)  # m, thin cutting plate above the fingers (farming_robot)
 BLADE_Z = 0.0145  # m above the finger plane: clears the fingers (half height 0.011)
 HOME_FINGERS_M = 0.04  # fingers open in the home configuration
 PALM_MASS, FINGER_MASS, BLADE_MASS = 0.45, 0.05, 0.03  # kg (palm includes the flange disc)

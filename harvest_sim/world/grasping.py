@@ -60,7 +60,8 @@ berries            everything with a collision shape (both arms, the supporting 
                    position limits (measured: up to 1.06 of the speed limit, 0.0024 rad past
                    the limit, on 4 of 10 episodes)
 blade              everything but stems: its plate lies across the jaws' mouth (0.0145 m
-                   above the finger plane, up to 0.02 m past the TCP), so a colliding blade
+                   above the finger plane, up to 0.005 m past the TCP; its cut reaches
+                   ``blade_reach_m`` further, to the finger tips), so a colliding blade
                    would push every stem out of the jaws; it cuts geometrically (above)
 vine               posts, trunks, wires and canes: static (harvest_sim/world/vineyard.py)
 leaves, shoots     nothing (soft foliage and green shoots: no collision shape)
@@ -136,6 +137,11 @@ class GraspSettings:
     #: carried at the tool's speeds swung ±15 cm and was flung over the crate's wall at the
     #: release, measured)
     held_angular_damping: float = 0.9
+    #: the blade's cutting stroke reaches this far past the end of its plate, to the finger tips
+    #: [m] (project's choice: a stem held between the pads of a pitched tool, approach tilt up
+    #: to 40 deg, crosses the blade's plane up to 1.3 cm past the TCP, beyond the plate's end at
+    #: 5 mm; a plate that long itself blocked canes between the fingers)
+    blade_reach_m: float = 0.015
     #: the hands that cut (their palm, fingers and blade pass through berries, see the table)
     cutting_sides: tuple[str, ...] = ("right",)
 
@@ -144,7 +150,7 @@ class GraspSettings:
         if bad:
             raise HarvestSimError(f"GraspSettings.cutting_sides {bad}; allowed: {list(SIDES)}")
         for name in ("grip_friction", "min_pad_force_fraction", "settle_speed_mps",
-                     "held_angular_damping",
+                     "held_angular_damping", "blade_reach_m",
                      "slip_distance_m", "release_opening_m", "hold_squeeze_m", "cut_tolerance_m",
                      "touch_min_force_n", "pad_normal_cos"):
             value = getattr(self, name)
@@ -521,7 +527,9 @@ class Grasping:
         axis = np.zeros(3)
         axis[int(np.argmax(half))] = float(np.max(half))
         pos, rot = com_frame(self.client, self.robot.body_id, hand.blade)
-        return pos + rot @ (centre - axis), pos + rot @ (centre + axis)
+        reach = np.zeros(3)
+        reach[int(np.argmax(half))] = self.settings.blade_reach_m
+        return pos + rot @ (centre - axis), pos + rot @ (centre + axis + reach)
 
     def stem_segment(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """A stem's axis in the world: its top (hanging point) and its bottom [m]."""

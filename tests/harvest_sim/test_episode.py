@@ -136,8 +136,12 @@ def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> No
         rel = series["tcp_right_position"] - series["tcp_left_position"]
         held = np.isin(phase, ["grasp", "post_grasp", "transport", "pre_release"])
         assert held.sum() > 100 and np.all(coordinated[held] == 1.0)
-        # held within the transit waypoints' ε_P (1 cm; measured ≈ 5 mm while both tools turn)
-        assert np.max(np.linalg.norm(rel[held] - rel[held][0], axis=1)) < 0.01
+        # held within the transit waypoints' ε_P (1 cm) across; along the vertical the support
+        # follows its wrist load (it rises until it feels the bunch) within its travel
+        drift = rel[held] - rel[held][0]
+        assert np.max(np.linalg.norm(drift[:, :2], axis=1)) < 0.01
+        lo, hi = load_scenario(_scenario(tmp_path, mode=mode)).harvest.dual_arm.support_travel_m
+        assert -hi - 0.01 < np.min(drift[:, 2]) and np.max(drift[:, 2]) < -lo + 0.01
         assert rel[held][0][2] > 0.2  # the supporting tool is a bunch length below
         release = phase == "release"
         assert np.all(coordinated[release] == 0.0)

@@ -136,11 +136,19 @@ def grasp_pose(point: np.ndarray, closing_vertical: bool = False,
 @pytest.fixture
 def scene(model: RobotModel):
     client = p.connect(p.DIRECT)
-    scenario = load_scenario("harvest_single_arm")
-    world = World.build(client, scenario.world, SMALL_CAMERA, seed=0, robot="farming_robot")
+    world = World.build(client, _low_canopy_world(), SMALL_CAMERA, seed=0, robot="farming_robot")
     p.setTimeStep(DT, physicsClientId=client)
     yield Scene(client, world, model)
     p.disconnect(client)
+
+
+def _low_canopy_world():
+    """harvest_single_arm's world with the canopy at 1.50-1.62 m and bunches 2-12 cm below it:
+    every cane, stem and bunch side these tests place a hand at is in the arms' easy reach."""
+    world = load_scenario("harvest_single_arm").world
+    return world.model_copy(update={
+        "row": world.row.model_copy(update={"canopy_height_m": (1.50, 1.62)}),
+        "bunches": world.bunches.model_copy(update={"drop_m": (0.02, 0.12)})})
 
 
 def _stem_contacts_off_the_pads(scene: Scene, index: int) -> list[str]:
@@ -365,22 +373,25 @@ def test_supporting_hand_carries_part_of_the_weight(scene: Scene) -> None:
 
 
 def test_hand_pushed_into_berries_is_counted_and_the_bunch_knocked(scene: Scene) -> None:
-    """The open hand put 2 cm into a bunch's side (one finger inside its berries): counted
-    as a contact with a bunch not held, and the bunch swings away (knocked)."""
+    """The open supporting hand put 2 cm into a bunch's side (one finger inside its berries):
+    counted as a contact with a bunch not held, and the bunch swings away (knocked). The
+    cutting hand passes through berries (the collision table), so this is the left hand."""
     world = scene.world
     scene.step(1)
-    start = world.contacts.bunch_displacements()[TARGET]["now_m"]
-    truth = world.truth(TARGET)
-    side = truth.centroid - [0.5 * truth.width + 0.03, 0.0, 0.0]
-    scene.place_hand("right", grasp_pose(side))
+    # the bunch furthest to the robot's left (-x: the robot faces +y), in the left arm's reach
+    target = min(range(len(world.bunches)), key=lambda i: world.truth(i).centroid[0])
+    start = world.contacts.bunch_displacements()[target]["now_m"]
+    truth = world.truth(target)
+    side = truth.centroid + [0.5 * truth.width + 0.03, 0.0, 0.0]
+    scene.place_hand("left", grasp_pose(side))
     scene.step(50)
     hits = world.contacts.summary()["bunches_not_held"]
-    assert hits["ticks"] > 0 and str(TARGET) in hits["bunches"]
+    assert hits["ticks"] > 0 and str(target) in hits["bunches"]
     assert hits["peak_force_n"] > 0.0
-    moved = world.contacts.bunch_displacements()[TARGET]
+    moved = world.contacts.bunch_displacements()[target]
     assert moved["on_vine"] and moved["peak_free_m"] > 0.02 > start
     others = [d["peak_free_m"] for i, d in world.contacts.bunch_displacements().items()
-              if i != TARGET]
+              if i != target]
     assert max(others) < 0.01
 
 

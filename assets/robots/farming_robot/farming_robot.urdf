@@ -444,18 +444,18 @@
   </link>
   <link name="gripper_left_blade_link">
     <inertial>
-      <origin xyz="0.05 0 0" rpy="0 0 0"/>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
       <mass value="0.03"/>
-      <inertia ixx="2.2725e-06" ixy="0" ixz="0" iyy="2.50225e-05" iyz="0" izz="2.725e-05"/>
+      <inertia ixx="2.2725e-06" ixy="0" ixz="0" iyy="1.8085e-05" iyz="0" izz="2.03125e-05"/>
     </inertial>
     <visual>
-      <origin xyz="0.05 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.1 0.03 0.003"/></geometry>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
       <material name="steel"/>
     </visual>
     <collision>
-      <origin xyz="0.05 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.1 0.03 0.003"/></geometry>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
     </collision>
   </link>
   <link name="arm_left_tcp_link">
@@ -700,18 +700,18 @@
   </link>
   <link name="gripper_right_blade_link">
     <inertial>
-      <origin xyz="0.05 0 0" rpy="0 0 0"/>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
       <mass value="0.03"/>
-      <inertia ixx="2.2725e-06" ixy="0" ixz="0" iyy="2.50225e-05" iyz="0" izz="2.725e-05"/>
+      <inertia ixx="2.2725e-06" ixy="0" ixz="0" iyy="1.8085e-05" iyz="0" izz="2.03125e-05"/>
     </inertial>
     <visual>
-      <origin xyz="0.05 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.1 0.03 0.003"/></geometry>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
       <material name="steel"/>
     </visual>
     <collision>
-      <origin xyz="0.05 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.1 0.03 0.003"/></geometry>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
     </collision>
   </link>
   <link name="arm_right_tcp_link">
