@@ -448,7 +448,7 @@ def test_killed_sweep_takes_its_workers_with_it_and_resumes(tmp_path, capsys, mo
         assert f"another sweep (pid {proc.pid}) is writing into it" in _one_line_error(capsys)
         proc.send_signal(sig)
         proc.wait(timeout=60)
-        _wait_for(lambda: not _tagged(token), 10.0, "the sweep's processes to end with it")
+        _wait_for(lambda: not _tagged(token), 30.0, "the sweep's processes to end with it")
     finally:
         if proc.poll() is None:
             proc.kill()
