@@ -259,10 +259,7 @@ class HarvestPolicy:
         s.move_or_recover(plan.waypoints[0], plan.postures[0])
         seen = self.look_again(estimate)
         if seen is not None:
-            estimate, length = seen
-            cand.refined += 1
-            plan = self._plan(estimate, length, plan.approach_deg, plan.solutions)
-            s.move_or_recover(plan.waypoints[0], plan.postures[0])
+            plan, estimate, length = self._refine(cand, plan, seen)
         cand.final_estimate = estimate
         while True:
             cand.grasp_attempts += 1
@@ -281,11 +278,7 @@ class HarvestPolicy:
             if seen is None:
                 raise Abandon("not_confirmed", "after a sensed miss the look again saw nothing "
                               "near the estimate")
-            estimate, length = seen
-            cand.refined += 1
-            cand.final_estimate = estimate
-            plan = self._plan(estimate, length, plan.approach_deg, plan.solutions)
-            s.move_or_recover(plan.waypoints[0], plan.postures[0])
+            plan, estimate, length = self._refine(cand, plan, seen)
         state = s.cut(side)
         if state.wrist_load_n < cfg.sensing.min_load_n:
             raise Abandon("cut_failed", f"no load on the wrist after the cut "
@@ -297,6 +290,17 @@ class HarvestPolicy:
             self._carry(plan, watch)
         finally:
             s.regulator = None
+
+    def _refine(self, cand: Candidate, plan, seen) -> tuple:
+        """Re-plan ``cand`` from a look again's ``seen`` (estimate, length), keeping the approach
+        turn and starting the IK from the previous plan's postures, then go to its pre-grasp;
+        returns (plan, estimate, length)."""
+        estimate, length = seen
+        cand.refined += 1
+        cand.final_estimate = estimate
+        plan = self._plan(estimate, length, plan.approach_deg, plan.solutions)
+        self.s.move_or_recover(plan.waypoints[0], plan.postures[0])
+        return plan, estimate, length
 
     def _carry(self, plan, watch) -> None:
         """The cut bunch from the vine to the crate and let go over it."""

@@ -309,7 +309,7 @@ class Grasping:
         if hold is None:
             return None
         p.removeConstraint(hold.constraint, physicsClientId=self.client)
-        body = next(b.body for b in self.bunches if b.index == hold.bunch)
+        body = self._stem_of(hold.bunch).body
         p.changeDynamics(body, -1, angularDamping=FREE_ANGULAR_DAMPING,
                          physicsClientId=self.client)
         self._event(reason, side, hold.bunch, **extra)
