@@ -33,7 +33,7 @@ FIELD_ERROR_NOTE = (
 
 
 def frame_truths(truths: Sequence[BunchTruth], frame) -> list[BunchViewTruth]:
-    """Per-bunch visibility and occlusion in one :class:`~harvest_sim.camera.CameraFrame`."""
+    """Per-bunch visibility and occlusion in one :class:`~harvest_sim.sim.camera.CameraFrame`."""
     return [view_truth(t, frame.seg_body, frame.depth_clean, frame.K, frame.cam_to_world,
                        frame.seg_link) for t in truths]
 

@@ -174,7 +174,7 @@ class View:
 # Joint states
 # ------------------------------------------------------------------------------------------------
 def read_joint_state(sim: Any) -> JointState:
-    """The simulated robot's movable joints now (``sim``: a :class:`~harvest_sim.sim_robot.SimRobot`)."""
+    """The simulated robot's movable joints now (``sim``: a :class:`~harvest_sim.sim.robot.SimRobot`)."""
     names = tuple(sim.movable_joints)
     idx = [sim.joint_index(n) for n in names]
     states = p.getJointStates(sim.body_id, idx, physicsClientId=sim.client)
@@ -377,7 +377,7 @@ class SnapshotTaker:
     """Keeps the robot's state at chosen instants and renders them as one strip.
 
     Args:
-        sim: the simulated robot (:class:`~harvest_sim.sim_robot.SimRobot`: ``client``,
+        sim: the simulated robot (:class:`~harvest_sim.sim.robot.SimRobot`: ``client``,
             ``body_id``, ``movable_joints``, ``joint_index``).
         camera: the strip's camera.
     """

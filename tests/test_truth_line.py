@@ -29,8 +29,8 @@ POLICY_MODULES = (
 #: Modules they may not import (prefix match on the dotted name).
 FORBIDDEN_IMPORTS = ("pybullet", "harvest_sim.world", "harvest_sim.harvest.evaluation",
                      "harvest_sim.harvest.episode", "harvest_sim.perception_eval",
-                     "harvest_sim.oracle", "harvest_sim.detectors", "harvest_sim.camera",
-                     "harvest_sim.sim_robot", "harvest_sim.sim.robot_io")
+                     "harvest_sim.oracle", "harvest_sim.detectors", "harvest_sim.sim.camera",
+                     "harvest_sim.sim.robot", "harvest_sim.sim.robot_io")
 #: Names through which truth would leak into a decision.
 FORBIDDEN_NAMES = {"world", "_world", "body_id", "body", "bunches", "truth", "ground_truth",
                    "client", "plant", "runner", "grasping", "seg_body", "seg_link", "cut_point",

@@ -1,8 +1,8 @@
 """Time the parts of the 100 Hz control tick and the real-time factor (developer tool).
 
 Runs the ``safety_tasks_hqp`` validation case and/or one harvesting episode (no video) and prints
-the mean wall time per tick of each part of :meth:`harvest_sim.runner.Runner.tick` (the runner's
-own :class:`~harvest_sim.runner.TickTiming`), the time spent outside the runner's tick (the
+the mean wall time per tick of each part of :meth:`harvest_sim.sim.runner.Runner.tick` (the runner's
+own :class:`~harvest_sim.sim.runner.TickTiming`), the time spent outside the runner's tick (the
 episode's per-tick bookkeeping, perception, planning), the real-time factor, the intermediate
 controller's tracking error max |q_d − q| and the pass/fail of the validation checks.
 
@@ -14,7 +14,7 @@ Usage (from the repository root)::
     PYTHONPATH=. python tools/profile_tick.py --case harvest --cprofile 30
 
 ``--substeps`` and ``--iterations`` override the scenario's ``control.physics_substeps`` and the
-runner's solver iterations (``harvest_sim.sim_robot.LOOP_SOLVER``) for experiments;
+runner's solver iterations (``harvest_sim.sim.robot.LOOP_SOLVER``) for experiments;
 ``--box-follows-base`` builds the harvest box on its constraint instead of as a static body
 (``harvest_sim.world.scene.BOX_FOLLOWS_BASE``).
 
@@ -44,7 +44,7 @@ def _override(scenario: Any, substeps: int | None) -> Any:
 
 
 def _set_iterations(iterations: int | None, residual: float | None) -> None:
-    from harvest_sim import sim_robot
+    from harvest_sim.sim import robot as sim_robot
 
     if iterations is None and residual is None:
         return

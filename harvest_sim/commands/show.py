@@ -23,7 +23,7 @@ from control.exceptions import ControlError
 from control.resources import robot_urdf
 from harvest_sim.commands.arguments import check_out_file
 from harvest_sim.exceptions import AssetNotFound, HarvestSimError
-from harvest_sim.sim_robot import SimRobot
+from harvest_sim.sim.robot import SimRobot
 
 logger = logging.getLogger(__name__)
 

@@ -23,7 +23,7 @@ SEED_CONTROL_RATE_HZ = 100.0
 #: 400 Hz. Measured on harvest_single_arm seed 1: a held bunch's cut point stays as close to the
 #: tool as at 400 Hz (median 0.8 mm, max 7.4 mm); the motors' measured overshoot of a saturated
 #: rate is up to 0.5 % in the stretched-arm test, but the wrist roll carrying a bunch reached
-#: 1.027 × its limit for 3 ticks (below 1.01 at 400 Hz); harvest_sim.sim_robot.LOOP_SOLVER).
+#: 1.027 × its limit for 3 ticks (below 1.01 at 400 Hz); harvest_sim.sim.robot.LOOP_SOLVER).
 DEFAULT_PHYSICS_SUBSTEPS = 2
 #: K of the intermediate controller for every joint a per-joint mapping does not name [1/s]
 #: (project's choice).

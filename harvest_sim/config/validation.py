@@ -56,7 +56,7 @@ class CheckTolerances(StrictModel):
         description="Largest allowed |q̇|/q̇_max measured on the simulated joints [-]: the limit "
         "plus 1 % for the physics engine (project's choice). The commanded q̇_ref is clipped to "
         "the limit; the overshoot is PyBullet's iterative motor solver, which stops short of "
-        "convergence. With the loop's solver iterations (harvest_sim.sim_robot.LOOP_SOLVER) the "
+        "convergence. With the loop's solver iterations (harvest_sim.sim.robot.LOOP_SOLVER) the "
         "stretched-arm test measures 1.0026 at 400 Hz physics (the validation scenarios) and "
         "1.0048 at 200 Hz (the harvest scenarios).",
     )

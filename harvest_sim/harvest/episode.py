@@ -27,10 +27,10 @@ from harvest_sim.harvest.policy import HarvestPolicy, crate_target
 from harvest_sim.harvest.skills import Skills
 from harvest_sim.planner import ArmReach, HarvestPlanner
 from harvest_sim.robot_profile import RobotProfile
-from harvest_sim.runner import ControlStep, Runner, SafetySpec, WallSpec
-from harvest_sim.runner import PairSpec as _PairSpec
 from harvest_sim.scenario import Scenario
 from harvest_sim.sim.robot_io import RobotIO
+from harvest_sim.sim.runner import ControlStep, Runner, SafetySpec, WallSpec
+from harvest_sim.sim.runner import PairSpec as _PairSpec
 
 log = logging.getLogger(__name__)
 

@@ -24,8 +24,8 @@ from control.spatial import matrix_to_quat, quat_error
 from control.trajectory import CartesianTrajectory
 from harvest_sim.harvest.controller import SIDES, ControlInput, wrap_angle
 from harvest_sim.planner import Pose, Waypoint
-from harvest_sim.runner import ControlStep, TickContext
 from harvest_sim.sensing import GripperState
+from harvest_sim.sim.runner import ControlStep, TickContext
 
 log = logging.getLogger(__name__)
 

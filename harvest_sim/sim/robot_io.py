@@ -14,8 +14,8 @@ import logging
 import numpy as np
 
 from harvest_sim.exceptions import SimulationError
-from harvest_sim.runner import Runner, TickContext
 from harvest_sim.sensing import GripperState
+from harvest_sim.sim.runner import Runner, TickContext
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +25,7 @@ class RobotIO:
 
     Args:
         world: the built harvest_sim.world.World (kept private).
-        runner: the closed loop (harvest_sim.runner.Runner) that steps the robot.
+        runner: the closed loop (harvest_sim.sim.runner.Runner) that steps the robot.
         profile: harvest_sim.robot_profile.RobotProfile.
     """
 

@@ -1,7 +1,7 @@
 """The seed's five validation simulations (CANOPIES D5.1 §3.1, Figs. 10–23) on the simulated robot.
 
 Each case builds its controller (Set-Based CLIK for MOVO, HQP for the farming robot), runs the
-closed loop of :mod:`harvest_sim.runner` in its own PyBullet DIRECT client, measures every pass
+closed loop of :mod:`harvest_sim.sim.runner` in its own PyBullet DIRECT client, measures every pass
 criterion on the SIMULATED robot (PyBullet encoders and link poses, never the controller state q_d)
 and writes ``DIR/<case>/`` with ``report.json``, ``timeseries.npz`` and ``plots/*.png``.
 

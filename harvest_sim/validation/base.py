@@ -20,7 +20,7 @@ import numpy as np
 from control.spatial import log_so3, matrix_to_quat, quat_error
 from harvest_sim import plots
 from harvest_sim.exceptions import ScenarioError
-from harvest_sim.runner import ControlStep, PairSpec, SafetySpec, TickContext
+from harvest_sim.sim.runner import ControlStep, PairSpec, SafetySpec, TickContext
 from harvest_sim.snapshots import MarkerSource, SnapshotTaker, StripCamera
 
 SIDES = ("left", "right")  # the order of every per-arm list
@@ -258,7 +258,7 @@ class ValidationCase:
         """Load the model and the simulated robot in ``client``; compute the start pose q0."""
         from control.kinematics import RobotModel
         from control.resources import robot_urdf
-        from harvest_sim.sim_robot import SimRobot
+        from harvest_sim.sim.robot import SimRobot
 
         self.model = RobotModel.load(self.scenario.robot)
         self.sim = SimRobot(robot_urdf(self.scenario.robot), client)

@@ -10,7 +10,7 @@ import numpy as np
 from control.spatial import matrix_to_quat, quat_error, rpy_to_matrix
 from control.tasks import absolute_relative
 from harvest_sim import plots
-from harvest_sim.runner import TickContext
+from harvest_sim.sim.runner import TickContext
 from harvest_sim.validation.base import (
     Check,
     quat_names,

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from harvest_sim import plots
-from harvest_sim.runner import ControlStep, SafetySpec, TickContext, WallSpec
+from harvest_sim.sim.runner import ControlStep, SafetySpec, TickContext, WallSpec
 from harvest_sim.snapshots import Marker, MarkerSource
 from harvest_sim.validation.base import SIDES, Check, check_at_least, ramp, xyz_names
 from harvest_sim.validation.coordinated_motion import CoordinatedCase

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from harvest_sim import plots
-from harvest_sim.runner import TickContext
+from harvest_sim.sim.runner import TickContext
 from harvest_sim.snapshots import Marker, MarkerSource
 from harvest_sim.validation.base import (
     SIDES,

@@ -15,7 +15,7 @@ import numpy as np
 from harvest_sim.exceptions import HarvestSimError, ScenarioError
 from harvest_sim.recording import Recorder
 from harvest_sim.report import base_report, write_json
-from harvest_sim.runner import Runner
+from harvest_sim.sim.runner import Runner
 from harvest_sim.validation.base import GRAVITY, CaseResult, ValidationCase
 from harvest_sim.validation.registry import VALIDATION_CASES
 

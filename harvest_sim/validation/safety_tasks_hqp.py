@@ -9,7 +9,7 @@ import numpy as np
 
 from harvest_sim import plots
 from harvest_sim.exceptions import ScenarioError
-from harvest_sim.runner import PairSpec, SafetySpec, TickContext, WallSpec
+from harvest_sim.sim.runner import PairSpec, SafetySpec, TickContext, WallSpec
 from harvest_sim.snapshots import Marker, MarkerSource
 from harvest_sim.validation.base import SIDES, ValidationCase, pair_points, point_world
 from harvest_sim.validation.self_collision_labels import pair_label, seed_pair_groups

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from harvest_sim.runner import PairSpec
+from harvest_sim.sim.runner import PairSpec
 
 
 def _point_kind(spec: Any) -> str:

@@ -10,7 +10,7 @@ import numpy as np
 
 from control.tasks import swivel_angle
 from harvest_sim import plots
-from harvest_sim.runner import TickContext
+from harvest_sim.sim.runner import TickContext
 from harvest_sim.snapshots import Marker, MarkerSource
 from harvest_sim.validation.base import (
     SIDES,

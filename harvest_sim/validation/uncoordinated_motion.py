@@ -9,7 +9,7 @@ import numpy as np
 
 from control.spatial import matrix_to_quat, rpy_to_matrix
 from harvest_sim import plots
-from harvest_sim.runner import TickContext
+from harvest_sim.sim.runner import TickContext
 from harvest_sim.validation.base import (
     SIDES,
     Check,

@@ -15,7 +15,7 @@ clean preset, and everything below draws from a second generator seeded from the
   The sky gives no depth (a depth camera measures nothing there), :attr:`Backdrop.no_depth`.
 - **Light**: the preset's defaults for ``world.lighting`` (a low sun, 5-35 degrees, from the far
   side of the row: backlight to side light; less ambient, more diffuse; coarse TinyRenderer
-  shadows, the light placed at ``harvest_sim.camera.SHADOW_LIGHT_DISTANCE_M``), used when
+  shadows, the light placed at ``harvest_sim.sim.camera.SHADOW_LIGHT_DISTANCE_M``), used when
   the scenario does not set ``world.lighting`` itself
   (:data:`FIELD_LIGHTING`, applied in :class:`harvest_sim.config.world.WorldConfig`).
 - **Occlusion**: more leaves hang round each bunch and a layer of shoots with leaves hangs from the

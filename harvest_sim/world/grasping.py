@@ -10,7 +10,7 @@ episode calls it by hand side, "left" or "right", never by a bunch id):
   speed limit under the finger force limit and squeeze what stops them with that force) / open
   with :meth:`SimRobot.set_fingers`. From then on the simulated robot leaves those joints out of
   the closed loop's velocity commands (:meth:`SimRobot.command_velocities`), so
-  :class:`harvest_sim.runner.Runner` cannot undo a grip. Measured: driven instead as the
+  :class:`harvest_sim.sim.runner.Runner` cannot undo a grip. Measured: driven instead as the
   runner's application joints (q̇ = q̇_d + K (q_d − q), K = 5 /s, q_d at 0), the fingers stop on
   a 7 mm stem 1.5 mm short of their target and press it with 3.5-6 N in all, too little for the
   grip below; gripping, the stalled pads press with 35-40 N in all (2 × 20 N).
@@ -252,7 +252,7 @@ class Grasping:
 
     Args:
         client: PyBullet client id.
-        robot: the :class:`harvest_sim.sim_robot.SimRobot`.
+        robot: the :class:`harvest_sim.sim.robot.SimRobot`.
         bunches: the world's bunches (objects with ``index``, ``body``, ``geometry`` and a
             mutable ``hang_constraint``; :class:`harvest_sim.world.scene.Bunch`).
         settings: the grasp model's numbers.

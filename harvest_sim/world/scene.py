@@ -26,10 +26,10 @@ import numpy as np
 import pybullet as p
 import yaml
 
-from harvest_sim.camera import HeadCamera, Lighting
 from harvest_sim.config.camera import CameraConfig
 from harvest_sim.config.world import WorldConfig
 from harvest_sim.exceptions import HarvestSimError
+from harvest_sim.sim.camera import HeadCamera, Lighting
 from harvest_sim.world import appearance, vineyard
 from harvest_sim.world.box import HarvestBox, create_box
 from harvest_sim.world.grapes import (
@@ -123,7 +123,7 @@ class World:
         The robot is placed by ``cfg.placement`` at its home configuration (robot.yaml); without
         a robot, the camera is a free camera at the base position and ``free_camera_height_m``.
         ``finger_force_n``: the finger motors' force limit [N] (default
-        :data:`harvest_sim.sim_robot.FINGER_FORCE_N`); ``grasp``: the grasp model's numbers.
+        :data:`harvest_sim.sim.robot.FINGER_FORCE_N`); ``grasp``: the grasp model's numbers.
         """
         world = cls(client, cfg, camera_cfg or CameraConfig(), seed)
         t0 = time.perf_counter()
@@ -216,7 +216,7 @@ class World:
             yaw = base[2]
             eye = np.array([base[0], base[1], self.camera_cfg.free_camera_height_m])
             ahead = eye + np.array([math.cos(yaw), math.sin(yaw), 0.0])
-            from harvest_sim.camera import look_at_pose
+            from harvest_sim.sim.camera import look_at_pose
 
             self.camera.set_free_pose(look_at_pose(eye, ahead))
 
@@ -228,7 +228,7 @@ class World:
 
     def _load_robot(self, robot_name: str, finger_force_n: float | None = None) -> None:
         from control.resources import robot_urdf
-        from harvest_sim.sim_robot import FINGER_FORCE_N, SimRobot
+        from harvest_sim.sim.robot import FINGER_FORCE_N, SimRobot
 
         try:
             urdf = robot_urdf(robot_name)

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from harvest_sim.exceptions import HarvestSimError
-from harvest_sim.sim_robot import HOLD_SOLVER, SimRobot
+from harvest_sim.sim.robot import HOLD_SOLVER, SimRobot
 
 ROOT = Path(__file__).resolve().parents[2]
 ROBOTS = ["farming_robot", "tiago_farming", "movo"]

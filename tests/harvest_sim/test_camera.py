@@ -8,15 +8,15 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from harvest_sim.camera import (
+from harvest_sim.config.camera import CameraConfig
+from harvest_sim.config.world import DepthNoiseConfig, WorldConfig
+from harvest_sim.sim.camera import (
     HeadCamera,
     apply_depth_noise,
     decode_segmentation,
     look_at_pose,
     resolve_renderer,
 )
-from harvest_sim.config.camera import CameraConfig
-from harvest_sim.config.world import DepthNoiseConfig, WorldConfig
 from harvest_sim.world import World
 
 CFG = CameraConfig(width=160, height=120, vertical_fov_deg=58.0, near_m=0.1, far_m=6.0)

@@ -21,7 +21,7 @@ from control.ik import solve_ik
 from harvest_sim.config.camera import CameraConfig
 from harvest_sim.scenario import load_scenario
 from harvest_sim.sensing import GripperState, SensingThresholds, is_holding, is_loaded
-from harvest_sim.sim_robot import LOOP_SOLVER, configure_solver
+from harvest_sim.sim.robot import LOOP_SOLVER, configure_solver
 from harvest_sim.world import World
 from harvest_sim.world.grapes import PEDUNCLE_LINK
 from harvest_sim.world.grasping import GraspSettings, _segment_distance
@@ -47,7 +47,7 @@ GAIN = 5.0
 
 @dataclass
 class Scene:
-    """The world, with its joints held as the closed loop holds them (harvest_sim.runner):
+    """The world, with its joints held as the closed loop holds them (harvest_sim.sim.runner):
     before each physics step the velocity motors (at their force limits) get K (q_d - q); the
     fingers are the grasp model's (world.grasping.close / open: the simulated robot leaves them
     out of those commands)."""

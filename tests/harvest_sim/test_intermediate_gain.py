@@ -13,9 +13,9 @@ from control.kinematics import RobotModel
 from control.resources import robot_urdf
 from harvest_sim.config.control import DEFAULT_INTERMEDIATE_GAIN, ControlConfig
 from harvest_sim.exceptions import ScenarioError
-from harvest_sim.runner import ControlStep, Runner
 from harvest_sim.scenario import load_scenario
-from harvest_sim.sim_robot import SimRobot
+from harvest_sim.sim.robot import SimRobot
+from harvest_sim.sim.runner import ControlStep, Runner
 
 ROBOT = "farming_robot"
 FAST, SLOW = "arm_left_2_joint", "arm_right_2_joint"  # mirrored joints, same load

@@ -1,4 +1,4 @@
-"""The control loop on the simulated robot (harvest_sim.runner), with a stand-in controller.
+"""The control loop on the simulated robot (harvest_sim.sim.runner), with a stand-in controller.
 
 The stand-in high-level controller returns a smooth ζ (base turning while driving, torso lift,
 a few arm joints oscillating inside their limits), so these tests check the loop itself: no
@@ -18,8 +18,8 @@ from control.tasks.base import Midpoint, Point, SegmentPoint
 from harvest_sim.config.control import ControlConfig
 from harvest_sim.exceptions import ScenarioError, SimulationError
 from harvest_sim.recording import Recorder
-from harvest_sim.runner import ControlStep, PairSpec, Runner, SafetySpec, WallSpec
-from harvest_sim.sim_robot import SimRobot
+from harvest_sim.sim.robot import SimRobot
+from harvest_sim.sim.runner import ControlStep, PairSpec, Runner, SafetySpec, WallSpec
 
 ROBOT = "farming_robot"
 
@@ -259,8 +259,8 @@ def test_batched_safety_monitor_equals_the_per_point_reference(model, plant):
 
 
 def test_runner_uses_the_loop_solver_and_times_each_part(model, plant):
-    from harvest_sim.runner import TICK_PARTS
-    from harvest_sim.sim_robot import LOOP_SOLVER
+    from harvest_sim.sim.robot import LOOP_SOLVER
+    from harvest_sim.sim.runner import TICK_PARTS
 
     runner = Runner(plant, model, ControlConfig(), stand_in(model))
     params = p.getPhysicsEngineParameters(physicsClientId=plant.client)

@@ -9,7 +9,7 @@ import pytest
 from control.kinematics import RobotModel
 from control.resources import robot_urdf
 from harvest_sim.exceptions import HarvestSimError
-from harvest_sim.sim_robot import SimRobot
+from harvest_sim.sim.robot import SimRobot
 from harvest_sim.snapshots import (
     CAPTION_LINE_PX,
     CAPTION_LINES,

@@ -158,7 +158,7 @@ def test_wall_conflicting_with_a_pose_target():
         def controller(self):
             from control.hqp import Level
             from control.tasks import Point, Uncoordinated, VirtualWall
-            from harvest_sim.runner import SafetySpec, WallSpec
+            from harvest_sim.sim.runner import SafetySpec, WallSpec
 
             pts = {f"{s}_tcp": Point(self.model.tcp_frame(s)) for s in ("left", "right")}
             wall = VirtualWall("wall", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], list(pts.values()),
@@ -212,7 +212,7 @@ def test_pair_labels_and_panels_follow_the_seed_numbering():
     the panels are Fig. 16's a)-n), an arm-arm pair in the panels of both its points."""
     from control.kinematics import RobotModel
     from control.tasks import Midpoint, Point, seed_self_collision_pairs
-    from harvest_sim.runner import PairSpec
+    from harvest_sim.sim.runner import PairSpec
     from harvest_sim.validation import seed_pair_groups
 
     a = Point("arm_left_4_link")

@@ -54,7 +54,7 @@ class SolverSettings:
 
 # project's choice: settings under which zero-velocity motors hold WITHOUT feedback (open loop)
 HOLD_SOLVER = SolverSettings(iterations=150, residual_threshold=0.0)
-# project's choice: settings of the closed loop (harvest_sim.runner), at its 200 Hz physics
+# project's choice: settings of the closed loop (harvest_sim.sim.runner), at its 200 Hz physics
 # (2 substeps of the 100 Hz tick). The intermediate controller q̇_ref = q̇_d + K (q_d − q) removes
 # the position creep the iterative solver leaves, but the MEASURED joint velocity overshoots a
 # saturated command when the solver stops early. Largest |q̇|/q̇_max of the stretched-arm test
@@ -81,7 +81,7 @@ def configure_solver(client: int, settings: SolverSettings = HOLD_SOLVER) -> Non
     measured over 10 s at 240 Hz in the home pose, up to 3e-3 rad (farming_robot) and 1.5e-2 rad
     (movo, Jaco wrist). With :data:`HOLD_SOLVER` the creep is below 1e-5 rad on every robot
     (tests/assets/test_loads_and_holds.py), for about twice the wall time per step. A closed loop
-    corrects the creep itself and uses :data:`LOOP_SOLVER` (see :class:`harvest_sim.runner.Runner`).
+    corrects the creep itself and uses :data:`LOOP_SOLVER` (see :class:`harvest_sim.sim.runner.Runner`).
     """
     if settings.iterations < 1 or settings.residual_threshold < 0.0:
         raise HarvestSimError(

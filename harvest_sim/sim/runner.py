@@ -16,7 +16,7 @@ One control tick of period T (100 Hz by default):
    poses), the command it produced, and the self-contacts PyBullet found in the step.
 
 Physics: the runner sets the client's constraint solver to
-:data:`harvest_sim.sim_robot.LOOP_SOLVER` (fewer iterations than the open-loop hold settings; the
+:data:`harvest_sim.sim.robot.LOOP_SOLVER` (fewer iterations than the open-loop hold settings; the
 intermediate controller corrects the creep they leave). Each tick is timed part by part
 (:attr:`Runner.timing`, printed by tools/profile_tick.py).
 
@@ -59,7 +59,7 @@ class KinematicModel(Protocol):
 
 
 class Plant(Protocol):
-    """The parts of :class:`harvest_sim.sim_robot.SimRobot` the loop uses.
+    """The parts of :class:`harvest_sim.sim.robot.SimRobot` the loop uses.
 
     Optional, used when present (one PyBullet query instead of several): ``read_state(names)``
     → (q, q̇), ``link_index(name)`` with ``link_frames_by_index(indices)`` → (positions,
@@ -464,7 +464,7 @@ class Runner:
         step_physics: function that advances the physics by one step (default:
             ``pybullet.stepSimulation`` on the plant's client).
         solver: PyBullet constraint-solver settings of the run (client-wide), default
-            :data:`harvest_sim.sim_robot.LOOP_SOLVER`: the intermediate controller corrects the
+            :data:`harvest_sim.sim.robot.LOOP_SOLVER`: the intermediate controller corrects the
             creep that fewer solver iterations leave (not used with ``step_physics``).
     """
 
@@ -529,7 +529,7 @@ class Runner:
         if step_physics is None:
             import pybullet as pb  # harvest_sim is the only package that touches PyBullet
 
-            from harvest_sim.sim_robot import LOOP_SOLVER, configure_solver
+            from harvest_sim.sim.robot import LOOP_SOLVER, configure_solver
 
             self._pb = pb
             pb.setTimeStep(self.physics_dt, physicsClientId=plant.client)

@@ -244,7 +244,7 @@ class HeadCamera:
     Args:
         client: PyBullet client id.
         cfg: the scenario's ``camera`` section.
-        robot: a :class:`~harvest_sim.sim_robot.SimRobot`, or None for a free camera.
+        robot: a :class:`~harvest_sim.sim.robot.SimRobot`, or None for a free camera.
         lighting: light setting for every render.
         noise: depth noise model (applied when ``noise.enabled``).
         rng: Generator for the noise (the episode's generator).
