@@ -96,6 +96,7 @@ class CartesianTrajectory:
         self._skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
         self._skew2 = self._skew @ self._skew
         self._axis_world = r_a @ self.axis
+        self._eye3 = np.eye(3)
         self._duration = float(self._traj.duration)
 
     @staticmethod
@@ -124,15 +125,16 @@ class CartesianTrajectory:
         """(position, velocity, acceleration) of (x, y, z [m], ϑ [rad]) at ``t`` [s] (clamped)."""
         pos, vel, acc = self.sample_path(t)
         u = self.direction
-        return (np.r_[self.pose_a[:3, 3] + pos[0] * u, pos[1]], np.r_[vel[0] * u, vel[1]],
-                np.r_[acc[0] * u, acc[1]])
+        return (np.append(self.pose_a[:3, 3] + pos[0] * u, pos[1]), np.append(vel[0] * u, vel[1]),
+                np.append(acc[0] * u, acc[1]))
 
     def sample(self, t: float):
         """``(p, R, v, ω)`` at time ``t`` [s]: world position, rotation, twist (t clamped)."""
-        pos, vel, _ = self.sample_dofs(t)
+        # called every control tick: Ruckig's lists straight to floats, no (4,) stacking
+        (s, angle), (s_dot, angle_dot), _ = self._traj.at_time(min(max(float(t), 0.0),
+                                                                   self._duration))
+        u = self.direction
         # Rodrigues about the fixed axis (axis_angle_matrix without its checks)
-        angle = float(pos[3])
-        turn = np.eye(3) + math.sin(angle) * self._skew + (1.0 - math.cos(angle)) * self._skew2
+        turn = self._eye3 + math.sin(angle) * self._skew + (1.0 - math.cos(angle)) * self._skew2
         rot = self.pose_a[:3, :3] @ turn
-        omega = float(vel[3]) * self._axis_world
-        return pos[:3].copy(), rot, vel[:3].copy(), omega
+        return self.pose_a[:3, 3] + s * u, rot, s_dot * u, angle_dot * self._axis_world

@@ -75,6 +75,13 @@ class TrajectoryLimits(StrictModel):
         DEFAULT_A_MAX_ANGLE, gt=0.0, le=20.0,
         description="Acceleration of the rotation-angle DoF [rad/s²] (project's choice).",
     )
+    carry_acceleration_factor: float = Field(
+        1.0, gt=0.0, le=1.0,
+        description="Both accelerations are scaled by this while the hand carries a cut bunch "
+        "(lift, transport, lowering into the crate) [-]: a hanging bunch swings with the "
+        "tool's acceleration, and a swinging bunch slips or lands beside the crate "
+        "(project's choice).",
+    )
 
 
 class ThresholdConfig(StrictModel):

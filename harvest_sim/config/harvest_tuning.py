@@ -27,6 +27,11 @@ class HarvestSafetyConfig(StrictModel):
         0.16, gt=0.0, le=0.5,
         description="Dual arm: checked minimum distance between the two TCP points [m] (the "
         "grippers reach ~0.08 m round their TCPs; the seed's 0.10 m let the two tools touch).")
+    palm_pair_d_min_m: float = Field(
+        0.14, gt=0.0, le=0.5,
+        description="Dual arm: checked minimum distance between the two palm centres [m] (the "
+        "flange's 7 x 10 x 6 cm collision box, 4.5 cm along the flange axis: half-diagonal 6.8 "
+        "cm; the TCP points alone let the palms touch in a joint-space recovery, dual seed 17).")
     head_clearance_m: float = Field(
         0.02, ge=0.0, le=0.2,
         description="A head view is taken only where every self-collision distance of the head "

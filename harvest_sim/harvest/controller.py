@@ -43,6 +43,9 @@ from control.tasks import (
 from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
 
 SIDES = ("left", "right")
+#: Centre of the flange's collision box (the gripper palm) in the flange frame [m]
+#: (assets/robots/farming_robot: arm_*_tool_link, box 0.07 x 0.1 x 0.06 at x = 0.045).
+PALM_CENTRE_IN_FLANGE_M = (0.045, 0.0, 0.0)
 
 
 @dataclass
@@ -123,10 +126,17 @@ class HarvestController:
         # >= 0.166 m against a checked 0.10 m on dual-arm seeds 0-4)
         pairs = seed_self_collision_pairs(model)
         tcps = set(self.tcp.values())
-        pair_d_min = np.array([
+        pair_d_min = [
             safety.tool_pair_d_min_m if self.dual and {getattr(a, "frame", None),
                                                        getattr(b, "frame", None)} == tcps
-            else DEFAULT_COLLISION_DMIN for a, b in pairs])
+            else DEFAULT_COLLISION_DMIN for a, b in pairs]
+        if self.dual:
+            # the seed's points miss the palms: measured in contact (dual seed 17) while the TCP
+            # points stayed 0.11 m apart; one extra pair, palm centre to palm centre
+            pairs.append(tuple(Point(model.flange_frame(s), PALM_CENTRE_IN_FLANGE_M)
+                               for s in SIDES))
+            pair_d_min.append(safety.palm_pair_d_min_m)
+        pair_d_min = np.array(pair_d_min)
         self.geometry = SafetyGeometry(plane, wall_points, wall_d_min, pairs, pair_d_min)
         self_col = SelfCollision("self_collision", [(a, b, d + margin) for (a, b), d
                                                     in zip(pairs, pair_d_min)],

@@ -286,10 +286,11 @@ class HarvestPolicy:
         watch = self._lost_watch()
         if self.s.ctl.dual:
             s.regulator = self._support_regulator()
+        s.carrying = True
         try:
             self._carry(plan, watch)
         finally:
-            s.regulator = None
+            s.regulator, s.carrying = None, False
 
     def _refine(self, cand: Candidate, plan, seen) -> tuple:
         """Re-plan ``cand`` from a look again's ``seen`` (estimate, length), keeping the approach

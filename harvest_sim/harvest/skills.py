@@ -106,6 +106,8 @@ class Skills:
         self.head_views_limited = 0
         self.views: list[dict] = []
         self._rollout: Rollout | None = None
+        #: set by the policy while the hand carries a cut bunch (gentler accelerations)
+        self.carrying = False
         self._tool_poses: dict[str, np.ndarray] | None = None
         #: called after every tick with (skills, ctx): recording, video, observers
         self.observers: list[Callable[[Skills, TickContext], None]] = []
@@ -178,8 +180,10 @@ class Skills:
         lim = self.cfg.limits
         goal_t = np.eye(4)
         goal_t[:3, :3], goal_t[:3, 3] = goal.rotation, goal.position
-        return CartesianTrajectory(start, goal_t, lim.v_max_position, lim.a_max_position,
-                                   angle_scale * lim.v_max_angle, angle_scale * lim.a_max_angle)
+        accel = lim.carry_acceleration_factor if self.carrying else 1.0
+        return CartesianTrajectory(start, goal_t, lim.v_max_position, accel * lim.a_max_position,
+                                   angle_scale * lim.v_max_angle,
+                                   accel * angle_scale * lim.a_max_angle)
 
     def segment(self, wp: Waypoint, reference: np.ndarray | None) -> Segment:
         """The Ruckig segments from the current targets to ``wp`` and the blend of the rest
