@@ -118,6 +118,11 @@ def matrix_to_rpy(rot) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
+def wrap_angle(a: float) -> float:
+    """``a`` wrapped to (−π, π] [rad]."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
 def skew(v) -> np.ndarray:
     """Skew-symmetric matrix S(v) with S(v) @ b = v x b."""
     x, y, z = _vec3(v, "vector")

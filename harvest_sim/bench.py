@@ -445,7 +445,21 @@ def bench_episodes(settings: BenchSettings, workdir: Path, seed: int = 0) -> lis
                                note=f"{DEFAULT_SCENARIO} seed {seed}, {'with' if video else 'no'} "
                                     f"video; simulated {summ.get('sim_time_s'):.1f} s in "
                                     f"{summ.get('wall_time_s'):.1f} s wall"))
+        if not video:
+            out += stage_entries(report)
     return out
+
+
+def stage_entries(report: dict) -> list[dict]:
+    """The share of an episode's wall time per stage of the tick (report.json
+    ``controller.tick_wall_ms``), largest first: where a faster episode has to cut."""
+    parts = (report.get("controller") or {}).get("tick_wall_ms") or {}
+    total = sum(parts.values())
+    if total <= 0.0:
+        return []
+    return [value_entry(f"episode_stage_{name}", 100.0 * ms / total, "% of wall time",
+                        note=f"{ms:.3f} ms per tick of {total:.3f}")
+            for name, ms in sorted(parts.items(), key=lambda kv: -kv[1])]
 
 
 def busy_episode(scenario: str, seed: int, out_dir: Path) -> dict:

@@ -14,7 +14,6 @@ segment) is just the same calls on a copy of the input, with no state to save an
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -279,8 +278,3 @@ class HarvestController:
         """Time of the slowest torso/arm joint from ``q_a`` to ``q_b`` at its speed limit [s]."""
         idx = self.joint_idx
         return float(np.max(np.abs(q_b[idx] - q_a[idx]) / self.model.qdot_max[idx]))
-
-
-def wrap_angle(a: float) -> float:
-    """``a`` wrapped to (−π, π] [rad]."""
-    return math.atan2(math.sin(a), math.cos(a))

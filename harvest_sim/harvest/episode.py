@@ -204,7 +204,8 @@ class HarvestEpisode:
                       "hqp_steps": ctl.steps,
                       "hqp_best_effort_steps": ctl.best_effort_steps,
                       "hqp_fallback_steps": ctl.fallback_steps,
-                      "hqp_level_failures": dict(ctl.level_failures)}
+                      "hqp_level_failures": dict(ctl.level_failures),
+                      "tick_wall_ms": self._tick_wall_ms()}
         safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor,
                                 self.world.contacts.summary())
         detector = self.detector.stats()
@@ -212,6 +213,18 @@ class HarvestEpisode:
                 "refused_detections": list(self.policy.refused), "summary": summary,
                 "safety": safety, "controller": controller, "detector": detector,
                 "mode": self.cfg.mode}
+
+    def _tick_wall_ms(self) -> dict[str, float]:
+        """Mean wall time per control tick [ms] of each part of the runner's tick, and of the
+        rest of the episode spread over the ticks (``outside_runner``: the policy's skills,
+        head renders and detection, planning, rollouts, the world's grasp and contact
+        updates): where an episode's time goes, in every report."""
+        timing = self.runner.timing
+        parts = {k: round(v, 4) for k, v in timing.per_tick_ms().items() if k != "total"}
+        if self.wall_time_s and timing.ticks:
+            runner_s = sum(timing.totals.values())
+            parts["outside_runner"] = round(1e3 * (self.wall_time_s - runner_s) / timing.ticks, 4)
+        return parts
 
     def write_outputs(self, run_dir: Path) -> list[Path]:
         """timeseries.npz and the plots of seed Figs. 29–31 into ``run_dir``."""

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from control.solution import HqpResult
-from control.spatial import matrix_to_quat, quat_error
+from control.spatial import matrix_to_quat, quat_error, wrap_angle
 from control.trajectory import CartesianTrajectory
-from harvest_sim.harvest.controller import SIDES, ControlInput, wrap_angle
+from harvest_sim.harvest.controller import SIDES, ControlInput
 from harvest_sim.planner import Pose, Waypoint
 from harvest_sim.sensing import GripperState
 from harvest_sim.sim.runner import ControlStep, TickContext

@@ -15,6 +15,7 @@ case, :mod:`~harvest_sim.validation.registry` (case kind → class) and
 :mod:`~harvest_sim.validation.run_cases` (running, writing, the table).
 """
 
+from control.spatial import wrap_angle
 from harvest_sim.validation.base import (
     GRAVITY,
     ROUNDING,
@@ -30,7 +31,6 @@ from harvest_sim.validation.base import (
     ramp,
     rotation_error,
     safety_checks,
-    wrap_angle,
 )
 from harvest_sim.validation.coordinated_motion import CoordinatedCase
 from harvest_sim.validation.movo_tray_clik import MovoTrayCase

@@ -109,11 +109,6 @@ def rotation_error(r_d: np.ndarray, r: np.ndarray) -> np.ndarray:
     return quat_error(matrix_to_quat(r_d), matrix_to_quat(r))
 
 
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (−π, π]."""
-    return float((a + np.pi) % (2.0 * np.pi) - np.pi)
-
-
 def final_window(t: np.ndarray, window_s: float) -> np.ndarray:
     """Boolean mask of the last ``window_s`` seconds of ``t``."""
     return t >= t[-1] - window_s + 1e-12

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from control.spatial import wrap_angle
 from control.tasks import swivel_angle
 from harvest_sim import plots
 from harvest_sim.sim.runner import TickContext
@@ -20,7 +21,6 @@ from harvest_sim.validation.base import (
     convergence_check,
     ramp,
     rotation_error,
-    wrap_angle,
 )
 
 #: Colours of the left and right arm triangles in the snapshots (RGB).

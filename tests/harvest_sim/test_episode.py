@@ -16,6 +16,7 @@ from harvest_sim.harvest.episode import HarvestEpisode
 from harvest_sim.harvest.policy import HarvestPolicy
 from harvest_sim.harvest.skills import Abandon, trapezoid_scaling
 from harvest_sim.scenario import load_scenario
+from harvest_sim.sim.runner import TICK_PARTS
 
 # One bunch, small images, one scan view: keeps each episode to a few seconds.
 _SMALL = """
@@ -125,6 +126,12 @@ def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> No
     assert row["grasped"] and row["cut"] and row["in_box"], row
     assert report["safety"]["violations_count"] == 0
     assert status == 0
+    # where the time went: the runner's parts and the rest add up to the episode's wall time
+    stages = report["controller"]["tick_wall_ms"]
+    assert set(TICK_PARTS) | {"outside_runner"} == set(stages)
+    per_tick_ms = 1e3 * report["summary"]["wall_time_s"] / report["controller"]["ticks"]
+    assert sum(stages.values()) == pytest.approx(per_tick_ms, rel=1e-3, abs=1e-3)
+    assert min(stages.values()) >= 0.0
     (cand,) = report["candidates"]
     assert cand["outcome"] == "released" and cand["matched_bunch"] == 0
     assert cand["bunches_held"] == [0] and cand["bunches_cut"] == [0]
