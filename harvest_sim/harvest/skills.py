@@ -176,11 +176,12 @@ class Skills:
         return pose_errors(self.u.poses[side], self.tool_pose(side))
 
     # ---- Cartesian motions ------------------------------------------------------------------
-    def _trajectory(self, start: np.ndarray, goal: Pose, angle_scale: float = 1.0):
+    def _trajectory(self, start: np.ndarray, goal: Pose, angle_scale: float = 1.0,
+                    carrying: bool = False):
         lim = self.cfg.limits
         goal_t = np.eye(4)
         goal_t[:3, :3], goal_t[:3, 3] = goal.rotation, goal.position
-        accel = lim.carry_acceleration_factor if self.carrying else 1.0
+        accel = lim.carry_acceleration_factor if carrying else 1.0
         return CartesianTrajectory(start, goal_t, lim.v_max_position, accel * lim.a_max_position,
                                    angle_scale * lim.v_max_angle,
                                    accel * angle_scale * lim.a_max_angle)
@@ -190,12 +191,14 @@ class Skills:
         posture and swivel targets towards ``reference`` (an IK posture at ``wp``)."""
         trajs = {}
         if wp.right is not None:
-            trajs["right"] = self._trajectory(self.u.poses["right"], wp.right)
+            trajs["right"] = self._trajectory(self.u.poses["right"], wp.right,
+                                              carrying=self.carrying)
         if wp.left is not None:
             # the supporting tool carries nothing while it takes up its place or leaves
-            scale = self.cfg.motion.support_angle_limit_factor \
-                if wp.name in ("pre_grasp", "release") else 1.0
-            trajs["left"] = self._trajectory(self.u.poses["left"], wp.left, scale)
+            free = wp.name in ("pre_grasp", "release")
+            scale = self.cfg.motion.support_angle_limit_factor if free else 1.0
+            trajs["left"] = self._trajectory(self.u.poses["left"], wp.left, scale,
+                                             carrying=self.carrying and not free)
         follow = None if reference is None else self._reference_blend(np.asarray(reference))
         return Segment(trajs, follow, max((tr.duration for tr in trajs.values()), default=0.0))
 
