@@ -56,7 +56,11 @@ camera:
   scan: {views: 5, span_m: 1.4, target_height_m: 1.40}
 # control and harvest sections: the harvest engineer (project's choices; units and sources in
 # harvest_sim/config/control.py and harvest_sim/config/harvest.py).
-control: {rate_hz: 100.0, physics_substeps: 1, intermediate_gain: 5.0}
+# commands clipped at 94 % of each joint's speed limit: the velocity motors overshoot a
+# command at the limit by up to 6 % under a swinging bunch (at 97 %, 1-2 ticks above 1.01 x
+# the limit on dual seeds 11 and 13 with the faster accelerations)
+control: {rate_hz: 100.0, physics_substeps: 1, intermediate_gain: 5.0,
+          command_speed_fraction: 0.94}
 harvest:
   mode: dual_arm
   pregrasp_distance_m: 0.12
