@@ -43,8 +43,14 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                 out: Path | None = None, *, video: bool = False, gui: bool = False,
                 frames_every: int = 0, progress: bool = False,
                 on_progress: Callable[[str, dict], None] | None = None,
-                detector: Any = None, rerun: Path | None = None) -> tuple[int, dict[str, Any]]:
+                detector: Any = None, rerun: Path | None = None, video_workers: int = 2,
+                inline_video: bool = False) -> tuple[int, dict[str, Any]]:
     """Run one episode and write its run directory; returns (exit status, report).
+
+    The run directory always gets ``replay.npz``, the scene recorded at the video rate
+    (harvest_sim.replay). ``video``: after the episode, render ``video.mp4`` from it with
+    ``video_workers`` processes (harvest_sim.render; 0 = this process); ``inline_video``: render
+    the frames while simulating instead (the old way, one core; for comparisons).
 
     ``detector``: a ``perception.detector`` spec (``builtin``, ``oracle``, ``module:factory``,
     ``file.py:factory``) that overrides the scenario's, or an object with
@@ -99,8 +105,9 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                             frames_every)
 
     try:
-        episode = HarvestEpisode(scenario, seed, client, make_video if video else None, bar,
-                                 detector=detector)
+        episode = HarvestEpisode(scenario, seed, client,
+                                 make_video if video and inline_video else None, bar,
+                                 detector=detector, frames_every=frames_every)
         if rerun is not None:
             from harvest_sim.rerun_log import RerunRecorder, attach_to_episode
 
@@ -147,4 +154,36 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                 report["video_frames"] = episode.video.frames_written
         write_json(report_path, report)
         p.disconnect(client)
+    if video and not inline_video and episode is not None and episode.scene is not None:
+        status = _render_after(run_dir, report, status, video_workers, progress)
+        write_json(report_path, report)
     return status, report
+
+
+def _render_after(run_dir: Path, report: dict[str, Any], status: int, workers: int,
+                  progress: bool) -> int:
+    """Render ``video.mp4`` of a finished (or interrupted) episode from its recording; a
+    Ctrl-C or SIGTERM now stops the render (no partial file) and the report says how to
+    render it later. Returns the exit status."""
+    from harvest_sim.render import render_video
+
+    report["video"], report["video_frames"] = None, 0
+    signals.rearm()
+    try:
+        result = render_video(run_dir, workers=workers, progress=progress)
+    except KeyboardInterrupt as exc:
+        report["video_error"] = (f"render interrupted ({exc or 'Ctrl-C'}); render it with: "
+                                 f"harvest-sim render {run_dir}")
+        return signals.exit_status(exc, EXIT_INTERRUPTED)
+    except Exception as exc:  # the episode's results stand; say why there is no video
+        log.debug("render failed", exc_info=True)
+        report["video_error"] = f"{type(exc).__name__}: {exc}"
+        return status
+    finally:
+        signals.shield()
+    if result.path is not None:
+        report["video"] = str(result.path.relative_to(run_dir))
+        report["video_frames"] = result.frames
+    report["video_render"] = {"workers": result.workers, "wall_time_s": result.wall_time_s,
+                              "frame_time_s": result.frame_time_s}
+    return status

@@ -41,6 +41,8 @@ _DETECTION_RGB = (255, 220, 40)
 _PEDUNCLE_RGB = (255, 60, 60)
 _TEXT_RGB = (255, 255, 255)
 _BANNER_RGB = (20, 24, 28)
+#: Direction towards the overview camera's light (project's choice).
+OVERVIEW_LIGHT = [0.4, -0.6, 1.0]
 
 
 class VideoError(HarvestSimError):
@@ -120,6 +122,17 @@ class VideoWriter:
         os.replace(self._tmp, self.path)
         return self.path
 
+    def abort(self) -> None:
+        """Stop ffmpeg and delete the partial file (an interrupted render leaves no file)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._gen.close()
+        except Exception as exc:  # keep aborting quiet: this runs in except blocks
+            log.debug("ffmpeg did not stop cleanly for %s: %s", self.path, exc)
+        self._tmp.unlink(missing_ok=True)
+
     def __enter__(self) -> VideoWriter:
         return self
 
@@ -150,31 +163,72 @@ def _banner(img: np.ndarray, x0: int, y0: int, x1: int, y1: int, alpha: float = 
     img[y0:y1, x0:x1] = roi.astype(np.uint8)
 
 
-def draw_detections(rgb: np.ndarray, detections: Iterable[Any]) -> np.ndarray:
-    """Copy of a camera image with each detection's mask outline, peduncle pixel and confidence.
+def detection_outlines(detections: Iterable[Any]) -> list[dict]:
+    """What :func:`draw_outlines` draws of each detection, as compact plain data.
 
     Detections are ``perception.BunchDetection``-like objects (``mask`` H×W bool, ``peduncle_px``
-    (u, v) pixels, ``confidence``); missing attributes are skipped.
+    (u, v) pixels, ``confidence``); missing attributes are skipped. Each outline is a dict with
+    ``contours`` (list of (k, 1, 2) int32 pixel arrays: the mask's outer contours), ``label_xy``
+    (the label's pixel, or None), ``label`` (text) and ``peduncle_px`` ((u, v) ints, or None).
+    The recording (harvest_sim/replay.py) stores these instead of the masks.
     """
-    out = np.ascontiguousarray(rgb[..., :3], dtype=np.uint8).copy()
+    out = []
     for det in detections:
+        item: dict = {"contours": [], "label_xy": None, "label": "", "peduncle_px": None}
         mask = getattr(det, "mask", None)
-        if mask is not None and np.shape(mask) == out.shape[:2]:
+        if mask is not None and np.ndim(mask) == 2:
             m = np.asarray(mask, dtype=np.uint8)
             contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            cv2.drawContours(out, contours, -1, _DETECTION_RGB, 2, cv2.LINE_AA)
+            item["contours"] = [np.asarray(c, np.int32) for c in contours]
+            item["mask_shape"] = m.shape
             ys, xs = np.nonzero(m)
             if xs.size:
                 conf = getattr(det, "confidence", None)
-                label = "bunch" if conf is None else f"bunch {float(conf):.2f}"
-                draw_text(out, label, (int(xs.min()), max(12, int(ys.min()) - 4)), 0.45,
-                          _DETECTION_RGB, outline=True)
+                item["label"] = "bunch" if conf is None else f"bunch {float(conf):.2f}"
+                item["label_xy"] = (int(xs.min()), max(12, int(ys.min()) - 4))
         px = getattr(det, "peduncle_px", None)
         if px is not None and np.all(np.isfinite(px)):
-            u, v = int(round(float(px[0]))), int(round(float(px[1])))
+            item["peduncle_px"] = (int(round(float(px[0]))), int(round(float(px[1]))))
+        out.append(item)
+    return out
+
+
+def draw_outlines(rgb: np.ndarray, outlines: Iterable[dict]) -> np.ndarray:
+    """Copy of a camera image with :func:`detection_outlines` drawn on it (mask outlines,
+    confidence labels, peduncle markers)."""
+    out = np.ascontiguousarray(rgb[..., :3], dtype=np.uint8).copy()
+    for item in outlines:
+        shape = item.get("mask_shape")
+        if item["contours"] and (shape is None or tuple(shape) == out.shape[:2]):
+            cv2.drawContours(out, list(item["contours"]), -1, _DETECTION_RGB, 2, cv2.LINE_AA)
+            if item["label_xy"] is not None:
+                draw_text(out, item["label"], tuple(item["label_xy"]), 0.45, _DETECTION_RGB,
+                          outline=True)
+        if item["peduncle_px"] is not None:
+            u, v = item["peduncle_px"]
             cv2.drawMarker(out, (u, v), _PEDUNCLE_RGB, cv2.MARKER_CROSS, 14, 2, cv2.LINE_AA)
             cv2.circle(out, (u, v), 6, _PEDUNCLE_RGB, 1, cv2.LINE_AA)
     return out
+
+
+def draw_detections(rgb: np.ndarray, detections: Iterable[Any]) -> np.ndarray:
+    """Copy of a camera image with each detection's mask outline, peduncle pixel and confidence
+    (:func:`detection_outlines` drawn by :func:`draw_outlines`)."""
+    return draw_outlines(rgb, detection_outlines(detections))
+
+
+def caption_lines(phase: str, label: str, released: int, dual: bool,
+                  coordinated: bool) -> list[str]:
+    """The caption of a harvest video frame (top left)."""
+    mode = (f"mode: dual arm, {'coordinated' if coordinated else 'uncoordinated'}"
+            if dual else "mode: single arm (right tool, left still)")
+    return [f"phase: {phase.replace('_', ' ')}", f"candidate: {label}   released: {released}",
+            mode]
+
+
+def status_lines(t: float, speedup: float) -> list[str]:
+    """The status of a harvest video frame (top right): simulated time [s], playback speed."""
+    return [f"t = {t:6.2f} s", f"x{speedup:.1f} speed"]
 
 
 def compose_frame(overview: np.ndarray, inset: np.ndarray | None = None,
@@ -228,25 +282,32 @@ class OverviewCamera:
 
     def follow(self, target_world: Sequence[float], dt: float) -> np.ndarray:
         """Move the focus point toward ``target_world`` [m] over ``dt`` [s]; returns the focus."""
-        target = np.asarray(target_world, dtype=float)
-        if self._focus is None or dt <= 0.0:
-            self._focus = target.copy()
-        else:
-            blend = 1.0 - math.exp(-self.config.follow_gain * dt)
-            self._focus = self._focus + blend * (target - self._focus)
+        self._focus = follow_focus(self._focus, target_world, dt, self.config.follow_gain)
         return self._focus
 
     def render(self, base_yaw: float = 0.0, width: int | None = None,
                height: int | None = None) -> np.ndarray:
         """Render the overview image (H, W, 3) uint8 RGB from the current focus point."""
+        focus = [0.0, 0.0, 1.0] if self._focus is None else self._focus.tolist()
+        return self.render_at(focus, base_yaw, width, height)
+
+    def render_at(self, focus: Sequence[float], base_yaw: float = 0.0, width: int | None = None,
+                  height: int | None = None, yaw_offset_deg: float = 0.0,
+                  distance_m: float | None = None,
+                  pitch_deg: float | None = None) -> np.ndarray:
+        """Render (H, W, 3) uint8 RGB looking at ``focus`` (world) [m] from ``distance_m``
+        (default ``config.distance_m``), the yaw ``config.yaw_deg + yaw_offset_deg`` [deg]
+        relative to the robot heading ``base_yaw`` [rad], ``pitch_deg`` (default the config's)."""
         import pybullet as p
 
         w, h = _even_size(width or self.config.width, height or self.config.height)
-        focus = [0.0, 0.0, 1.0] if self._focus is None else self._focus.tolist()
-        yaw_deg = math.degrees(base_yaw) - 90.0 + self.config.yaw_deg  # from behind the robot
+        yaw_deg = math.degrees(base_yaw) - 90.0 + self.config.yaw_deg + yaw_offset_deg
         view = p.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=focus, distance=self.config.distance_m, yaw=yaw_deg,
-            pitch=self.config.pitch_deg, roll=0.0, upAxisIndex=2, physicsClientId=self.client,
+            cameraTargetPosition=[float(v) for v in focus],
+            distance=self.config.distance_m if distance_m is None else float(distance_m),
+            yaw=yaw_deg, pitch=self.config.pitch_deg if pitch_deg is None else float(pitch_deg),
+            roll=0.0, upAxisIndex=2,
+            physicsClientId=self.client,
         )
         proj = p.computeProjectionMatrixFOV(
             fov=self.vertical_fov_deg, aspect=w / h, nearVal=0.05, farVal=30.0,
@@ -254,11 +315,60 @@ class OverviewCamera:
         )
         _, _, rgba, _, _ = p.getCameraImage(
             w, h, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK, shadow=0, lightDirection=[0.4, -0.6, 1.0],
+            flags=p.ER_NO_SEGMENTATION_MASK, shadow=0, lightDirection=OVERVIEW_LIGHT,
             lightAmbientCoeff=0.55, lightDiffuseCoeff=0.55, lightSpecularCoeff=0.05,
             physicsClientId=self.client,
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[..., :3]
+
+
+class FrameClock:
+    """When a video frame is due, by simulated time or by control ticks (see the module).
+
+    Args:
+        fps: frames per second of the video [1/s].
+        control_dt: control period T [s].
+        frames_every: 0 = one frame per ``1/fps`` of simulated time; K > 0 = every K ticks.
+    """
+
+    def __init__(self, fps: float, control_dt: float, frames_every: int = 0) -> None:
+        if frames_every < 0:
+            raise VideoError(f"frames_every {frames_every} is negative; allowed: 0 or K ≥ 1")
+        self.fps, self.control_dt, self.frames_every = float(fps), float(control_dt), \
+            int(frames_every)
+        self._next_t = 0.0
+        self._tick = 0
+
+    @property
+    def speedup(self) -> float:
+        """Playback speed relative to simulated time [-]."""
+        if self.frames_every == 0:
+            return 1.0
+        return self.frames_every * self.control_dt * self.fps
+
+    def due(self, t: float) -> bool:
+        """True when a frame is due at simulated time ``t`` [s] (call once per tick)."""
+        if self.frames_every > 0:
+            due = self._tick % self.frames_every == 0
+            self._tick += 1
+            return due
+        # small tolerance so 1/fps steps that fall on a tick are not pushed to the next one
+        if t + 1e-9 >= self._next_t:
+            self._next_t += 1.0 / self.fps
+            if self._next_t <= t:  # the loop jumped (e.g. a long look); do not burst frames
+                self._next_t = t + 1.0 / self.fps
+            return True
+        return False
+
+
+def follow_focus(focus: np.ndarray | None, target_world: Sequence[float], dt: float,
+                 gain: float) -> np.ndarray:
+    """The overview focus point moved toward ``target_world`` [m] over ``dt`` [s] by a
+    first-order lag of rate ``gain`` [1/s] (the target itself when there is no focus yet)."""
+    target = np.asarray(target_world, dtype=float)
+    if focus is None or dt <= 0.0:
+        return target.copy()
+    return focus + (1.0 - math.exp(-gain * dt)) * (target - focus)
 
 
 class EpisodeVideo:
@@ -280,24 +390,19 @@ class EpisodeVideo:
 
     def __init__(self, path: str | Path, client: int, config: VideoConfig, control_dt: float,
                  frames_every: int = 0) -> None:
-        if frames_every < 0:
-            raise VideoError(f"frames_every {frames_every} is negative; allowed: 0 or K ≥ 1")
+        self.clock = FrameClock(config.fps, control_dt, frames_every)
         self.config = config
         self.control_dt = float(control_dt)
         self.frames_every = int(frames_every)
         self.camera = OverviewCamera(client, config)
         self.writer = VideoWriter(path, config.width, config.height, config.fps, config.quality)
-        self._next_t = 0.0
         self._last_t: float | None = None
         self._head: np.ndarray | None = None
-        self._tick = 0
 
     @property
     def speedup(self) -> float:
         """Playback speed relative to simulated time [-]."""
-        if self.frames_every == 0:
-            return 1.0
-        return self.frames_every * self.control_dt * self.config.fps
+        return self.clock.speedup
 
     @property
     def frames_written(self) -> int:
@@ -310,23 +415,13 @@ class EpisodeVideo:
 
     def due(self, t: float) -> bool:
         """True when a frame is due at simulated time ``t`` [s] (call once per tick)."""
-        if self.frames_every > 0:
-            due = self._tick % self.frames_every == 0
-            self._tick += 1
-            return due
-        # small tolerance so 1/fps steps that fall on a tick are not pushed to the next one
-        if t + 1e-9 >= self._next_t:
-            self._next_t += 1.0 / self.config.fps
-            if self._next_t <= t:  # the loop jumped (e.g. a long look); do not burst frames
-                self._next_t = t + 1.0 / self.config.fps
-            return True
-        return False
+        return self.clock.due(t)
 
     def tick(self, t: float, focus_world: Sequence[float], base_yaw: float = 0.0,
-             caption: Sequence[str] = (), status: Sequence[str] = ()) -> bool:
+             caption: Sequence[str] = (), status: Sequence[str] = (), phase: str = "") -> bool:
         """Advance the camera filter and, when a frame is due, render and encode it.
 
-        Returns True when a frame was written.
+        Returns True when a frame was written (``phase`` is for recorders; unused here).
         """
         dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
         self._last_t = t

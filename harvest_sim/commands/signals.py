@@ -65,6 +65,13 @@ def shield() -> None:
         signal.signal(signal.SIGTERM, _ignore)
 
 
+def rearm() -> None:
+    """Undo :func:`shield`: SIGTERM raises :class:`Terminated` again (for a long step after the
+    cleanup, e.g. rendering a run's video, that a second signal may cut short)."""
+    if _active:
+        signal.signal(signal.SIGTERM, _raise_terminated)
+
+
 def exit_status(exc: BaseException, interrupted: int = 130) -> int:
     """The exit status of an interrupted command: 143 for SIGTERM, ``interrupted`` for Ctrl-C."""
     return int(getattr(exc, "exit_status", interrupted))

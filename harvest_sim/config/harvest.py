@@ -241,6 +241,23 @@ class GripperConfig(StrictModel):
     )
 
 
+class VideoView(StrictModel):
+    """A named camera of ``harvest-sim render --camera NAME`` (project's choices as defaults)."""
+
+    distance_m: float = Field(3.0, gt=0.2, le=30.0, description="Distance from the target [m].")
+    yaw_deg: float = Field(
+        0.0, ge=-360.0, le=360.0,
+        description="Camera yaw [deg]: with relative_to_robot, relative to the robot heading "
+        "(0: from behind the robot); otherwise PyBullet's camera yaw in the world.",
+    )
+    pitch_deg: float = Field(-25.0, ge=-89.0, le=89.0, description="Pitch [deg].")
+    target_m: vector(3, -1e3, 1e3) | None = Field(
+        None, description="Fixed target point in the world [m]; null: follow the active tool "
+        "like the overview camera.",
+    )
+    relative_to_robot: bool = Field(True, description="Yaw taken relative to the robot heading.")
+
+
 class VideoConfig(StrictModel):
     """Offscreen video of the run (project's choices)."""
 
@@ -263,6 +280,11 @@ class VideoConfig(StrictModel):
         description="First-order rate at which the overview camera follows the active tool [1/s].",
     )
     quality: int = Field(7, ge=1, le=10, description="imageio-ffmpeg quality, 10 = best [-].")
+    views: dict[str, VideoView] = Field(
+        default_factory=dict,
+        description="Named cameras for `harvest-sim render RUN --camera NAME` (besides overview, "
+        "head and orbit).",
+    )
 
 
 class HarvestConfig(StrictModel):

@@ -46,12 +46,17 @@ class HarvestEpisode:
         on_progress: called with (event, info dict) at phase changes (progress bars).
         detector: a harvest_sim.detectors.GuardedDetector; default: the scenario's
             (``perception.detector``, built with the world for the oracle).
+        record: keep the scene recording (harvest_sim.replay.SceneRecorder, ``self.scene``)
+            that ``harvest-sim render`` redraws the video from.
+        frames_every: the recording's clock: 0 = ``harvest.video.fps`` frames per simulated
+            second; K > 0 = one frame every K control ticks.
     """
 
     def __init__(self, scenario: Scenario, seed: int, client: int,
                  video: Callable[[int, float], Any] | None = None,
                  on_progress: Callable[[str, dict], None] | None = None,
-                 detector: Any = None) -> None:
+                 detector: Any = None, record: bool = True, frames_every: int = 0) -> None:
+        from harvest_sim.replay import SceneRecorder
         from harvest_sim.world import World
 
         if scenario.harvest is None:
@@ -97,10 +102,16 @@ class HarvestEpisode:
                                    cfg.settle_speed_mps)
         self.skills.observers.append(TargetSeries(self.runner.recorder, ctl.active_sides))
         self.video = video(client, self.runner.dt) if video is not None else None
-        if self.video is not None:
+        if self.video is not None:  # frames rendered while simulating
             self.skills.observers.append(VideoObserver(self.video, model, ctl.dual,
                                                        lambda: self.policy.releases))
             self.skills.view_observers.append(self.video.set_head_view)
+        self.scene = SceneRecorder(world, scenario, self.seed, self.runner.dt, frames_every) \
+            if record else None
+        if self.scene is not None:  # the state of each frame, rendered afterwards
+            self.skills.observers.append(VideoObserver(self.scene, model, ctl.dual,
+                                                       lambda: self.policy.releases))
+            self.skills.view_observers.append(self.scene.on_view)
         self.wall_time_s: float | None = None
         self.scored: tuple | None = None
 
@@ -214,8 +225,11 @@ class HarvestEpisode:
                 "mode": self.cfg.mode}
 
     def write_outputs(self, run_dir: Path) -> list[Path]:
-        """timeseries.npz and the plots of seed Figs. 29–31 into ``run_dir``."""
+        """timeseries.npz, replay.npz (the scene recording) and the plots of seed Figs. 29–31
+        into ``run_dir``."""
         rec = self.runner.recorder
         out = [rec.write(Path(run_dir))]
+        if self.scene is not None:
+            out.append(self.scene.write(Path(run_dir)))
         out += write_plots(Path(run_dir), rec.arrays(), self.model)
         return out

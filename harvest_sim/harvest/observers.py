@@ -40,20 +40,23 @@ class TargetSeries:
 
 
 class VideoObserver:
-    """Feeds harvest_sim.video.EpisodeVideo: a frame when due, with the phase and the time."""
+    """Feeds the video of the run: harvest_sim.video.EpisodeVideo (frames rendered inline) or
+    harvest_sim.replay.SceneRecorder (the world's state recorded at the video rate, rendered
+    afterwards), both through ``tick(t, focus, base_yaw, caption, status)``."""
 
     def __init__(self, video, model, dual: bool, released) -> None:
         self.video, self.model, self.dual, self.released = video, model, dual, released
         self._yaw = model.q_index("base_yaw")
 
     def __call__(self, skills, ctx) -> None:
-        mode = (f"mode: dual arm, {'coordinated' if skills.u.coordinated else 'uncoordinated'}"
-                if self.dual else "mode: single arm (right tool, left still)")
-        caption = [f"phase: {skills.phase.replace('_', ' ')}",
-                   f"candidate: {skills.label}   released: {self.released()}", mode]
-        status = [f"t = {ctx.t:6.2f} s", f"x{self.video.speedup:.1f} speed"]
+        from harvest_sim.video import caption_lines, status_lines
+
+        coordinated = bool(skills.u.coordinated)
+        caption = caption_lines(skills.phase, skills.label, self.released(), self.dual,
+                                coordinated)
+        status = status_lines(ctx.t, self.video.speedup)
         self.video.tick(ctx.t, skills.tool_pose("right")[:3, 3], float(ctx.q[self._yaw]),
-                        caption, status)
+                        caption, status, phase=skills.phase)
 
 
 def write_plots(run_dir: Path, arrays: dict, model, sides=SIDES) -> list[Path]:

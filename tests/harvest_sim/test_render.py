@@ -1,0 +1,163 @@
+"""Record once, render many: the scene recording redraws the inline video pixel for pixel;
+``harvest-sim render`` re-renders a run from other cameras, in worker processes, and leaves no
+partial file when interrupted; bad input exits 2 with one line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import imageio.v2 as iio
+import numpy as np
+import pybullet as p
+import pytest
+
+from harvest_sim.cli import main
+from harvest_sim.harvest.episode import HarvestEpisode
+from harvest_sim.render import FrameRenderer, RenderSpec, render_video
+from harvest_sim.replay import REPLAY_FILE, Replay
+from harvest_sim.scenario import load_scenario
+from harvest_sim.video import EpisodeVideo
+
+# one bunch, small images, one scan view, a short episode (stopped after the scan)
+_SMALL = """schema: harvest-sim/scenario/1
+name: small_render
+robot: farming_robot
+world:
+  row: {canopy_height_m: [1.70, 1.80]}
+  box: {size_m: [0.30, 0.40, 0.16], offset_m: [0.62, -0.17]}
+  bunches: {count: [1, 1], span_m: 0.2, centre_offset_m: 0.15, lateral_offset_m: [-0.2, -0.16],
+            drop_m: [0.20, 0.32]}
+  leaves: {canopy_density_per_m2: 5.0, near_bunch: [0, 0]}
+  placement: {distance_from_row_m: 0.95, along_row_m: 0.0}
+camera: {width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
+         scan: {views: 1, span_m: 0.0, target_height_m: 1.40}}
+harvest:
+  prerelease_height_m: 0.12
+  video:
+    width: 320
+    height: 180
+    inset_width: 96
+    views: {side: {distance_m: 3.0, yaw_deg: 60.0, pitch_deg: -15.0}}
+"""
+FRAMES_EVERY = 25
+
+
+class _Frames(EpisodeVideo):
+    """The inline video, keeping every composed frame."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.frames: list[np.ndarray] = []
+        write = self.writer.write
+
+        def keep(frame: np.ndarray) -> None:
+            self.frames.append(frame.copy())
+            write(frame)
+
+        self.writer.write = keep
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> tuple[Path, list[np.ndarray]]:
+    """A whole one-bunch episode (scan, grasp, cut, transport, release: the bunch hanging, held
+    and free) with the inline video and the recording side by side: (run directory, inline
+    frames)."""
+    tmp = tmp_path_factory.mktemp("render")
+    path = tmp / "small.yaml"
+    path.write_text(_SMALL)
+    scenario = load_scenario(path)
+    client = p.connect(p.DIRECT)
+    try:
+        video = {}
+
+        def make(client_id: int, dt: float) -> _Frames:
+            video["v"] = _Frames(tmp / "inline.mp4", client_id, scenario.harvest.video, dt,
+                                 FRAMES_EVERY)
+            return video["v"]
+
+        episode = HarvestEpisode(scenario, 0, client, make, frames_every=FRAMES_EVERY)
+        episode.run()
+        episode.scene.write(tmp)
+        video["v"].close()
+    finally:
+        p.disconnect(client)
+    (tmp / "report.json").write_text(json.dumps({"schema": "harvest-sim/report/1"}))
+    return tmp, video["v"].frames
+
+
+def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded) -> None:
+    run_dir, inline = recorded
+    replay = Replay(run_dir / REPLAY_FILE)
+    assert len(replay) == len(inline) > 5
+    assert (replay.data["view"] >= 0).any(), "the scan view must be in the recording"
+    states = set(np.unique(replay.data["bunch_state"]).tolist())
+    assert states == {0, 1, 2}, f"hanging, free and held all recorded: {states}"
+    renderer = FrameRenderer(RenderSpec(str(run_dir / REPLAY_FILE)))
+    try:
+        diffs = []
+        for i, frame in enumerate(inline):
+            again = renderer.render(i)
+            assert again.shape == frame.shape
+            diffs.append(np.abs(again.astype(int) - frame.astype(int)))
+    finally:
+        renderer.close()
+    # Equal pixel for pixel but for round-off: a state set from its recorded values (float64)
+    # is the live state to ~1e-16 (PyBullet keeps a bunch's base at its centre of mass and
+    # returns it through the inertial offset; the robot's links come from resetJointState's
+    # forward kinematics instead of the step's), which can flip the shading of an edge pixel by
+    # one level. Measured: 2 of 111 frames, 1-2 pixels each, by 1 level of 255. Bound: at most
+    # 2 levels, on at most 10 pixels of a frame, on at most 5 % of the frames.
+    bad = [(i, int(d.max()), int(np.count_nonzero(d.any(2)))) for i, d in enumerate(diffs)
+           if d.any()]
+    assert all(level <= 2 and pixels <= 10 for _, level, pixels in bad), bad
+    assert len(bad) <= 0.05 * len(inline), bad
+
+
+def test_render_from_other_cameras_with_workers(recorded, tmp_path) -> None:
+    run_dir, inline = recorded
+    for camera, workers in (("head", 2), ("orbit", 0), ("side", 1)):
+        out = tmp_path / f"{camera}.mp4"
+        result = render_video(run_dir, out, camera=camera, workers=workers, fps=10)
+        assert result.path == out and out.stat().st_size > 0
+        reader = iio.get_reader(str(out))
+        n = sum(1 for _ in reader)
+        reader.close()
+        assert n == result.frames == len(Replay(run_dir / REPLAY_FILE).frame_indices(10))
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_interrupted_render_leaves_no_partial_file(recorded, tmp_path, monkeypatch) -> None:
+    run_dir, _ = recorded
+    calls = {"n": 0}
+    real = FrameRenderer.render
+
+    def render(self, i, k=None):
+        calls["n"] += 1
+        if calls["n"] > 3:
+            raise KeyboardInterrupt
+        return real(self, i, k)
+
+    monkeypatch.setattr(FrameRenderer, "render", render)
+    out = tmp_path / "cut.mp4"
+    with pytest.raises(KeyboardInterrupt):
+        render_video(run_dir, out, workers=0)
+    assert not out.exists() and not list(tmp_path.glob(".*"))
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--camera", "nowhere"], "--camera"), (["--fps", "0"], "--fps"),
+    (["--size", "12by3"], "--size"), (["--size", "10x10"], "--size"),
+    (["--workers", "-1"], "--workers"),
+])
+def test_bad_render_input_exits_2_with_one_line(recorded, capsys, argv, field) -> None:
+    run_dir, _ = recorded
+    assert main(["render", str(run_dir), *argv, "--out", str(run_dir / "x.mp4")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and field in err, err
+
+
+def test_render_of_a_directory_without_a_recording_exits_2(tmp_path, capsys) -> None:
+    assert main(["render", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and REPLAY_FILE in err
