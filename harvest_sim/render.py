@@ -60,6 +60,7 @@ class RenderSpec:
     replay: str
     camera: str = "overview"
     size: tuple[int, int] | None = None
+    fast: bool = True   # harvest_sim.fast_render for overview frames (same pixels, faster)
 
 
 @dataclass
@@ -121,6 +122,11 @@ class FrameRenderer:
             p.disconnect(self.client)
             raise
         self.overview = OverviewCamera(self.client, self.cfg)
+        self.accelerator = None
+        if spec.fast:
+            from harvest_sim.fast_render import OverviewAccelerator
+
+            self.accelerator = self.overview.accelerator = OverviewAccelerator(self.world)
         default = ((scenario.camera.width, scenario.camera.height) if spec.camera == "head"
                    else (self.cfg.width, self.cfg.height))
         self.size = _even_size(*(spec.size or default))
@@ -137,7 +143,7 @@ class FrameRenderer:
             view = self.replay.view(v)
             apply_state(self.world, self.replay.joint_names, view["q"], view["bunch_pose"],
                         view["box_pose"])
-            rgb = self.world.camera.render(noise=False).rgb
+            rgb = self._head_image()
             self._inset = (v, draw_outlines(rgb, view["outlines"]))
         return self._inset[1]
 
@@ -158,12 +164,17 @@ class FrameRenderer:
             image = self.overview.render_at(f["focus"], yaw, w, h, ORBIT_DEG_PER_S * playback,
                                             ORBIT_DISTANCE_FACTOR * self.cfg.distance_m)
         elif camera == "head":
-            image = self.world.camera.render(noise=False).rgb
+            image = self._head_image()
             if image.shape[:2] != (h, w):
                 image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
         else:
             image = self._named_view(camera, f, yaw, w, h)
         return compose_frame(image, inset, f["caption"], f["status"], self.cfg.inset_width)
+
+    def _head_image(self) -> np.ndarray:
+        """The head camera's RGB now, rendered from the world's own bodies."""
+        with self.accelerator.head_mode() if self.accelerator else contextlib.nullcontext():
+            return self.world.camera.render(noise=False).rgb
 
     def _named_view(self, name: str, f: dict, yaw: float, w: int, h: int) -> np.ndarray:
         view = self.cfg.views[name]
@@ -175,6 +186,8 @@ class FrameRenderer:
     def close(self) -> None:
         import pybullet as p
 
+        if self.accelerator is not None:
+            self.accelerator.close()
         with contextlib.suppress(Exception):
             p.disconnect(self.client)
 
@@ -258,13 +271,14 @@ def _ordered(submit: Any, chunks: list, workers: int) -> Iterator[tuple[list, fl
 def render_video(run_dir: str | Path, out: str | Path | None = None, camera: str = "overview",
                  fps: float | None = None, size: tuple[int, int] | None = None,
                  workers: int = 2, scheduler: str | None = None,
-                 progress: bool = False) -> RenderResult:
+                 progress: bool = False, fast: bool = True) -> RenderResult:
     """Render ``run_dir``'s recording into ``out`` (default ``run_dir/video.mp4`` for the
     overview camera, ``run_dir/video_<camera>.mp4`` otherwise).
 
     ``fps`` [1/s]: frames per second of the file (default: the recording's); the video plays at
     the recording's speed, recorded frames are held or skipped. ``workers``: local processes
-    (0: this process); ``scheduler``: a Dask scheduler address instead. Raises ScenarioError for
+    (0: this process); ``scheduler``: a Dask scheduler address instead; ``fast``: overview
+    frames through harvest_sim.fast_render (the same pixels, faster). Raises ScenarioError for
     bad input; an interrupted render (KeyboardInterrupt) leaves no partial file.
     """
     from harvest_sim.video import VideoWriter, _even_size
@@ -285,7 +299,7 @@ def render_video(run_dir: str | Path, out: str | Path | None = None, camera: str
                             "simulated at least one video frame")
     out = Path(out) if out is not None else run_dir / (
         "video.mp4" if camera == "overview" else f"video_{camera}.mp4")
-    spec = RenderSpec(str((run_dir / REPLAY_FILE).resolve()), camera, size)
+    spec = RenderSpec(str((run_dir / REPLAY_FILE).resolve()), camera, size, fast)
     cfg = scenario.harvest.video
     default = ((scenario.camera.width, scenario.camera.height) if camera == "head"
                else (cfg.width, cfg.height))

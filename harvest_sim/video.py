@@ -279,6 +279,8 @@ class OverviewCamera:
     config: VideoConfig
     vertical_fov_deg: float = 50.0  # project's choice
     _focus: np.ndarray | None = None
+    #: a harvest_sim.fast_render.OverviewAccelerator (render workers), or None
+    accelerator: Any = None
 
     def follow(self, target_world: Sequence[float], dt: float) -> np.ndarray:
         """Move the focus point toward ``target_world`` [m] over ``dt`` [s]; returns the focus."""
@@ -313,11 +315,13 @@ class OverviewCamera:
             fov=self.vertical_fov_deg, aspect=w / h, nearVal=0.05, farVal=30.0,
             physicsClientId=self.client,
         )
+        light = {"shadow": 0, "lightDirection": OVERVIEW_LIGHT, "lightAmbientCoeff": 0.55,
+                 "lightDiffuseCoeff": 0.55, "lightSpecularCoeff": 0.05}
+        if self.accelerator is not None:  # harvest_sim.fast_render (render workers)
+            return self.accelerator.render(view, proj, w, h, self.vertical_fov_deg, light)
         _, _, rgba, _, _ = p.getCameraImage(
             w, h, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK, shadow=0, lightDirection=OVERVIEW_LIGHT,
-            lightAmbientCoeff=0.55, lightDiffuseCoeff=0.55, lightSpecularCoeff=0.05,
-            physicsClientId=self.client,
+            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client, **light,
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[..., :3]
 

@@ -181,6 +181,7 @@ class World:
         palette.load(client)
 
         self.ground = vineyard.create_ground(client)
+        self.trellis_mesh = trellis_mesh  # kept for harvest_sim.fast_render's overview copy
         self.trellis = vineyard.create_trellis(client, cfg, self.layout, trellis_mesh, palette,
                                                collision=False)
         self.leaves = vineyard.create_leaves(client, leaves_mesh, palette)

@@ -86,14 +86,17 @@ def recorded(tmp_path_factory) -> tuple[Path, list[np.ndarray]]:
     return tmp, video["v"].frames
 
 
-def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded) -> None:
+@pytest.mark.parametrize("fast", [True, False])
+def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded, fast) -> None:
+    """Every frame of the inline video drawn again from the recording (with and without the
+    ground filled in after the render, harvest_sim.fast_render)."""
     run_dir, inline = recorded
     replay = Replay(run_dir / REPLAY_FILE)
     assert len(replay) == len(inline) > 5
     assert (replay.data["view"] >= 0).any(), "the scan view must be in the recording"
     states = set(np.unique(replay.data["bunch_state"]).tolist())
     assert states == {0, 1, 2}, f"hanging, free and held all recorded: {states}"
-    renderer = FrameRenderer(RenderSpec(str(run_dir / REPLAY_FILE)))
+    renderer = FrameRenderer(RenderSpec(str(run_dir / REPLAY_FILE), fast=fast))
     try:
         diffs = []
         for i, frame in enumerate(inline):
@@ -161,3 +164,20 @@ def test_render_of_a_directory_without_a_recording_exits_2(tmp_path, capsys) -> 
     assert main(["render", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and REPLAY_FILE in err
+
+
+def test_split_long_edges_keeps_the_surface_and_leaves_no_long_edge() -> None:
+    import trimesh
+
+    from harvest_sim.fast_render import split_long_edges
+
+    mesh = trimesh.creation.cylinder(radius=0.01, segment=[[0, 0, 0], [3.0, 0, 0]], sections=6)
+    uvs = np.tile([0.25, 0.75], (len(mesh.vertices), 1))
+    v, f, uv = split_long_edges(mesh.vertices, mesh.faces, uvs, 0.4)
+    edges = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
+    assert edges.max() <= 0.4 and len(f) > len(mesh.faces)
+    split = trimesh.Trimesh(v, f, process=False)
+    assert split.area == pytest.approx(mesh.area, rel=1e-9)
+    assert np.allclose(uv, [0.25, 0.75])
+    # conforming: every edge is shared by exactly two faces (closed, no T-junction)
+    assert trimesh.Trimesh(v, f).is_watertight
