@@ -23,7 +23,10 @@ Entries:
 * ``detect_frame`` vs ``render_frame`` (the head camera of the default scenario, 640×480), and
   ``render_frame_field`` (the same view with ``world.appearance: field``) vs ``render_frame``;
 * ``episode_realtime_factor`` of the default scenario without and with video;
-* ``sweep_2_workers`` vs ``sweep_1_worker`` on the same seeds, and their parallel efficiency.
+* ``sweep_2_workers`` vs ``sweep_1_worker`` on the same seeds, and their parallel efficiency;
+* section ``render`` (harvest_sim/bench_render.py): the overview frame before/after
+  harvest_sim.fast_render, and the README's first command with the inline video vs recorded
+  and rendered on 1 and 2 workers.
 """
 
 from __future__ import annotations
@@ -437,6 +440,9 @@ def bench_episodes(settings: BenchSettings, workdir: Path, seed: int = 0) -> lis
         _, report = run_episode(DEFAULT_SCENARIO, seed, workdir / name, video=video)
         summ = report.get("summary") or {}
         rtf = summ.get("real_time_factor")
+        render_s = (report.get("video_render") or {}).get("wall_time_s")
+        if rtf is not None and render_s is not None:  # the video is rendered after the episode
+            rtf = summ["sim_time_s"] / (summ["wall_time_s"] + render_s)
         if rtf is None:
             out.append(skipped_entry(name, f"episode ended with {report.get('outcome')}: "
                                            f"{report.get('error')}"))
@@ -444,7 +450,9 @@ def bench_episodes(settings: BenchSettings, workdir: Path, seed: int = 0) -> lis
         out.append(value_entry(name, float(rtf), "x real time",
                                note=f"{DEFAULT_SCENARIO} seed {seed}, {'with' if video else 'no'} "
                                     f"video; simulated {summ.get('sim_time_s'):.1f} s in "
-                                    f"{summ.get('wall_time_s'):.1f} s wall"))
+                                    f"{summ.get('wall_time_s'):.1f} s wall"
+                                    + (f" + {render_s:.1f} s rendering on 2 workers"
+                                       if render_s is not None else "")))
     return out
 
 
@@ -492,7 +500,7 @@ def bench_sweep(settings: BenchSettings, workdir: Path) -> list[dict]:
 # ------------------------------------------------------------------------------------------------
 # the whole bench
 # ------------------------------------------------------------------------------------------------
-SECTIONS = ("hqp", "kinematics", "perception", "episode", "sweep")
+SECTIONS = ("hqp", "kinematics", "perception", "episode", "sweep", "render")
 
 
 def run_bench(quick: bool = False, out: Path | None = None,
@@ -537,6 +545,16 @@ def run_bench(quick: bool = False, out: Path | None = None,
             results += _section([("sweep_1_worker", None), ("sweep_2_workers", "sweep_1_worker"),
                                  ("sweep_parallel_efficiency", None)],
                                 lambda: bench_sweep(settings, workdir))
+        if "render" in sections:
+            from harvest_sim import bench_render
+
+            results += _section(bench_render.NAMES[:3],
+                                lambda: bench_render.bench_frames(settings.frames))
+            results += (_section(bench_render.NAMES[3:],
+                                 lambda: bench_render.bench_video(workdir))
+                        if settings.episodes else
+                        [skipped_entry(n, "--quick: the README's first command takes minutes", vs)
+                         for n, vs in bench_render.NAMES[3:]])
     payload = {
         "schema": BENCH_SCHEMA,
         "quick": bool(quick),

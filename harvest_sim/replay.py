@@ -51,12 +51,7 @@ def capture_state(world: Any, joint_names: Sequence[str]) -> dict[str, np.ndarra
     q = np.asarray(world.robot.read_q(joint_names), dtype=float)
     poses = np.empty((len(world.bunches), 7))
     state = np.zeros(len(world.bunches), dtype=np.int8)
-    held = set()
-    if world.grasping is not None:
-        for side in ("left", "right"):
-            index = world.grasping.held_bunch(side)
-            if index is not None:
-                held.add(int(index))
+    held = set() if world.grasping is None else {int(i) for i in world.grasping.holding().values()}
     for i, bunch in enumerate(world.bunches):
         pos, quat = p.getBasePositionAndOrientation(bunch.body, physicsClientId=client)
         poses[i, :3], poses[i, 3:] = pos, quat
@@ -144,7 +139,7 @@ class SceneRecorder:
     # ---- output -------------------------------------------------------------------------------
     def arrays(self) -> dict[str, np.ndarray]:
         """Everything recorded as named arrays (the keys of ``replay.npz``, docs/CONTRACTS.md)."""
-        n, nv, nb = len(self._frames), len(self._views), len(self.world.bunches)
+        n, nb = len(self._frames), len(self.world.bunches)
         nq = len(self.joint_names)
 
         def stack(rows: list[dict], key: str, shape: tuple, dtype: Any = float) -> np.ndarray:
@@ -173,7 +168,6 @@ class SceneRecorder:
             "view_box_pose": stack(views, "box_pose", (7,)),
         }
         out.update(_pack_outlines([v["outlines"] for v in views]))
-        assert out["view_t"].shape == (nv,)
         return out
 
     def write(self, run_dir: Path) -> Path:
