@@ -41,9 +41,9 @@ log = logging.getLogger(__name__)
 
 #: Cameras every run has; a scenario adds its named views (``harvest.video.views``).
 CAMERAS = ("overview", "head", "orbit")
-#: Frames per task sent to a worker (project's choice: about a second of video, so a 2-worker
-#: render keeps both busy and the parent holds at most a few chunks, ~1.5 MB per 960×540 frame).
-CHUNK_FRAMES = 30
+#: Frames per task sent to a worker (project's choice: half a second of video, so a 2-worker
+#: render keeps both busy and the parent holds at most 4 chunks, ~1.5 MB per 960×540 frame).
+CHUNK_FRAMES = 15
 #: Chunks in flight per worker (the rest wait: memory stays bounded).
 CHUNKS_AHEAD = 2
 #: Orbit camera: turn rate [deg per second of video] and distance factor over the overview's.
@@ -235,16 +235,16 @@ def _run_inline(spec: RenderSpec, chunks: list) -> Iterator[tuple[list, float]]:
 def _run_pool(spec: RenderSpec, chunks: list, workers: int) -> Iterator[tuple[list, float]]:
     from harvest_sim.sweep import _kill_pool, _thread_env
 
-    with _thread_env():
+    with _thread_env():  # the children start on the first submits and read it then
         pool = cf.ProcessPoolExecutor(max_workers=workers,
                                       mp_context=multiprocessing.get_context("spawn"),
                                       initializer=_init_worker, initargs=(os.getpid(),))
-    try:
-        yield from _ordered(lambda c: pool.submit(render_chunk, spec, c), chunks, workers)
-    except BaseException:
-        _kill_pool(pool)
-        raise
-    pool.shutdown(wait=True)
+        try:
+            yield from _ordered(lambda c: pool.submit(render_chunk, spec, c), chunks, workers)
+        except BaseException:
+            _kill_pool(pool)
+            raise
+        pool.shutdown(wait=True)
 
 
 def _run_dask(spec: RenderSpec, chunks: list, address: str) -> Iterator[tuple[list, float]]:

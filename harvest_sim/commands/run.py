@@ -1,7 +1,9 @@
 """``harvest-sim run [SCENARIO] [--seed N] [--out DIR] [--video] [--gui] [--frames-every K]``.
 
 Runs one harvesting episode and writes the run directory: ``report.json`` (schema
-harvest-sim/report/1), ``timeseries.npz``, ``plots/*.png`` and, with ``--video``, ``video.mp4``.
+harvest-sim/report/1), ``timeseries.npz``, ``replay.npz`` (the scene at the video rate),
+``plots/*.png`` and, with ``--video``, ``video.mp4``: the episode runs at full speed, then the
+video is rendered from ``replay.npz`` on ``--video-workers`` processes (harvest_sim.render).
 Ctrl-C, SIGTERM or an error inside the episode still leaves a valid ``report.json``
 (``"outcome": "interrupted"`` or ``"error"`` with the message), the timeseries and plots of what
 ran and a playable video up to that point.
@@ -39,7 +41,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         help="episode seed (default: the scenario's seed)")
     parser.add_argument("--out", type=Path, default=None,
                         help="run directory (default: runs/<scenario>-seed<N>)")
-    parser.add_argument("--video", action="store_true", help="write video.mp4 (offscreen)")
+    parser.add_argument("--video", action="store_true",
+                        help="write video.mp4 (offscreen; rendered from the recording after the "
+                             "episode)")
+    parser.add_argument("--video-workers", type=int, default=2, metavar="N",
+                        help="processes that render the video (default 2; 0 = this process)")
     parser.add_argument("--gui", action="store_true", help="open the PyBullet GUI")
     parser.add_argument("--frames-every", type=int, default=0, metavar="K",
                         help="one video frame every K control ticks (default 0: 30 frames per "
@@ -57,10 +63,14 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``harvest-sim run``."""
     check_seed(args.seed)
     check_out_dir(args.out if args.out is not None else Path("runs"))
+    if args.video_workers < 0:
+        from harvest_sim.exceptions import ScenarioError
+
+        raise ScenarioError(f"--video-workers {args.video_workers}: allowed: an integer >= 0")
     status, report = run_episode(args.scenario, args.seed, args.out, video=args.video,
                                  gui=args.gui, frames_every=args.frames_every,
                                  progress=not args.no_progress, detector=args.detector,
-                                 rerun=args.rerun)
+                                 rerun=args.rerun, video_workers=args.video_workers)
     summary = report.get("summary") or {}
     out = args.out or Path("runs") / f"{report['scenario_name']}-seed{report['seed']}"
     line = (f"{report['outcome']}: {summary.get('in_box', 0)}/{summary.get('bunches', '?')} "

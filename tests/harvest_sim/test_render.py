@@ -181,3 +181,14 @@ def test_split_long_edges_keeps_the_surface_and_leaves_no_long_edge() -> None:
     assert np.allclose(uv, [0.25, 0.75])
     # conforming: every edge is shared by exactly two faces (closed, no T-junction)
     assert trimesh.Trimesh(v, f).is_watertight
+
+
+def test_render_on_a_dask_cluster(recorded, tmp_path) -> None:
+    distributed = pytest.importorskip("distributed")
+    run_dir, _ = recorded
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        result = render_video(run_dir, tmp_path / "dask.mp4", fps=5,
+                              scheduler=cluster.scheduler_address)
+    assert result.frames == len(Replay(run_dir / REPLAY_FILE).frame_indices(5)) > 0
+    assert result.path.stat().st_size > 0
