@@ -279,7 +279,9 @@ def render_video(run_dir: str | Path, out: str | Path | None = None, camera: str
     the recording's speed, recorded frames are held or skipped. ``workers``: local processes
     (0: this process); ``scheduler``: a Dask scheduler address instead; ``fast``: overview
     frames through harvest_sim.fast_render (the same pixels, faster). Raises ScenarioError for
-    bad input; an interrupted render (KeyboardInterrupt) leaves no partial file.
+    bad input; an interrupted render (KeyboardInterrupt) leaves no partial file. The workers are
+    spawned: a script that calls this with ``workers > 0`` needs the
+    ``if __name__ == "__main__":`` guard (multiprocessing's rule for the spawn start method).
     """
     from harvest_sim.video import VideoWriter, _even_size
 
