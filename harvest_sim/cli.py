@@ -15,7 +15,7 @@ import sys
 from harvest_sim.commands.signals import exit_status, terminate_as_interrupt
 from harvest_sim.exceptions import HarvestSimError
 
-COMMANDS = ("run", "validate", "perceive", "sweep", "bench", "show", "dataset")
+COMMANDS = ("run", "validate", "perceive", "sweep", "envelope", "bench", "show", "dataset")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 

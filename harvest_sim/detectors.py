@@ -16,7 +16,11 @@ Loading problems (no such module or file, no such factory, the factory raises, t
 running are not: :class:`GuardedDetector` catches a ``detect`` that raises or returns something
 that is not a list (that view gives no detections) and drops single bad detections (NaN or
 infinite values, outside the camera's range or view, wrong types; :mod:`perception.guard`), logs
-and counts each, and :meth:`GuardedDetector.stats` reports them for report.json.
+and counts each, and :meth:`GuardedDetector.stats` reports them for report.json. A user's
+``detect`` runs in a daemon thread bounded by ``perception.detector_timeout_s``: one that does
+not return in time gives no detections for that view, and while it still hangs later views are
+skipped without calling it again (a hung thread cannot be killed; being a daemon, it does not
+keep the process alive at exit).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import importlib
 import importlib.util
 import logging
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -52,6 +57,37 @@ class DetectorLoadError(ScenarioError):
     """The scenario's detector cannot be loaded or built (bad input, exit status 2)."""
 
 
+class DetectorTimeout(Exception):
+    """A user's ``detect`` did not return within the timeout (or an earlier call still hangs)."""
+
+
+class _BoundedCall:
+    """``fn(arg)`` in a daemon thread; :meth:`result` waits up to a timeout."""
+
+    def __init__(self, fn: Callable, arg: Any) -> None:
+        self.done = threading.Event()
+        self.value: Any = None
+        self.error: BaseException | None = None
+        threading.Thread(target=self._run, args=(fn, arg), daemon=True,
+                         name="harvest-sim-detect").start()
+
+    def _run(self, fn: Callable, arg: Any) -> None:
+        try:
+            self.value = fn(arg)
+        except BaseException as exc:  # handed to the caller's thread
+            self.error = exc
+        finally:
+            self.done.set()
+
+    def result(self, timeout_s: float) -> Any:
+        if not self.done.wait(timeout_s):
+            raise DetectorTimeout(f"detect() did not return within {timeout_s:g} s "
+                                  "(perception.detector_timeout_s); abandoned")
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
 class GuardedDetector:
     """A detector whose ``detect`` never raises, with counts of what went wrong.
 
@@ -60,11 +96,17 @@ class GuardedDetector:
         kind: ``builtin``, ``oracle``, ``module`` or ``file``.
         source: the ``perception.detector`` value it was built from.
         min_range_m, max_range_m: the camera's depth range [m]; a cut point outside is refused.
+        timeout_s: bound of one ``detect`` call [s] (it then runs in a daemon thread); None runs
+            it inline, unbounded (the builtin and oracle detectors).
     """
 
     def __init__(self, inner: Any, kind: str, source: str, min_range_m: float,
-                 max_range_m: float) -> None:
+                 max_range_m: float, timeout_s: float | None = None) -> None:
         self.inner = inner
+        self.timeout_s = None if timeout_s is None else float(timeout_s)
+        self._hung: _BoundedCall | None = None
+        self.frames_timed_out = 0
+        self.frames_skipped_hung = 0
         self.kind = kind
         self.source = source
         self.min_range_m, self.max_range_m = float(min_range_m), float(max_range_m)
@@ -99,7 +141,11 @@ class GuardedDetector:
         self.frames += 1
         t0 = time.perf_counter()
         try:
-            raw = self.inner.detect(frame)
+            raw = self._call(frame)
+        except DetectorTimeout as exc:
+            self.detect_time_s += time.perf_counter() - t0
+            self._frame_error(frame, str(exc))
+            return self._notify(frame, [])
         except Exception as exc:  # a user's detector may fail in any way; the run goes on
             self.detect_time_s += time.perf_counter() - t0
             self._frame_error(frame, f"detect() raised {type(exc).__name__}: {exc}")
@@ -122,6 +168,25 @@ class GuardedDetector:
         self.accepted += len(accepted)
         return self._notify(frame, accepted)
 
+    def _call(self, frame: RgbdFrame) -> Any:
+        """``inner.detect(frame)``, bounded by ``timeout_s`` when set."""
+        if self.timeout_s is None:
+            return self.inner.detect(frame)
+        if self._hung is not None:
+            if not self._hung.done.is_set():
+                self.frames_skipped_hung += 1
+                raise DetectorTimeout("skipped: an earlier detect() call still has not "
+                                      "returned (abandoned after "
+                                      f"{self.timeout_s:g} s)")
+            self._hung = None  # it came back late; its result is discarded
+        call = _BoundedCall(self.inner.detect, frame)
+        try:
+            return call.result(self.timeout_s)
+        except DetectorTimeout:
+            self.frames_timed_out += 1
+            self._hung = call
+            raise
+
     def _notify(self, frame: RgbdFrame, detections: list[BunchDetection]) -> list:
         for observer in self.observers:
             try:
@@ -140,6 +205,8 @@ class GuardedDetector:
             "detections_rejected": rejected, "rejected_by_reason": dict(self.rejections),
             "rejection_examples": list(self.rejection_messages),
             "detect_time_s": self.detect_time_s,
+            "timeout_s": self.timeout_s, "frames_timed_out": self.frames_timed_out,
+            "frames_skipped_hung": self.frames_skipped_hung,
             "verdict": self.verdict(),
         }
         inner_stats = getattr(self.inner, "stats", None)
@@ -259,7 +326,8 @@ def build_detector(scenario, world=None, seed: int = 0) -> GuardedDetector:
                                     "a detect(frame) method; allowed: an object with "
                                     "detect(frame) -> list[BunchDetection]")
     cam = scenario.camera
-    guarded = GuardedDetector(inner, kind, spec, cam.near_m, cam.far_m)
+    timeout = None if kind in ("builtin", "oracle") else perception.detector_timeout_s
+    guarded = GuardedDetector(inner, kind, spec, cam.near_m, cam.far_m, timeout)
     log.info("detector: %s (%s)%s", spec, kind, " — truth-derived" if guarded.oracle else "")
     return guarded
 
@@ -272,7 +340,8 @@ def guard_detector(inner: Any, scenario) -> GuardedDetector:
                                 "method; allowed: an object with detect(frame) -> "
                                 "list[BunchDetection]")
     cam = scenario.camera
-    return GuardedDetector(inner, "object", type(inner).__name__, cam.near_m, cam.far_m)
+    return GuardedDetector(inner, "object", type(inner).__name__, cam.near_m, cam.far_m,
+                           scenario.perception.detector_timeout_s)
 
 
 def with_detector(scenario, spec: str | None):

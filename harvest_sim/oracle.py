@@ -45,6 +45,18 @@ FALSE_POSITIVE_SIZE_M = (0.11, 0.18)
 _POSE_TOL = 1e-9
 
 
+def sight_axes(point: np.ndarray, camera_position: np.ndarray) -> np.ndarray:
+    """(3, 3) world matrix whose columns are the line-of-sight axes of ``point`` seen from
+    ``camera_position``: approach (horizontal, camera → point), lateral (up × approach), vertical
+    (world up). ``OracleConfig.bias_sight_m`` is given in these axes."""
+    up = np.array([0.0, 0.0, 1.0])
+    a = np.asarray(point, float) - np.asarray(camera_position, float)
+    a[2] = 0.0
+    n = float(np.linalg.norm(a))
+    a = a / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+    return np.column_stack([a, np.cross(up, a), up])
+
+
 def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
     rows, cols = np.nonzero(mask)
     return int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1
@@ -123,6 +135,7 @@ class OracleDetector:
         pose = np.asarray(frame.cam_to_world, dtype=float)
         rot, t = pose[:3, :3], pose[:3, 3]
         bias_cam = np.asarray(cfg.bias_m, float) + rot.T @ np.asarray(cfg.bias_world_m, float)
+        sight = np.asarray(cfg.bias_sight_m, float)
         out: list[BunchDetection] = []
         for truth in self.world.ground_truth():
             view = view_truth(truth, rendered.seg_body, rendered.depth_clean, k, pose,
@@ -138,6 +151,8 @@ class OracleDetector:
             true_cam = rot.T @ (truth.cut_point - t)
             sigma = self._sigma(float(true_cam[2]))
             p_cam = true_cam + bias_cam + sigma * noise
+            if np.any(sight):
+                p_cam = p_cam + rot.T @ (sight_axes(truth.cut_point, t) @ sight)
             p_world = rot @ p_cam + t
             mask = rendered.seg_body == truth.body
             out.append(BunchDetection(

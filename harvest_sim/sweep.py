@@ -340,10 +340,35 @@ def _kill_pool(pool: cf.ProcessPoolExecutor) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
+@dataclass(frozen=True)
+class Job:
+    """One episode to run: ``key`` names it in the records (a seed for a sweep; a (cell, seed)
+    pair for an envelope), ``scenario`` is the name or YAML path the episode loads."""
+
+    key: Any
+    scenario: str
+    seed: int
+    run_dir: Path
+
+
+def seed_jobs(scenario: str, seeds: Sequence[int], run_dir: Callable[[int], Path]) -> list[Job]:
+    """The jobs of a sweep: one per seed, keyed by the seed."""
+    return [Job(int(s), str(scenario), int(s), Path(run_dir(s))) for s in seeds]
+
+
 def run_local(episode: EpisodeFn, scenario: str, seeds: Sequence[int],
               run_dir: Callable[[int], Path], workers: int, start_method: str = "spawn",
               fresh_process: bool = True) -> Iterator[dict]:
-    """Run the seeds on ``workers`` local processes; yield each record as it finishes.
+    """Run the seeds on ``workers`` local processes; yield each record as it finishes
+    (:func:`run_jobs_local` with one job per seed)."""
+    yield from run_jobs_local(episode, seed_jobs(scenario, seeds, run_dir), workers,
+                              start_method, fresh_process)
+
+
+def run_jobs_local(episode: EpisodeFn, jobs: Sequence[Job], workers: int,
+                   start_method: str = "spawn", fresh_process: bool = True) -> Iterator[dict]:
+    """Run the jobs on ``workers`` local processes; yield each record (with ``key``) as it
+    finishes.
 
     ``fresh_process``: one new process per episode (Python >= 3.11), else each worker process
     runs episodes one after the other (every episode still opens and closes its own client).
@@ -354,19 +379,20 @@ def run_local(episode: EpisodeFn, scenario: str, seeds: Sequence[int],
     """
     if start_method not in START_METHODS:
         raise HarvestSimError(f"start method {start_method!r}; allowed: {', '.join(START_METHODS)}")
-    queue = list(seeds)
+    queue = list(jobs)
     with _thread_env():
         while queue:
             pool = _new_pool(workers, start_method, fresh_process)
-            inflight: dict[cf.Future, int] = {}
-            suspects: list[int] = []
+            inflight: dict[cf.Future, Job] = {}
+            suspects: list[Job] = []
             broken = False
             try:
                 while queue or inflight:
                     while queue and len(inflight) < workers and not broken:
+                        job = queue[0]
                         try:
-                            fut = pool.submit(episode_task, episode, scenario, queue[0],
-                                              str(run_dir(queue[0])))
+                            fut = pool.submit(episode_task, episode, job.scenario, job.seed,
+                                              str(job.run_dir))
                         except BrokenProcessPool:  # a running child died: drain, then isolate
                             broken = True
                             break
@@ -375,46 +401,46 @@ def run_local(episode: EpisodeFn, scenario: str, seeds: Sequence[int],
                         break
                     done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
                     for fut in done:
-                        seed = inflight.pop(fut)
+                        job = inflight.pop(fut)
                         try:
                             record = fut.result()
                         except BrokenProcessPool:
-                            suspects.append(seed)
+                            suspects.append(job)
                             broken = True
                             continue
                         except Exception as exc:  # pickling of the task or its result
-                            record = _crash_record(scenario, seed, run_dir(seed),
+                            record = _crash_record(job.scenario, job.seed, job.run_dir,
                                                    f"{type(exc).__name__}: {exc}")
-                        yield record
+                        yield {**record, "key": job.key}
             except BaseException:
                 _kill_pool(pool)
                 raise
             pool.shutdown(wait=True)
             if suspects:
-                log.warning("a worker process died; re-running seeds %s one at a time",
-                            ", ".join(map(str, sorted(suspects))))
-                for seed in sorted(suspects):
-                    yield from _run_isolated(episode, scenario, seed, run_dir(seed), start_method)
+                log.warning("a worker process died; re-running %s one at a time",
+                            ", ".join(str(j.key) for j in suspects))
+                for job in suspects:
+                    yield from _run_isolated(episode, job, start_method)
 
 
-def _run_isolated(episode: EpisodeFn, scenario: str, seed: int, out_dir: Path,
-                  start_method: str) -> Iterator[dict]:
+def _run_isolated(episode: EpisodeFn, job: Job, start_method: str) -> Iterator[dict]:
     pool = _new_pool(1, start_method)
     try:
-        fut = pool.submit(episode_task, episode, scenario, seed, str(out_dir))
+        fut = pool.submit(episode_task, episode, job.scenario, job.seed, str(job.run_dir))
         try:
             record = fut.result()
         except BrokenProcessPool:
-            record = _crash_record(scenario, seed, out_dir,
+            record = _crash_record(job.scenario, job.seed, job.run_dir,
                                    "worker process died while running this episode (crash, "
                                    "signal or out of memory)")
         except Exception as exc:
-            record = _crash_record(scenario, seed, out_dir, f"{type(exc).__name__}: {exc}")
+            record = _crash_record(job.scenario, job.seed, job.run_dir,
+                                   f"{type(exc).__name__}: {exc}")
     except BaseException:
         _kill_pool(pool)
         raise
     pool.shutdown(wait=True)
-    yield record
+    yield {**record, "key": job.key}
 
 
 def check_scheduler_address(address: str) -> str:
@@ -442,7 +468,13 @@ def _dask_client(address: str) -> tuple[Any, Callable]:
 
 def run_dask(episode: EpisodeFn, scenario: str, seeds: Sequence[int],
              run_dir: Callable[[int], Path], address: str) -> Iterator[dict]:
-    """Run the seeds on the Dask cluster at ``address``; yield each record as it finishes.
+    """Run the seeds on the Dask cluster at ``address`` (:func:`run_jobs_dask`)."""
+    yield from run_jobs_dask(episode, seed_jobs(scenario, seeds, run_dir), address)
+
+
+def run_jobs_dask(episode: EpisodeFn, jobs: Sequence[Job], address: str) -> Iterator[dict]:
+    """Run the jobs on the Dask cluster at ``address``; yield each record (with ``key``) as it
+    finishes.
 
     Workers should run one thread each (``dask worker --nthreads 1``): PyBullet is not meant for
     several clients in one process at once. A task whose worker dies is retried by the scheduler
@@ -457,21 +489,22 @@ def run_dask(episode: EpisodeFn, scenario: str, seeds: Sequence[int],
                         "share it: start workers with --nthreads 1", len(threaded), threaded[0])
         token = uuid.uuid4().hex[:8]
         futures = {}
-        for seed in seeds:
-            fut = client.submit(episode_task, episode, scenario, int(seed), str(run_dir(seed)),
-                                key=f"harvest-sim-episode-seed{seed}-{token}", pure=False)
-            futures[fut] = int(seed)
+        for i, job in enumerate(jobs):
+            fut = client.submit(episode_task, episode, job.scenario, int(job.seed),
+                                str(job.run_dir),
+                                key=f"harvest-sim-episode-{i}-seed{job.seed}-{token}", pure=False)
+            futures[fut] = job
         try:
             for fut in as_completed(list(futures)):
-                seed = futures[fut]
+                job = futures[fut]
                 try:
                     record = fut.result()
                 except Exception as exc:  # KilledWorker, cancelled, (un)pickling
                     died = type(exc).__name__ == "KilledWorker"
                     why = ("worker process died while running this episode (KilledWorker)"
                            if died else f"{type(exc).__name__}: {exc}")
-                    record = _crash_record(scenario, seed, run_dir(seed), why)
-                yield record
+                    record = _crash_record(job.scenario, job.seed, job.run_dir, why)
+                yield {**record, "key": job.key}
         except BaseException:
             client.cancel(list(futures))
             raise
@@ -596,6 +629,8 @@ def run_sweep(
     plots: bool = True,
     start_method: str = "spawn",
     fresh_process: bool = True,
+    detector: str | None = None,
+    detector_from: str = "scenario",
 ) -> SweepResult:
     """Run one episode per seed and write the sweep directory.
 
@@ -612,6 +647,10 @@ def run_sweep(
         plots: write ``plots/``.
         start_method: ``"spawn"`` or ``"forkserver"`` for the local pool.
         fresh_process: a new local process for every episode (default), else one per worker.
+        detector: the ``perception.detector`` spec the episodes run, recorded in the summary
+            (``detector``; None: not known to the caller); ``detector_from``: where it came from
+            (``scenario`` or ``--detector``). The summary also counts the detectors the episode
+            reports name (``detectors_reported``).
 
     Ctrl-C (and SIGTERM, which the CLI turns into :class:`KeyboardInterrupt`) stops the
     workers, writes the summary of what finished (``"status": "interrupted"``) and re-raises;
@@ -631,12 +670,14 @@ def run_sweep(
     name = scenario_name or Path(str(scenario)).stem
     with lock_out_dir(out_dir):
         return _run_locked(scenario, seeds, out_dir, name, episode, workers, scheduler,
-                           retry_errors, progress, plots, start_method, fresh_process)
+                           retry_errors, progress, plots, start_method, fresh_process,
+                           {"spec": detector, "from": detector_from})
 
 
 def _run_locked(scenario: str, seeds: list[int], out_dir: Path, name: str, episode: EpisodeFn,
                 workers: int, scheduler: str | None, retry_errors: bool, progress: bool,
-                plots: bool, start_method: str, fresh_process: bool) -> SweepResult:
+                plots: bool, start_method: str, fresh_process: bool,
+                detector: dict | None = None) -> SweepResult:
     """:func:`run_sweep` once it holds the directory's lock."""
     _check_same_scenario(out_dir, name)
     records = load_finished(out_dir, seeds, retry_errors)
@@ -650,7 +691,7 @@ def _run_locked(scenario: str, seeds: list[int], out_dir: Path, name: str, episo
                  "start_method": start_method, "fresh_process_per_episode":
                  fresh_process and sys.version_info >= (3, 11)})
     meta = {"scenario": name, "scenario_ref": str(scenario), "seeds": seeds, "executor": executor,
-            "resumed_seeds": skipped}
+            "detector": detector or {"spec": None, "from": "scenario"}, "resumed_seeds": skipped}
     write_json(out_dir / "summary.json", {"schema": SWEEP_SCHEMA, "status": "running", **meta})
     t0 = time.perf_counter()
     status = "complete"
@@ -811,6 +852,11 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
         summ = report.get("summary") if isinstance(report.get("summary"), dict) else {}
         rtf.append(summ.get("real_time_factor"))
     walls = [rec.get("wall_time_s") for rec in records.values() if not rec.get("resumed")]
+    detectors: dict[str, int] = {}
+    for rec in records.values():
+        det = rec["report"].get("detector")
+        src = str(det.get("source")) if isinstance(det, dict) else "none (no detector stats)"
+        detectors[src] = detectors.get(src, 0) + 1
     per_seed = []
     for seed, rec in records.items():
         brs = bunch_rows(rec["report"])
@@ -828,6 +874,7 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
         "success_rate_reachable": rate(sum(bool(r.get("in_box")) for r in reach), len(reach)),
         "failures": dict(sorted(failures.items())),
         "episode_errors": errors,
+        "detectors_reported": dict(sorted(detectors.items())),
         "localization_error_m": distribution(r.get("localization_error_m") for _, r in rows),
         "cycle_time_s": distribution(r.get("cycle_time_s") for _, r in rows if r.get("in_box")),
         "cycle_time_attempted_s": distribution(r.get("cycle_time_s") for _, r in rows),
@@ -953,8 +1000,10 @@ def format_table(summary: dict) -> str:
     ep = summary["episodes"]
     eph = summary["episodes_per_hour"]
     margins = summary["safety"]["minimum"]
+    det = summary.get("detector") or {}
     lines = [
         ("scenario", f"{summary['scenario']} ({summary['status']})"),
+        ("detector", f"{det.get('spec') or 'as in the scenario'} (from {det.get('from')})"),
         ("episodes", f"{ep['finished']}/{ep['requested']} finished ({ep['run']} run, "
                      f"{ep['resumed']} resumed); " +
          ", ".join(f"{k} {v}" for k, v in sorted(ep["outcomes"].items()))),

@@ -83,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
     result = run_sweep(str(args.scenario), seeds, out, workers=args.workers, episode=episode,
                        scheduler=args.scheduler, scenario_name=scenario.name,
                        retry_errors=args.retry_errors, progress=not args.no_progress,
-                       plots=not args.no_plots)
+                       plots=not args.no_plots, detector=scenario.perception.detector,
+                       detector_from="scenario" if args.detector is None else "--detector")
     sys.stdout.write(format_table(result.summary) + f"\nsummary: {out / 'summary.json'}\n")
     errors = result.summary["episodes"]["outcomes"].get("error", 0)
     return 0 if errors == 0 and not result.summary["episodes"]["missing"] else 1

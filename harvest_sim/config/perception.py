@@ -47,7 +47,8 @@ class OracleConfig(StrictModel):
 
     Per visible bunch (the visibility rule of ``harvest-sim perceive``), in the camera optical
     frame (x right, y down, z forward) at planar depth z [m]:
-    ``p = p_true + bias_m + R^T bias_world_m + N(0, diag(sigma_i(z)^2))`` with
+    ``p = p_true + bias_m + R^T (bias_world_m + S bias_sight_m) + N(0, diag(sigma_i(z)^2))``
+    (S: the bunch's line-of-sight axes, see ``bias_sight_m``) with
     ``sigma_i(z) = sigma_m[i] * (z / reference_depth_m) ** depth_exponent[i]``; the bunch is
     missed with probability ``miss_base + miss_per_occlusion * occluded_fraction`` (clipped to
     [0, 1]); each view adds Poisson(``false_positives_per_view``) detections on pixels of leaves,
@@ -60,6 +61,14 @@ class OracleConfig(StrictModel):
         (0.0, 0.0, 0.0), description="Constant error added along the camera axes x, y, z [m].")
     bias_world_m: tuple[float, float, float] = Field(
         (0.0, 0.0, 0.0), description="Constant error added along the world axes x, y, z [m].")
+    bias_sight_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0),
+        description="Constant error along each bunch's line-of-sight axes (approach, lateral, "
+                    "vertical) [m]: approach = the horizontal unit vector from the camera to the "
+                    "true cut point (+: beyond it, into the canopy; the tool's approach before its "
+                    "tilt and yaw turn), lateral = up x approach (+: left seen from the robot; "
+                    "the closing direction of fingers that approach along it), vertical = world "
+                    "up (+: up, along the peduncle). `harvest-sim envelope` sets it.")
     sigma_m: tuple[float, float, float] = Field(
         (0.0, 0.0, 0.0),
         description="Standard deviation per camera axis at reference_depth_m [m].")
@@ -91,7 +100,7 @@ class OracleConfig(StrictModel):
             raise ValueError(f"values must be >= 0; got {list(value)}")
         return value
 
-    @field_validator("bias_m", "bias_world_m")
+    @field_validator("bias_m", "bias_world_m", "bias_sight_m")
     @classmethod
     def _bounded(cls, value: tuple[float, float, float]) -> tuple[float, float, float]:
         if any(abs(v) > 1.0 for v in value):
@@ -110,6 +119,12 @@ class PerceptionConfig(StrictModel):
     detector_options: dict[str, Any] = Field(
         default_factory=dict,
         description="Keyword arguments passed to a user's detector factory.")
+    detector_timeout_s: float = Field(
+        30.0, gt=0.0, le=3600.0,
+        description="A user's detect(frame) that has not returned after this long is abandoned "
+                    "[s]: that view gives no detections (a frame error, reason timeout) and, "
+                    "while the call still hangs, later views are skipped (the run goes on). The "
+                    "builtin and oracle detectors run inline, without it.")
     oracle: OracleConfig = Field(default_factory=OracleConfig,
                                  description="Noise model of the oracle detector.")
 

@@ -35,6 +35,83 @@ from harvest_sim.sim.runner import PairSpec as _PairSpec
 log = logging.getLogger(__name__)
 
 
+#: Views whose camera pose differs from a render's by less than this are that render [-].
+_POSE_TOL = 1e-9
+
+
+def light_level(lighting) -> float:
+    """One number for a light setting: ``ambient + diffuse * max(0, sin(sun elevation))``, the
+    shade of a horizontal, upward-facing surface in PyBullet's light model [-] (project's
+    choice of a scalar; 0 is black)."""
+    return float(lighting.ambient + lighting.diffuse * max(0.0, float(lighting.direction[2])))
+
+
+class ViewVisibility:
+    """World side: per bunch, how visible it was in the head views the robot took.
+
+    Attached as a view observer of the detector; per view it finds the camera's render of that
+    pose (its segmentation) and applies ``perceive``'s visibility rule
+    (:func:`harvest_sim.world.ground_truth.view_truth`) to every bunch. Rows for the report:
+    ``occluded_fraction`` (the smallest over the views whose image holds part of the bunch's
+    silhouette; None when none did), ``views_visible`` (views in which the rule calls it
+    visible), ``views_in_image``. Scored afterwards; nothing flows back into a decision.
+    """
+
+    def __init__(self, world) -> None:
+        self.world = world
+        self.views = 0
+        self.unmatched_views = 0
+        self.luminance: list[float] = []
+        self.best: dict[int, float] = {}
+        self.visible: dict[int, int] = {}
+        self.in_image: dict[int, int] = {}
+
+    def __call__(self, frame, detections) -> None:
+        from harvest_sim.world.ground_truth import view_truth
+
+        self.views += 1
+        rendered = next((r for r in reversed(self.world.camera.recent_frames)
+                         if r.rgb.shape == frame.rgb.shape and np.allclose(
+                             r.cam_to_world, frame.cam_to_world, atol=_POSE_TOL, rtol=0.0)),
+                        None)
+        if rendered is None:
+            self.unmatched_views += 1
+            return
+        rgb = np.asarray(rendered.rgb, float)
+        self.luminance.append(float(np.mean(rgb @ np.array([0.299, 0.587, 0.114]))))
+        k = frame.intrinsics.matrix
+        pose = np.asarray(frame.cam_to_world, float)
+        for truth in self.world.ground_truth():
+            view = view_truth(truth, rendered.seg_body, rendered.depth_clean, k, pose,
+                              rendered.seg_link)
+            i = int(truth.index)
+            if view.silhouette_pixels > 0:
+                self.in_image[i] = self.in_image.get(i, 0) + 1
+                self.best[i] = min(self.best.get(i, 1.0), view.occluded_fraction)
+            if view.visible:
+                self.visible[i] = self.visible.get(i, 0) + 1
+
+    def of_bunch(self, index: int) -> dict:
+        """The bunch's visibility columns of the report."""
+        return {"occluded_fraction": self.best.get(int(index)),
+                "views_visible": self.visible.get(int(index), 0),
+                "views_in_image": self.in_image.get(int(index), 0)}
+
+    def scene(self) -> dict:
+        """The episode's light (drawn from the seed) and what the views saw of it."""
+        light = self.world.lighting
+        lum = self.luminance
+        return {"lighting": {"direction": [float(v) for v in light.direction],
+                             "ambient": float(light.ambient), "diffuse": float(light.diffuse),
+                             "specular": float(light.specular), "shadows": bool(light.shadows),
+                             "sun_elevation_deg": float(np.degrees(np.arcsin(
+                                 np.clip(light.direction[2], -1.0, 1.0))))},
+                "light_level": light_level(light),
+                "light_level_note": "ambient + diffuse * max(0, sin(sun elevation)) [-]",
+                "views": self.views, "views_without_render": self.unmatched_views,
+                "mean_view_luminance": float(np.mean(lum)) if lum else None}
+
+
 class HarvestEpisode:
     """Build one episode of a harvesting scenario; :meth:`run` it.
 
@@ -81,6 +158,9 @@ class HarvestEpisode:
         self.robot.after_physics(world.contacts.update)
         self.detector = detector if detector is not None else \
             build_detector(scenario, world, self.seed)
+        # world side: how hidden each bunch was in the views the robot took (scored afterwards)
+        self.visibility = ViewVisibility(world)
+        self.detector.add_observer(self.visibility)
         base = model.frame_pose(self.profile.base_frame, self.ready_q)
         self.planner = HarvestPlanner(cfg, ArmReach.from_model(model, "right", self.ready_q), base)
         self.planning = HarvestPlanning(self.planner, ctl, self.ready_q, self.seed)
@@ -208,10 +288,13 @@ class HarvestEpisode:
         safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor,
                                 self.world.contacts.summary())
         detector = self.detector.stats()
-        return {"bunches": [r.as_dict() for r in bunches], "candidates": candidates,
+        rows = [r.as_dict() for r in bunches]
+        for row in rows:
+            row.update(self.visibility.of_bunch(row["id"]))
+        return {"bunches": rows, "candidates": candidates,
                 "refused_detections": list(self.policy.refused), "summary": summary,
                 "safety": safety, "controller": controller, "detector": detector,
-                "mode": self.cfg.mode}
+                "mode": self.cfg.mode, "scene": self.visibility.scene()}
 
     def write_outputs(self, run_dir: Path) -> list[Path]:
         """timeseries.npz and the plots of seed Figs. 29–31 into ``run_dir``."""
