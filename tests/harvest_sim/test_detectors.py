@@ -152,3 +152,51 @@ def test_sweep_episode_with_a_detector_pickles_for_the_workers() -> None:
     episode = functools.partial(detector_episode, detector=f"{EXAMPLE}:make_detector")
     again = pickle.loads(pickle.dumps(episode))
     assert again.func is detector_episode and again.keywords == episode.keywords
+
+
+def test_a_hanging_detector_is_abandoned_after_the_timeout(tmp_path: Path, frame) -> None:
+    """detect() that never returns: that view gives [] after perception.detector_timeout_s, the
+    next views are skipped while it still hangs, and once it returns the detector is called
+    again."""
+    import threading
+    import time
+
+    path = _write(tmp_path, """
+        import threading
+
+        class Hangs:
+            def __init__(self):
+                self.release = threading.Event()
+                self.calls = 0
+
+            def detect(self, frame):
+                self.calls += 1
+                if self.calls == 1:
+                    self.release.wait(30.0)   # hangs until the test lets it go
+                return []
+
+        def make(config):
+            return Hangs()
+        """)
+    scenario = _scenario(f"{path}:make")
+    scenario = scenario.model_copy(update={"perception": scenario.perception.model_copy(
+        update={"detector_timeout_s": 0.2})})
+    guarded = build_detector(scenario)
+    t0 = time.perf_counter()
+    assert guarded.detect(frame) == []
+    assert guarded.detect(frame) == []          # skipped: the first call still hangs
+    assert time.perf_counter() - t0 < 5.0
+    assert guarded.inner.calls == 1
+    stats = guarded.stats()
+    assert stats["timeout_s"] == 0.2 and stats["frames_timed_out"] == 1
+    assert stats["frames_skipped_hung"] == 1 and stats["frames_with_error"] == 2
+    assert "did not return within 0.2 s" in stats["first_error"]
+    guarded.inner.release.set()
+    deadline = time.perf_counter() + 5.0
+    while any(t.name == "harvest-sim-detect" for t in threading.enumerate()) and \
+            time.perf_counter() < deadline:
+        time.sleep(0.01)
+    assert guarded.detect(frame) == [] and guarded.inner.calls == 2   # called again
+    assert guarded.stats()["frames_with_error"] == 2
+    # the builtin and oracle run inline, unbounded
+    assert build_detector(load_scenario("harvest_single_arm")).timeout_s is None

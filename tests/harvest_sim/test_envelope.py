@@ -213,16 +213,25 @@ def test_interrupted_envelope_still_writes_what_is_missing(tmp_path):
 # --- behaviour: a real episode ----------------------------------------------------------------
 @pytest.mark.slow
 def test_large_lateral_error_picks_less_than_none(tmp_path):
-    """Seed 0 of the default scenario, one bunch-rich real run per level (about a minute each):
-    40 mm across the fingers' closing direction must lose picks that 0 mm makes."""
+    """Seed 0 of the default scenario cut to two bunches (two real episodes, about 30 s each):
+    40 mm across the fingers' closing direction (a 3 cm opening) loses picks that 0 mm makes,
+    and the level reaches the episode through its scenario file."""
+    from harvest_sim.scenario import read_yaml, resolve_scenario_path
+
+    data = read_yaml(resolve_scenario_path(SCENARIO))
+    data["world"]["bunches"] = {**data["world"]["bunches"], "count": [2, 2], "span_m": 0.5}
+    small = tmp_path / "two_bunches.yaml"
+    small.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     out = tmp_path / "env"
-    res = envelope.run_envelope(SCENARIO, [0], [0.0, 40.0], ["lateral"], out, workers=2,
+    res = envelope.run_envelope(str(small), [0], [0.0, 40.0], ["lateral"], out, workers=2,
                                 builtin=False, progress=False)
     zero, forty = res.envelope["curves"]["lateral"]
+    assert res.envelope["complete"], res.envelope["missing"]
     assert zero["success_rate_reachable"]["trials"] > 0
+    assert zero["success_rate_reachable"]["value"] == 1.0
     assert forty["success_rate_reachable"]["value"] < zero["success_rate_reachable"]["value"]
+    assert forty["localization_error_m"]["median"] == pytest.approx(0.04, abs=0.005)
     report = json.loads((out / "cells" / "oracle-lateral-40mm" / "episodes" / "seed-0" /
                          "report.json").read_text())
     assert report["detector"]["oracle"] is True
-    assert report["resolved_scenario"]["perception"]["oracle"]["bias_sight_m"] == [0, 0.04, 0] \
-        if "resolved_scenario" in report else True
+    assert report["scenario"]["perception"]["oracle"]["bias_sight_m"] == [0.0, 0.04, 0.0]

@@ -126,6 +126,29 @@ def test_wilson_interval_known_values_and_scipy():
         sweep.wilson_interval(3, 2)
 
 
+def test_summary_records_the_detector(tmp_path, monkeypatch):
+    """summary.json names the detector the episodes ran (and where it came from), and counts
+    the detectors the episode reports name; `sweep --detector` passes it through."""
+    res = sweep.run_sweep(SCENARIO, range(2), tmp_path / "a", workers=1, episode=fake_episode,
+                          progress=False, plots=False, detector="oracle",
+                          detector_from="--detector")
+    assert res.summary["detector"] == {"spec": "oracle", "from": "--detector"}
+    assert res.summary["detectors_reported"] == {"none (no detector stats)": 2}
+    assert "oracle (from --detector)" in sweep.format_table(res.summary)
+    seen = {}
+
+    def fake_run_sweep(*args, **kwargs):
+        seen.update(kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("harvest_sim.commands.sweep.run_sweep", fake_run_sweep)
+    assert cli_main(["sweep", SCENARIO, "--seeds", "0:1", "--detector", "oracle",
+                     "--out", str(tmp_path / "b")]) == 130
+    assert (seen["detector"], seen["detector_from"]) == ("oracle", "--detector")
+    assert cli_main(["sweep", SCENARIO, "--seeds", "0:1", "--out", str(tmp_path / "b")]) == 130
+    assert (seen["detector"], seen["detector_from"]) == ("builtin", "scenario")
+
+
 # --- executors ------------------------------------------------------------------------------
 def test_two_workers_equal_one_worker_and_summary_fields(tmp_path):
     two = sweep.run_sweep(SCENARIO, range(4), tmp_path / "two", workers=2, episode=fake_episode,
