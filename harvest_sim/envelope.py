@@ -497,6 +497,11 @@ def _run_locked(scenario, seeds, levels, axes, cells, paths, out_dir, episode, w
                               "success_rate_reachable, docs/CONTRACTS.md §8), bunches pooled "
                               "over the seeds",
         "interval": "95 % Wilson score interval",
+        "failure_labels_note": "failures are the evaluator's per-bunch labels (docs/CONTRACTS.md "
+                               "§8); `not_detected` means no candidate's scan estimate within "
+                               "the 3 cm matching radius of the true cut point, so near and "
+                               "above 30 mm of injected error it also counts bunches the oracle "
+                               "did report, 3 cm or more away",
         "citations": CITATIONS, "executor": executor,
         "cells": {c.name: {"detector": c.detector, "axis": c.axis, "error_mm": c.error_mm,
                            "scenario_file": str(paths[c.name].relative_to(out_dir.resolve()))

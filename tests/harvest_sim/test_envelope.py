@@ -223,15 +223,15 @@ def test_large_lateral_error_picks_less_than_none(tmp_path):
     small = tmp_path / "two_bunches.yaml"
     small.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     out = tmp_path / "env"
-    res = envelope.run_envelope(str(small), [0], [0.0, 40.0], ["lateral"], out, workers=2,
+    res = envelope.run_envelope(str(small), [0], [0.0, 40.0], ["lateral"], out, workers=1,
                                 builtin=False, progress=False)
     zero, forty = res.envelope["curves"]["lateral"]
     assert res.envelope["complete"], res.envelope["missing"]
     assert zero["success_rate_reachable"]["trials"] > 0
     assert zero["success_rate_reachable"]["value"] == 1.0
     assert forty["success_rate_reachable"]["value"] < zero["success_rate_reachable"]["value"]
-    assert forty["localization_error_m"]["median"] == pytest.approx(0.04, abs=0.005)
     report = json.loads((out / "cells" / "oracle-lateral-40mm" / "episodes" / "seed-0" /
                          "report.json").read_text())
-    assert report["detector"]["oracle"] is True
+    # the oracle reported the bunches (40 mm off: beyond the scorer's 3 cm matching radius)
+    assert report["detector"]["oracle"] is True and report["detector"]["inner"]["detected"] > 0
     assert report["scenario"]["perception"]["oracle"]["bias_sight_m"] == [0.0, 0.04, 0.0]
