@@ -460,9 +460,28 @@ def run_envelope(
     out_dir = Path(out_dir)
     cells = make_cells(levels, axes, builtin)
     with lock_out_dir(out_dir):
+        _check_same_scenario(out_dir, scenario)
         paths = write_cell_scenarios(scenario, cells, out_dir)
         return _run_locked(scenario, seeds, levels, axes, cells, paths, out_dir, episode,
                            int(workers), scheduler, retry_errors, progress, plot, start_method)
+
+
+def _check_same_scenario(out_dir: Path, scenario: str) -> None:
+    """Refuse a directory that holds the envelope of another scenario (its runs would be
+    resumed as this one's)."""
+    import json
+
+    from harvest_sim.scenario import load_scenario
+
+    try:
+        old = json.loads((Path(out_dir) / "envelope.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    name = load_scenario(scenario).name
+    if isinstance(old, dict) and old.get("scenario") not in (None, name):
+        raise ScenarioError(f"--out {out_dir}: holds the envelope of scenario "
+                            f"{old['scenario']!r}, not {name!r}; allowed: a new directory or the "
+                            "same scenario")
 
 
 def _run_locked(scenario, seeds, levels, axes, cells, paths, out_dir, episode, workers,

@@ -195,6 +195,9 @@ def test_tiny_envelope_json_structure_resume_and_plot(tmp_path):
                                   episode=fake_episode, progress=False)
     assert again.ran == 0 and again.skipped == 6
     assert again.envelope["curves"] == env["curves"]
+    with pytest.raises(ScenarioError, match="holds the envelope of scenario"):
+        envelope.run_envelope("harvest_dual_arm", [0], [0.0], ["lateral"], out,
+                              episode=fake_episode, progress=False)
 
 
 def test_interrupted_envelope_still_writes_what_is_missing(tmp_path):
