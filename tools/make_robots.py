@@ -916,7 +916,9 @@ def build_tiago_farming() -> tuple[Robot, dict]:
     add_planar_base(robot)
     farming_base(robot)
     torso = farming_torso(robot, with_yaw=False)
-    tiago_upper_body(robot, torso, blade=False)
+    # project's choice: the seed's harvesting tool with scissors (§3.2.2) so the simulated harvest
+    # cuts the peduncle (its lab tool had fingers only)
+    tiago_upper_body(robot, torso, blade=True)
     return robot, _tiago_yaml(torso, with_yaw=False)
 
 
@@ -1158,7 +1160,8 @@ def build_movo() -> tuple[Robot, dict]:
         )
         joints, tool = movo_arm_joints(side)
         shoulder = axes_meeting_point(joints[1], joints[2])
-        add_arm(robot, side, base_name, joints, tool, MOVO_ARM_STYLE, False, shoulder)
+        # project's choice: the farming tool with its blade, so the MOVO harvests (seed §3.2.1)
+        add_arm(robot, side, base_name, joints, tool, MOVO_ARM_STYLE, True, shoulder)
     _movo_head(robot)
     home = {"torso_lift_joint": MOVO_HOME_TORSO}
     for side in ("left", "right"):

@@ -95,7 +95,7 @@ def test_contract_names_and_joint_types(name):
             lim = j.find("limit")
             assert j.get("type") == "prismatic"
             assert float(lim.get("lower")) == 0.0 and float(lim.get("upper")) > 0.0
-        assert (f"gripper_{side}_blade_link" in links) == (name == "farming_robot")
+        assert f"gripper_{side}_blade_link" in links  # every robot harvests (issue 16)
     # arms and head hang from the link the torso yaw turns (or the lift link)
     if name != "movo":
         assert joints["arm_left_1_joint"].find("parent").get("link") == carrier

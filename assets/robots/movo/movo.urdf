@@ -397,6 +397,22 @@
       <geometry><box size="0.1 0.01 0.022"/></geometry>
     </collision>
   </link>
+  <link name="gripper_left_blade_link">
+    <inertial>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <mass value="0.03"/>
+      <inertia ixx="2.2725e-06" ixy="0" ixz="0" iyy="1.8085e-05" iyz="0" izz="2.03125e-05"/>
+    </inertial>
+    <visual>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
+      <material name="steel"/>
+    </visual>
+    <collision>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
+    </collision>
+  </link>
   <link name="arm_left_tcp_link">
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -649,6 +665,22 @@
       <geometry><box size="0.1 0.01 0.022"/></geometry>
     </collision>
   </link>
+  <link name="gripper_right_blade_link">
+    <inertial>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <mass value="0.03"/>
+      <inertia ixx="2.2725e-06" ixy="0" ixz="0" iyy="1.8085e-05" iyz="0" izz="2.03125e-05"/>
+    </inertial>
+    <visual>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
+      <material name="steel"/>
+    </visual>
+    <collision>
+      <origin xyz="0.0425 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.085 0.03 0.003"/></geometry>
+    </collision>
+  </link>
   <link name="arm_right_tcp_link">
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -856,6 +888,11 @@
     <axis xyz="0 -1 0"/>
     <limit lower="0" upper="0.04" effort="40" velocity="0.1"/>
   </joint>
+  <joint name="gripper_left_blade_joint" type="fixed">
+    <parent link="arm_left_tool_link"/>
+    <child link="gripper_left_blade_link"/>
+    <origin xyz="0.08 0 0.0145" rpy="0 0 0"/>
+  </joint>
   <joint name="arm_left_tcp_joint" type="fixed">
     <parent link="arm_left_tool_link"/>
     <child link="arm_left_tcp_link"/>
@@ -953,6 +990,11 @@
     <origin xyz="0.08 -0.007 0" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
     <limit lower="0" upper="0.04" effort="40" velocity="0.1"/>
+  </joint>
+  <joint name="gripper_right_blade_joint" type="fixed">
+    <parent link="arm_right_tool_link"/>
+    <child link="gripper_right_blade_link"/>
+    <origin xyz="0.08 0 0.0145" rpy="0 0 0"/>
   </joint>
   <joint name="arm_right_tcp_joint" type="fixed">
     <parent link="arm_right_tool_link"/>

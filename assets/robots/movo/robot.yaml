@@ -29,10 +29,10 @@ profile:
     left:
       fingers: [gripper_left_left_finger_joint, gripper_left_right_finger_joint]
       pads: [gripper_left_left_finger_link, gripper_left_right_finger_link]
-      blade: null
+      blade: gripper_left_blade_link
       hand_link_prefixes: [gripper_left, arm_left_7, arm_left_tool, arm_left_tcp, arm_left_wrist]
     right:
       fingers: [gripper_right_left_finger_joint, gripper_right_right_finger_joint]
       pads: [gripper_right_left_finger_link, gripper_right_right_finger_link]
-      blade: null
+      blade: gripper_right_blade_link
       hand_link_prefixes: [gripper_right, arm_right_7, arm_right_tool, arm_right_tcp, arm_right_wrist]
