@@ -68,6 +68,33 @@ class DampingConfig(StrictModel):
     )
 
 
+class ClikConfig(StrictModel):
+    """The Set-Based CLIK of a harvest (``control.controller: clik``; math.md §B.5-B.7): safety
+    and activation thresholds inside each set-based task's valid set, and the gain pulling an
+    active one to its safety threshold (project's choices; the seed gives none)."""
+
+    joint_limit_safety_margin_rad: float = Field(
+        0.10, ge=0.0, le=1.0,
+        description="Safety threshold of the joint-limit set tasks: this far inside each URDF "
+        "limit [rad or m] (project's choice, as movo_tray_clik).")
+    joint_limit_activation_margin_rad: float = Field(
+        0.05, gt=0.0, le=1.0,
+        description="A joint-limit set task becomes active this far before its safety threshold "
+        "[rad or m] (project's choice).")
+    wall_safety_margin_m: float = Field(
+        0.01, ge=0.0, le=0.5,
+        description="Safety threshold of the wall and self-collision set tasks: this far above "
+        "their minima [m] (project's choice).")
+    wall_activation_margin_m: float = Field(
+        0.03, gt=0.0, le=0.5,
+        description="A wall or self-collision set task becomes active this far above its safety "
+        "threshold [m] (project's choice).")
+    set_gain: float = Field(
+        5.0, gt=0.0, le=1000.0,
+        description="K_s pulling an active set task to its safety threshold [1/s] (project's "
+        "choice; T·K_s ≤ 1).")
+
+
 class ControlConfig(StrictModel):
     """Controller settings: rates, the intermediate controller and the high-level gains.
 
@@ -126,6 +153,14 @@ class ControlConfig(StrictModel):
         description="Tiny μ‖ζ‖² added to every QP level so it is strictly convex [-] "
         "(project's choice).",
     )
+    controller: Literal["hqp", "clik"] = Field(
+        "hqp",
+        description="The harvest's high-level controller: hqp (the strict HQP cascade, seed "
+        "§2.3) or clik (the Set-Based CLIK, seed §2.2: set-based joint limits, deck wall and "
+        "self-collision, then the tool tasks; seed §3.2.1 harvests with it on the MOVO). Read by "
+        "harvesting scenarios; the validation cases choose their own.")
+    clik: ClikConfig = Field(default_factory=ClikConfig,
+                             description="Set-Based CLIK thresholds (controller: clik).")
     gains: GainsConfig = Field(default_factory=GainsConfig, description="Gains [1/s].")
     damping: DampingConfig = Field(
         default_factory=DampingConfig,
@@ -154,6 +189,9 @@ class ControlConfig(StrictModel):
                     f"{self.rate_hz * self.physics_substeps:g} (or omit physics_rate_hz)"
                 )
         gain_limit = self.rate_hz  # T·K ≤ 1 keeps the discrete error decay monotone
+        if self.clik.set_gain > gain_limit:
+            raise ValueError(f"clik.set_gain = {self.clik.set_gain:g} 1/s exceeds 1/T = "
+                             f"{gain_limit:g} 1/s; allowed: 0 < set_gain ≤ {gain_limit:g}")
         for name in ("joint_limit", "wall", "self_collision", "task", "swivel"):
             value = getattr(self.gains, name)
             if value > gain_limit:

@@ -19,9 +19,9 @@ import numpy as np
 from control.kinematics import RobotModel
 from harvest_sim.detectors import build_detector
 from harvest_sim.exceptions import HarvestSimError, ScenarioError
-from harvest_sim.harvest.controller import HarvestController
+from harvest_sim.harvest.clik_controller import build_harvest_controller
 from harvest_sim.harvest.evaluation import Evaluator, safety_summary
-from harvest_sim.harvest.observers import TargetSeries, VideoObserver, write_plots
+from harvest_sim.harvest.observers import SetActivity, TargetSeries, VideoObserver, write_plots
 from harvest_sim.harvest.planning import HarvestPlanning
 from harvest_sim.harvest.policy import HarvestPolicy, crate_target
 from harvest_sim.harvest.skills import Skills
@@ -65,9 +65,10 @@ class HarvestEpisode:
         self.model = model = RobotModel.load(scenario.robot)
         self.profile = RobotProfile.load(model)
         crate = self._crate_calibration()
-        self.controller = ctl = HarvestController(model, self.profile, cfg, scenario.control,
-                                                  crate["deck_height_in_base_m"],
-                                                  scenario.world.box.size_m[2])
+        self.controller = ctl = build_harvest_controller(model, self.profile, cfg,
+                                                         scenario.control,
+                                                         crate["deck_height_in_base_m"],
+                                                         scenario.world.box.size_m[2])
         q0 = world.robot.read_q(model.q_names)
         self.ready_q = self._ready_q(q0)
         self._skills: Skills | None = None
@@ -96,6 +97,8 @@ class HarvestEpisode:
                                                           self.seed), self.ready_q, self.crate,
                                    cfg.settle_speed_mps)
         self.skills.observers.append(TargetSeries(self.runner.recorder, ctl.active_sides))
+        if hasattr(ctl, "active_vector"):  # the CLIK's set-based tasks, as in seed Fig. 11
+            self.skills.observers.append(SetActivity(self.runner.recorder, ctl))
         self.video = video(client, self.runner.dt) if video is not None else None
         if self.video is not None:
             self.skills.observers.append(VideoObserver(self.video, model, ctl.dual,
@@ -204,7 +207,10 @@ class HarvestEpisode:
                       "hqp_steps": ctl.steps,
                       "hqp_best_effort_steps": ctl.best_effort_steps,
                       "hqp_fallback_steps": ctl.fallback_steps,
-                      "hqp_level_failures": dict(ctl.level_failures)}
+                      "hqp_level_failures": dict(ctl.level_failures),
+                      "kind": getattr(ctl, "kind", "hqp")}
+        if hasattr(ctl, "activity"):  # CLIK: steps on which each set-based task was active
+            controller["set_based_active_steps"] = dict(sorted(ctl.activity.items()))
         safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor,
                                 self.world.contacts.summary())
         detector = self.detector.stats()

@@ -39,6 +39,17 @@ class TargetSeries:
         rec.series("coordinated", ["on"], [1.0 if u.coordinated and cartesian else 0.0])
 
 
+class SetActivity:
+    """Records which set-based tasks of the CLIK controller were active at each tick (seed
+    Fig. 11); ``write_plots`` draws them."""
+
+    def __init__(self, recorder, controller) -> None:
+        self.rec, self.ctl = recorder, controller
+
+    def __call__(self, skills, ctx) -> None:
+        self.rec.series("set_active", self.ctl.set_names, self.ctl.active_vector())
+
+
 class VideoObserver:
     """Feeds harvest_sim.video.EpisodeVideo: a frame when due, with the phase and the time."""
 
@@ -90,4 +101,9 @@ def write_plots(run_dir: Path, arrays: dict, model, sides=SIDES) -> list[Path]:
          ("q_d − q, joints 4–7 (Fig. 31b)", [n.split("_")[2] for n in arm[3:]],
           (arrays["q_d"] - arrays["q"])[:, idx[3:]], "rad")],
         title="Intermediate controller error (right arm)", cols=2))
+    if "set_active" in arrays:
+        out.append(plots.active_tasks(
+            pdir / "set_based_active.png", t, arrays["set_active"] > 0.5,
+            list(arrays["set_active_names"]),
+            title="Set-Based CLIK: set-based tasks active over time (seed Fig. 11)"))
     return out

@@ -119,10 +119,13 @@ class HarvestPlanning:
     def random_starts(self, q: np.ndarray) -> list[np.ndarray]:
         rng = np.random.default_rng([self.seed, 7])
         idx, m = self._ik_idx, self.model
+        # continuous joints (the MOVO's Jaco arms) start within one turn, as control.ik does
+        lo = np.where(np.isfinite(m.q_lower[idx]), m.q_lower[idx], -np.pi)
+        hi = np.where(np.isfinite(m.q_upper[idx]), m.q_upper[idx], np.pi)
         out = []
         for _ in range(self.ik_cfg.random_starts):
             s = np.asarray(q, float).copy()
-            s[idx] = rng.uniform(m.q_lower[idx], m.q_upper[idx])
+            s[idx] = rng.uniform(lo, hi)
             out.append(s)
         return out
 

@@ -1,0 +1,92 @@
+# Seed §3.2.1 (Fig. 25): single-arm harvesting with the MOVO and the Set-Based CLIK. The right
+# arm is active, the left one kept still; the same perception, policy, evaluation and report as
+# every harvest (harvest_single_arm). The vine row is lowered for the MOVO's reach and every
+# number not named in the seed is the project's choice (labelled below).
+schema: harvest-sim/scenario/1
+name: movo_harvest_single_arm
+description: >-
+  MOVO, Set-Based CLIK, single arm (seed §3.2.1, Fig. 25): the right arm harvests (pre-grasp,
+  grasp and cut, pre-release over the crate, release), the left arm is kept still; head-camera
+  scan and detection in a vine row lowered for the MOVO's reach.
+robot: movo
+seed: 0
+world:
+  # project's choice for the MOVO's reach (its shoulders are 0.75-1.22 m high, the Jaco arm
+  # reaches 0.88 m): a lower pergola at 1.55-1.65 m (above the head, 1.53 m at the highest lift;
+  # the canes and wires are solid), a 1.2 m wide canopy (its edge 0.3 m ahead of the base) and
+  # the bunches 0.18-0.26 m below it, so the cut points are 1.25-1.45 m high, 0.2-0.4 m above
+  # the right shoulder at the ready lift
+  row: {length_m: 4.0, canopy_height_m: [1.55, 1.65], canopy_width_m: 1.2, post_spacing_m: 2.5,
+        vine_spacing_m: 1.0}
+  bunches:
+    count: [6, 6]
+    span_m: 1.3
+    # the section is centred 0.15 m to the robot's right, in front of the harvesting right arm
+    centre_offset_m: 0.15
+    min_spacing_m: 0.17
+    lateral_offset_m: [-0.24, -0.12]
+    drop_m: [0.18, 0.26]
+    peduncle_length_m: [0.035, 0.055]
+    length_m: [0.15, 0.22]
+    width_m: [0.09, 0.13]
+    berry_radius_m: [0.0085, 0.011]
+    berries: [70, 110]
+    mass_kg: [0.3, 1.0]
+    varieties: [white, red, black]
+  leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
+  # project's choice: the MOVO has no tray; the seed's experiment "simulates the presence of a
+  # box" near the base: a 30 x 40 x 16 cm crate at deck height just ahead of the base, in front
+  # of the right shoulder (IK-checked with the safety constraints, control.ik)
+  box: {size_m: [0.30, 0.40, 0.16], wall_m: 0.008, offset_m: [0.56, -0.15]}
+  lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
+             diffuse: [0.35, 0.55]}
+  depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
+  # project's choice: 0.90 m from the trunk line puts the cut points 0.35-0.5 m ahead of the
+  # shoulders, inside the Jaco arm's reach, while the head camera still sees the bunches
+  placement: {distance_from_row_m: 0.90, along_row_m: 0.0}
+camera:
+  width: 640
+  height: 480
+  vertical_fov_deg: 58.0
+  near_m: 0.1
+  far_m: 6.0
+  renderer: tiny
+  # five views: a bunch hidden behind a near leaf from one pan angle is often seen from the next
+  scan: {views: 5, span_m: 1.4, target_height_m: 1.40}
+# control and harvest sections: the harvest engineer (project's choices; units and sources in
+# harvest_sim/config/control.py and harvest_sim/config/harvest.py).
+# the Set-Based CLIK (seed §2.2, §3.2.1): set-based joint limits > set-based deck wall and
+# self-collision > the tool task(s) > the rest posture; thresholds: project's choices
+control:
+  rate_hz: 100.0
+  physics_substeps: 2
+  intermediate_gain: 5.0
+  controller: clik
+  clik: {joint_limit_safety_margin_rad: 0.10, joint_limit_activation_margin_rad: 0.05,
+         wall_safety_margin_m: 0.01, wall_activation_margin_m: 0.03, set_gain: 5.0}
+  damping: {epsilon: 0.05, lambda_max: 0.05}
+harvest:
+  mode: single_arm
+  # project's choice: the MOVO's home arms (both tools ahead of the base, pointing at the row,
+  # 0.45 m apart) with the lift at 0.35 m (right tool 0.91 m high, head 1.41 m below the canes)
+  ready_pose: {torso_lift_joint: 0.35,
+               arm_left_1_joint: -2.099, arm_left_2_joint: -2.014, arm_left_3_joint: -0.043,
+               arm_left_4_joint: -2.528, arm_left_5_joint: -0.078, arm_left_6_joint: -0.513,
+               arm_left_7_joint: 0.572,
+               arm_right_1_joint: -1.017, arm_right_2_joint: -2.014, arm_right_3_joint: 0.135,
+               arm_right_4_joint: -2.528, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
+               arm_right_7_joint: -0.701}
+  pregrasp_distance_m: 0.12
+  retreat_m: 0.04
+  prerelease_height_m: 0.12
+  release_height_m: 0.04
+  thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
+  # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
+  # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
+  limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}
+  gripper: {open_m: 0.03, actuation_s: 0.35}
+  # a refined cut point more than 3 cm from the scan estimate is another object, not a better
+  # estimate (the scan localizes to a few mm)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03}
+  timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
+  video: {fps: 30, width: 960, height: 540, inset_width: 320}
