@@ -68,8 +68,9 @@ control:
 harvest:
   mode: single_arm
   # project's choice: the MOVO's home arms (both tools ahead of the base, pointing at the row,
-  # 0.45 m apart) with the lift at 0.35 m (right tool 0.91 m high, head 1.41 m below the canes)
-  ready_pose: {torso_lift_joint: 0.35,
+  # 0.45 m apart) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes;
+  # 0.17 m from the lift's top, outside its set task's activation band)
+  ready_pose: {torso_lift_joint: 0.30,
                arm_left_1_joint: -2.099, arm_left_2_joint: -2.014, arm_left_3_joint: -0.043,
                arm_left_4_joint: -2.528, arm_left_5_joint: -0.078, arm_left_6_joint: -0.513,
                arm_left_7_joint: 0.572,

@@ -1,0 +1,100 @@
+# Seed §3.2.1 (Fig. 24): coordinated dual-arm harvesting with the MOVO and the Set-Based CLIK:
+# absolute/relative waypoints (α = 0.5), the left tool kept below the right one by the bunch
+# length, the right tool grasps and cuts, both go to a pre-release near the base with the
+# relative pose held, then the left tool goes to a predefined pose while the right one releases
+# (the same policy as harvest_dual_arm; perception, evaluation and report as every harvest).
+# The vine row is lowered for the MOVO's reach and every
+# number not named in the seed is the project's choice (labelled below).
+schema: harvest-sim/scenario/1
+name: movo_harvest_coordinated
+description: >-
+  MOVO, Set-Based CLIK, coordinated dual arm (seed §3.2.1, Fig. 24): absolute/relative
+  waypoints, the left tool under the bunch, both to a pre-release near the base, then the left
+  tool to a preset pose while the right releases; vine row lowered for the MOVO's reach.
+robot: movo
+seed: 0
+world:
+  # project's choice for the MOVO's reach (its shoulders are 0.75-1.22 m high, the Jaco arm
+  # reaches 0.88 m): a lower pergola at 1.55-1.65 m (above the head, 1.53 m at the highest lift;
+  # the canes and wires are solid), a 1.2 m wide canopy (its edge 0.3 m ahead of the base) and
+  # the bunches 0.18-0.26 m below it, so the cut points are 1.25-1.45 m high, 0.2-0.4 m above
+  # the right shoulder at the ready lift
+  row: {length_m: 4.0, canopy_height_m: [1.55, 1.65], canopy_width_m: 1.2, post_spacing_m: 2.5,
+        vine_spacing_m: 1.0}
+  bunches:
+    count: [6, 6]
+    # project's choice: the cooperative mode works where both arms reach: 1.0 m centred
+    # between the shoulders (as harvest_dual_arm)
+    span_m: 1.0
+    centre_offset_m: 0.0
+    min_spacing_m: 0.17
+    lateral_offset_m: [-0.24, -0.12]
+    drop_m: [0.18, 0.26]
+    peduncle_length_m: [0.035, 0.055]
+    length_m: [0.15, 0.22]
+    width_m: [0.09, 0.13]
+    berry_radius_m: [0.0085, 0.011]
+    berries: [70, 110]
+    mass_kg: [0.3, 1.0]
+    varieties: [white, red, black]
+  leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
+  # project's choice: the MOVO has no tray; the seed's experiment "simulates the presence of a
+  # box" near the base: a 30 x 40 x 16 cm crate at deck height just ahead of the base, in front
+  # of the base's middle, where the right tool holds the bunch over it and the left one stays
+  # beneath it without the arms crossing (IK-checked with the safety constraints, control.ik)
+  box: {size_m: [0.30, 0.40, 0.16], wall_m: 0.008, offset_m: [0.58, 0.0]}
+  lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
+             diffuse: [0.35, 0.55]}
+  depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
+  # project's choice: 0.90 m from the trunk line puts the cut points 0.35-0.5 m ahead of the
+  # shoulders, inside the Jaco arm's reach, while the head camera still sees the bunches
+  placement: {distance_from_row_m: 0.90, along_row_m: 0.0}
+camera:
+  width: 640
+  height: 480
+  vertical_fov_deg: 58.0
+  near_m: 0.1
+  far_m: 6.0
+  renderer: tiny
+  # five views: a bunch hidden behind a near leaf from one pan angle is often seen from the next
+  scan: {views: 5, span_m: 1.4, target_height_m: 1.40}
+# control and harvest sections: the harvest engineer (project's choices; units and sources in
+# harvest_sim/config/control.py and harvest_sim/config/harvest.py).
+# the Set-Based CLIK (seed §2.2, §3.2.1): set-based joint limits > set-based deck wall and
+# self-collision > the tool task(s) > the rest posture; thresholds: project's choices
+control:
+  rate_hz: 100.0
+  physics_substeps: 2
+  intermediate_gain: 5.0
+  controller: clik
+  clik: {joint_limit_safety_margin_rad: 0.10, joint_limit_activation_margin_rad: 0.05,
+         wall_safety_margin_m: 0.01, wall_activation_margin_m: 0.03, set_gain: 5.0}
+  damping: {epsilon: 0.05, lambda_max: 0.05}
+harvest:
+  mode: dual_arm
+  # project's choice: the MOVO's home arms (both tools ahead of the base, pointing at the row,
+  # 0.45 m apart) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes;
+  # 0.17 m from the lift's top, outside its set task's activation band)
+  ready_pose: {torso_lift_joint: 0.30,
+               arm_left_1_joint: -2.099, arm_left_2_joint: -2.014, arm_left_3_joint: -0.043,
+               arm_left_4_joint: -2.528, arm_left_5_joint: -0.078, arm_left_6_joint: -0.513,
+               arm_left_7_joint: 0.572,
+               arm_right_1_joint: -1.017, arm_right_2_joint: -2.014, arm_right_3_joint: 0.135,
+               arm_right_4_joint: -2.528, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
+               arm_right_7_joint: -0.701}
+  pregrasp_distance_m: 0.12
+  retreat_m: 0.04
+  prerelease_height_m: 0.18
+  dual_arm: {alpha: 0.5, support_extra_m: 0.03, support_offset_m: 0.0,
+             left_park_offset: [0.0, 0.30, 0.0]}
+  release_height_m: 0.04
+  thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
+  # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
+  # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
+  limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}
+  gripper: {open_m: 0.03, actuation_s: 0.35}
+  # a refined cut point more than 3 cm from the scan estimate is another object, not a better
+  # estimate (the scan localizes to a few mm)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03}
+  timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
+  video: {fps: 30, width: 960, height: 540, inset_width: 320}
