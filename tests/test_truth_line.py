@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The modules that decide what the robot does.
 POLICY_MODULES = (
     "harvest_sim/harvest/controller.py",
+    "harvest_sim/harvest/clik_controller.py",
     "harvest_sim/harvest/planning.py",
     "harvest_sim/harvest/skills.py",
     "harvest_sim/harvest/policy.py",
