@@ -19,7 +19,9 @@ world:
   row: {length_m: 4.0, canopy_height_m: [1.55, 1.65], canopy_width_m: 1.2, post_spacing_m: 2.5,
         vine_spacing_m: 1.0}
   bunches:
-    count: [6, 6]
+    # project's choice: 4-5 bunches per section (the seed's MOVO experiments harvest one; a
+    # shorter section keeps the numpy CLIK's episodes short)
+    count: [4, 5]
     span_m: 1.3
     # the section is centred 0.15 m to the robot's right, in front of the harvesting right arm
     centre_offset_m: 0.15
@@ -62,17 +64,21 @@ control:
   physics_substeps: 2
   intermediate_gain: 5.0
   controller: clik
+  # the wall and self-collision sets are held 4 cm above their minima: the simulated arm lags
+  # the controller's state by up to 2.5 cm at the elbow in fast joint-space moves (measured)
   clik: {joint_limit_safety_margin_rad: 0.10, joint_limit_activation_margin_rad: 0.05,
-         wall_safety_margin_m: 0.01, wall_activation_margin_m: 0.03, set_gain: 5.0}
+         wall_safety_margin_m: 0.04, wall_activation_margin_m: 0.03, set_gain: 5.0}
   damping: {epsilon: 0.05, lambda_max: 0.05}
 harvest:
   mode: single_arm
-  # project's choice: the MOVO's home arms (both tools ahead of the base, pointing at the row,
-  # 0.45 m apart) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes;
-  # 0.17 m from the lift's top, outside its set task's activation band)
+  # project's choice: the right arm as the MOVO's home (tool ahead of the base, pointing at the
+  # row) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes; 0.17 m
+  # from the lift's top, outside its set task's activation band); the left arm out to its side
+  # (tool at (0.05, 0.50, 0.95) m in the base frame, clear of the right arm's paths; IK with the
+  # safety distances 6 cm above their minima and every joint 0.17 rad inside its limits)
   ready_pose: {torso_lift_joint: 0.30,
-               arm_left_1_joint: -2.099, arm_left_2_joint: -2.014, arm_left_3_joint: -0.043,
-               arm_left_4_joint: -2.528, arm_left_5_joint: -0.078, arm_left_6_joint: -0.513,
+               arm_left_1_joint: -2.398, arm_left_2_joint: -2.068, arm_left_3_joint: 0.971,
+               arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -2.492,
                arm_left_7_joint: 0.572,
                arm_right_1_joint: -1.017, arm_right_2_joint: -2.014, arm_right_3_joint: 0.135,
                arm_right_4_joint: -2.528, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
@@ -88,6 +94,7 @@ harvest:
   gripper: {open_m: 0.03, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
-  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03}
+  # the second scan 10 cm lower (project's choice: 15 cm took the MOVO's low elbows to the wall)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: -0.10}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}
