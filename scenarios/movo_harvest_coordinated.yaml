@@ -69,10 +69,11 @@ control:
   physics_substeps: 2
   intermediate_gain: 5.0
   controller: clik
-  # the wall and self-collision sets are held 4 cm above their minima: the simulated arm lags
+  # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags
   # the controller's state by up to 2.5 cm at the elbow in fast joint-space moves (measured)
   clik: {joint_limit_safety_margin_rad: 0.10, joint_limit_activation_margin_rad: 0.05,
-         wall_safety_margin_m: 0.04, wall_activation_margin_m: 0.03, set_gain: 5.0}
+         lift_safety_margin_m: 0.03, lift_activation_margin_m: 0.02,
+         wall_safety_margin_m: 0.03, wall_activation_margin_m: 0.03, set_gain: 5.0}
   damping: {epsilon: 0.05, lambda_max: 0.05}
 harvest:
   mode: dual_arm
@@ -103,5 +104,8 @@ harvest:
   # estimate (the scan localizes to a few mm)
   # the second scan 10 cm lower (project's choice: 15 cm took the MOVO's low elbows to the wall)
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: -0.10}
+  # the IK's reference postures outside the CLIK's hold bands (they are held 0.04 m above the
+  # safety minima, the lift 0.03 m and the arm joints 0.10 rad inside their limits)
+  ik: {clearance_m: 0.05, approach_clearance_m: 0.05, lift_margin_m: 0.05, limit_margin_rad: 0.2}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}

@@ -75,12 +75,20 @@ class ClikConfig(StrictModel):
 
     joint_limit_safety_margin_rad: float = Field(
         0.10, ge=0.0, le=1.0,
-        description="Safety threshold of the joint-limit set tasks: this far inside each URDF "
-        "limit [rad or m] (project's choice, as movo_tray_clik).")
+        description="Safety threshold of the arm joints' limit set tasks: this far inside each "
+        "URDF limit [rad] (project's choice, as movo_tray_clik).")
     joint_limit_activation_margin_rad: float = Field(
         0.05, gt=0.0, le=1.0,
-        description="A joint-limit set task becomes active this far before its safety threshold "
-        "[rad or m] (project's choice).")
+        description="An arm joint's limit set task becomes active this far before its safety "
+        "threshold [rad] (project's choice).")
+    lift_safety_margin_m: float = Field(
+        0.03, ge=0.0, le=0.5,
+        description="Safety threshold of the torso lift's set task: this far inside its limits "
+        "[m] (project's choice).")
+    lift_activation_margin_m: float = Field(
+        0.02, gt=0.0, le=0.5,
+        description="The lift's set task becomes active this far before its safety threshold "
+        "[m] (project's choice).")
     wall_safety_margin_m: float = Field(
         0.01, ge=0.0, le=0.5,
         description="Safety threshold of the wall and self-collision set tasks: this far above "

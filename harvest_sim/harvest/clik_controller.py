@@ -8,8 +8,8 @@ and planning helpers, so the skills, the policy and the planning run unchanged.
 
 Priorities (highest first):
 
-1. set-based joint limits of every torso and arm joint (σ = q_j in [q_m, q_M]; continuous joints
-   have none), the joint velocity limits (uniform scaling of ζ) and the locked base (and the left
+1. set-based joint limits of every arm joint and of the torso lift (σ = q_j in [q_m, q_M], the
+   lift with its own thresholds in metres; continuous joints have none), the joint velocity limits (uniform scaling of ζ) and the locked base (and the left
    arm in the single-arm mode, DoF switching);
 2. the set-based virtual wall over the base deck and the crate (elbows, wrists, tools) and the
    set-based self-collision distances (the seed's points, robots.md A.5);
@@ -84,9 +84,13 @@ class ClikHarvestController(HarvestController):
         self_col = SelfCollision("self_collision", [(a, b, d + margin) for (a, b), d
                                                     in zip(g.pairs, g.pair_d_min)],
                                  gain=gains.self_collision)
-        limits = JointPositionLimits("joint_limits", joints=self.joints, gain=gains.joint_limit)
+        lift = [n for n in self.joints if n == profile.lift]
+        arm_joints = [n for n in self.joints if n not in lift]
+        limits = [JointPositionLimits("joint_limits", joints=arm_joints, gain=gains.joint_limit)]
+        if lift:  # the lift's range is metres: its own thresholds
+            limits.append(JointPositionLimits("lift_limits", joints=lift, gain=gains.joint_limit))
         levels = [
-            Level([limits, JointVelocityLimits(scale=ctl.velocity_limit_scale),
+            Level([*limits, JointVelocityLimits(scale=ctl.velocity_limit_scale),
                    DofSwitch(locked=("base",))], name="limits"),
             Level([wall, self_col], name="safety"),
             Level([PoseTask("right_pose", self.tcp["right"], gain=gains.task),
@@ -100,13 +104,17 @@ class ClikHarvestController(HarvestController):
         dist_th = Thresholds(cc.wall_safety_margin_m, cc.wall_activation_margin_m)
         self.clik = SetBasedClik(model, Hierarchy(levels), dt=control.dt,
                                  thresholds={"joint_limits": joint_th, "deck_wall": dist_th,
-                                             "self_collision": dist_th},
+                                             "self_collision": dist_th,
+                                             "lift_limits": Thresholds(
+                                                 cc.lift_safety_margin_m,
+                                                 cc.lift_activation_margin_m)},
                                  set_gain=cc.set_gain, epsilon=control.damping.epsilon,
                                  lambda_max=control.damping.lambda_max)
         self._param_names = set(self.clik.param_names)
         lower, upper = model.q_lower, model.q_upper
         self._labels = {
-            "joint_limits": [f"limit:{n}" for n in self.joints],
+            "joint_limits": [f"limit:{n}" for n in arm_joints],
+            "lift_limits": [f"limit:{n}" for n in lift],
             "deck_wall": [f"wall:{p.label}" for p in g.wall_points],
             "self_collision": [f"self:{a.label}|{b.label}" for a, b in g.pairs],
         }
@@ -144,7 +152,7 @@ class ClikHarvestController(HarvestController):
             if labels is None:
                 continue
             name = labels[row]
-            if task == "joint_limits":
+            if task in ("joint_limits", "lift_limits"):
                 name += ":lo" if side < 0 else ":hi"
             active.append(name)
             self.activity[name] = self.activity.get(name, 0) + 1
