@@ -61,7 +61,7 @@ camera:
 # self-collision > the tool task(s) > the rest posture; thresholds: project's choices
 control:
   rate_hz: 100.0
-  physics_substeps: 2
+  physics_substeps: 1
   intermediate_gain: 5.0
   controller: clik
   # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags
