@@ -79,12 +79,13 @@ harvest:
   mode: dual_arm
   # project's choice: the right arm as the MOVO's home (tool ahead of the base, pointing at the
   # row) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes; 0.17 m
-  # from the lift's top, outside its set task's activation band); the left arm out to its side
-  # (tool at (0.05, 0.50, 0.95) m in the base frame, clear of the right arm's paths; IK with the
-  # safety distances 6 cm above their minima and every joint 0.17 rad inside its limits)
+  # from the lift's top); the left arm out to its side (elbow 0.4 m left of the base, tool at
+  # (0.13, 0.62, 1.16) m, clear of the right arm's paths: IK with the safety distances 6 cm above
+  # their minima, then the wrist (joint 6) opened to -1.5 rad, where the hand no longer touches
+  # the forearm in PyBullet; safety distances >= 0.10 m above their minima)
   ready_pose: {torso_lift_joint: 0.30,
                arm_left_1_joint: -2.398, arm_left_2_joint: -2.068, arm_left_3_joint: 0.971,
-               arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -2.492,
+               arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -1.5,
                arm_left_7_joint: 0.572,
                arm_right_1_joint: -1.017, arm_right_2_joint: -2.014, arm_right_3_joint: 0.135,
                arm_right_4_joint: -2.528, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
