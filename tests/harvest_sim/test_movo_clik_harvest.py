@@ -53,12 +53,40 @@ def test_the_controller_field_is_validated() -> None:
         ControlConfig(clik={"set_gain": 500.0})
 
 
-def test_clik_harvest_controller_reaches_towards_a_target_with_the_joint_limit_held() -> None:
+@pytest.fixture(scope="module")
+def movo_clik():
     sc = load_scenario(ROOT / "scenarios" / "movo_harvest_single_arm.yaml")
     model = RobotModel.load("movo")
     ctl = build_harvest_controller(model, RobotProfile.load(model), sc.harvest, sc.control,
                                    0.284, sc.world.box.size_m[2])
+    return sc, model, ctl
+
+
+def test_clik_step_is_a_function_of_its_input(movo_clik) -> None:
+    """The set-task activation travels in the input: a rollout on a copy is the live motion."""
+    sc, model, ctl = movo_clik
+    q = model.home_q()
+    for name, value in sc.harvest.ready_pose.items():
+        q[model.q_index(name)] = value
+    j2 = model.q_index("arm_right_2_joint")
+    q[j2] = model.q_lower[j2] + 0.12  # inside the activation band: the set task enters
+    u = ctl.holding_input(q)
+    u.poses["right"] = u.poses["right"].copy()
+    u.poses["right"][1, 3] -= 0.10  # to the right: towards joint 2's limit
+    first = ctl.step(q, u.copy())
+    ctl.next_input(u, first)
+    assert u.extra[STATE_KEY]  # the activation is carried
+    live, rolled = u.copy(), u.copy()
+    ctl.step(q, ctl.holding_input(q))  # a step on another input leaves no trace
+    a, b = ctl.step(q, live), ctl.step(q, rolled)
+    assert np.array_equal(a.zeta, b.zeta) and a.set_state == b.set_state
+
+
+def test_clik_harvest_controller_reaches_towards_a_target_with_the_joint_limit_held(
+        movo_clik) -> None:
+    sc, model, ctl = movo_clik
     assert isinstance(ctl, ClikHarvestController) and isinstance(ctl, HarvestController)
+    ctl.activity.clear()
     q0 = model.home_q()
     for name, value in sc.harvest.ready_pose.items():
         q0[model.q_index(name)] = value
