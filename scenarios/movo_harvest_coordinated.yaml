@@ -71,24 +71,26 @@ control:
   controller: clik
   # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags
   # the controller's state by up to 2.5 cm at the elbow in fast joint-space moves (measured)
-  clik: {joint_limit_safety_margin_rad: 0.10, joint_limit_activation_margin_rad: 0.05,
+  # the arm joints are held 0.40 rad inside their URDF limits: beyond |q6| = 2.45 rad the Jaco's
+  # hand touches its forearm in PyBullet (measured); joints 2 and 4 keep the same margin
+  clik: {joint_limit_safety_margin_rad: 0.40, joint_limit_activation_margin_rad: 0.05,
          lift_safety_margin_m: 0.03, lift_activation_margin_m: 0.02,
          wall_safety_margin_m: 0.03, wall_activation_margin_m: 0.03, set_gain: 5.0}
   damping: {epsilon: 0.05, lambda_max: 0.05}
 harvest:
   mode: dual_arm
-  # project's choice: the right arm as the MOVO's home (tool ahead of the base, pointing at the
-  # row) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes; 0.17 m
+  # project's choice: the right arm as the MOVO's home with joints 2 and 4 0.44 rad inside their
+  # limits (tool at (0.72, -0.24, 0.85) m, ahead of the base, pointing at the row) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes; 0.17 m
   # from the lift's top); the left arm out to its side (elbow 0.4 m left of the base, tool at
-  # (0.13, 0.62, 1.16) m, clear of the right arm's paths: IK with the safety distances 6 cm above
-  # their minima, then the wrist (joint 6) opened to -1.5 rad, where the hand no longer touches
-  # the forearm in PyBullet; safety distances >= 0.10 m above their minima)
+  # (0.21, 0.64, 1.14) m, clear of the right arm's paths: IK with the safety distances 6 cm above
+  # their minima, then joint 6 opened to -1.5 rad, where the hand no longer touches the forearm
+  # in PyBullet, and joint 2 to -1.80 rad; safety distances >= 0.15 m above their minima)
   ready_pose: {torso_lift_joint: 0.30,
-               arm_left_1_joint: -2.398, arm_left_2_joint: -2.068, arm_left_3_joint: 0.971,
+               arm_left_1_joint: -2.398, arm_left_2_joint: -1.80, arm_left_3_joint: 0.971,
                arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -1.5,
                arm_left_7_joint: 0.572,
-               arm_right_1_joint: -1.017, arm_right_2_joint: -2.014, arm_right_3_joint: 0.135,
-               arm_right_4_joint: -2.528, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
+               arm_right_1_joint: -1.017, arm_right_2_joint: -1.80, arm_right_3_joint: 0.135,
+               arm_right_4_joint: -2.35, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
                arm_right_7_joint: -0.701}
   pregrasp_distance_m: 0.12
   retreat_m: 0.04
@@ -106,7 +108,7 @@ harvest:
   # the second scan 10 cm lower (project's choice: 15 cm took the MOVO's low elbows to the wall)
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: -0.10}
   # the IK's reference postures outside the CLIK's hold bands (they are held 0.04 m above the
-  # safety minima, the lift 0.03 m and the arm joints 0.10 rad inside their limits)
-  ik: {clearance_m: 0.05, approach_clearance_m: 0.05, lift_margin_m: 0.05, limit_margin_rad: 0.2}
+  # safety minima, the lift 0.03 m and the arm joints 0.40 rad inside their limits)
+  ik: {clearance_m: 0.05, approach_clearance_m: 0.05, lift_margin_m: 0.05, limit_margin_rad: 0.45}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}
