@@ -9,8 +9,9 @@ and planning helpers, so the skills, the policy and the planning run unchanged.
 Priorities (highest first):
 
 1. set-based joint limits of every arm joint and of the torso lift (σ = q_j in [q_m, q_M], the
-   lift with its own thresholds in metres; continuous joints have none), the joint velocity limits (uniform scaling of ζ) and the locked base (and the left
-   arm in the single-arm mode, DoF switching);
+   lift with its own thresholds in metres; continuous joints have none), the joint velocity
+   limits (uniform scaling of ζ) and the locked base (and the left arm in the single-arm mode,
+   DoF switching);
 2. the set-based virtual wall over the base deck and the crate (elbows, wrists, tools) and the
    set-based self-collision distances (the seed's points, robots.md A.5);
 3. the operational task: the right tool's pose (single arm), the uncoordinated or the coordinated
