@@ -71,13 +71,11 @@ harvest:
              left_park_offset: [0.0, 0.35, 0.0]}
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
-  # ready pose and between the vine and the crate were the slowest segments, 4-5 s each); it
-  # accelerates at 2.4 m/s2 and 4.8 rad/s2 with an empty hand (top speed within 0.25 s: most
-  # segments are 0.1-0.4 m, where at 1.2 m/s2 the ramps took most of the time), at half that while
-  # it carries a bunch (at full acceleration two bunches of dual seeds 0-19 swung out of the hand
-  # and one of single seed 1 landed beside the crate)
-  limits: {v_max_position: 0.6, a_max_position: 2.4, v_max_angle: 1.2, a_max_angle: 4.8,
-           carry_acceleration_factor: 0.5}
+  # ready pose and between the vine and the crate were the slowest segments, 4-5 s each). The dual
+  # arm keeps 1.2 m/s2 and 2.4 rad/s2: at the single arm's 2.4 m/s2 with an empty hand (half that
+  # carrying) the cycles were 0.7 s shorter but 3 of 120 bunches slipped from the hand in
+  # transport (dual seeds 0-19: 113/120 in the crate against 115/120)
+  limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}
   gripper: {open_m: 0.03, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
