@@ -99,6 +99,8 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                             frames_every)
 
     try:
+        if scenario.harvest.row is not None:  # a whole row (issue 17)
+            from harvest_sim.harvest.row_episode import RowEpisode as HarvestEpisode
         episode = HarvestEpisode(scenario, seed, client, make_video if video else None, bar,
                                  detector=detector)
         if rerun is not None:

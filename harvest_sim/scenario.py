@@ -22,6 +22,7 @@ from harvest_sim.config.camera import CameraConfig
 from harvest_sim.config.control import ControlConfig
 from harvest_sim.config.harvest import HarvestConfig
 from harvest_sim.config.perception import PerceptionConfig
+from harvest_sim.config.row import check_row
 from harvest_sim.config.validation import ValidationConfig
 from harvest_sim.config.world import WorldConfig
 from harvest_sim.exceptions import ScenarioError
@@ -191,6 +192,7 @@ def load_scenario(
         known = ", ".join(robot_names())
         raise ScenarioError(f"{path}: robot: unknown robot {scenario.robot!r}; allowed: {known}")
     check_against_robot(path, scenario)
+    check_row(path, scenario)
     scenario._source_path = path
     return scenario
 

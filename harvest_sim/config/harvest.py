@@ -16,6 +16,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from harvest_sim.config.base import StrictModel, real, vector
+from harvest_sim.config.row import RowPlanConfig
 from harvest_sim.config.harvest_tuning import (
     HarvestControllerConfig,
     HarvestIkConfig,
@@ -337,6 +338,10 @@ class HarvestConfig(StrictModel):
     timeouts: TimeoutConfig = Field(default_factory=TimeoutConfig)
     gripper: GripperConfig = Field(default_factory=GripperConfig)
     video: VideoConfig = Field(default_factory=VideoConfig)
+    row: RowPlanConfig | None = Field(
+        None, description="A whole row: drive along it, stop at stations chosen from the "
+        "detections, harvest each; crate capacity; a worker (harvest_sim/config/row.py; null: one "
+        "station, the base locked).")
     safety: HarvestSafetyConfig = Field(default_factory=HarvestSafetyConfig)
     controller: HarvestControllerConfig = Field(default_factory=HarvestControllerConfig)
     ik: HarvestIkConfig = Field(default_factory=HarvestIkConfig)

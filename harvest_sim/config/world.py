@@ -77,6 +77,9 @@ class RowConfig(StrictModel):
         3, ge=1, le=9, description="Number of wires along the row, spread across the canopy width."
     )
     canes_per_vine: int = Field(4, ge=0, le=12, description="Canes tied along the wires per vine.")
+    centre_offset_m: float = Field(
+        0.0, ge=-25.0, le=25.0, description="Along-row offset (world x) of the built row's centre "
+        "from the robot's along-row position [m] (a whole row: the robot starts at one end).")
 
 
 class BunchConfig(StrictModel):

@@ -138,7 +138,7 @@ class HarvestController:
         levels = [
             Level([JointPositionLimits(gain=gains.joint_limit, margin=ctl.joint_limit_margin),
                    JointVelocityLimits(scale=ctl.velocity_limit_scale),
-                   DofSwitch(locked=("base",))], name="limits"),
+                   DofSwitch(locked=("base",)), *self.extra_limit_tasks()], name="limits"),
             Level([wall, self_col], name="safety"),
             # the command of a joint changes by at most joint_acceleration_limit · dt per tick,
             # so no task can make it chatter between its velocity bounds
@@ -169,6 +169,11 @@ class HarvestController:
         self.steps = 0
         #: level name -> steps sent to the robot whose ζ skipped that level (it failed)
         self.level_failures = dict.fromkeys(self.hqp.level_names, 0)
+
+    def extra_limit_tasks(self) -> list:
+        """Tasks added to the top (limits) level; none here (a subclass's hook: the row's base
+        command, harvest_sim/harvest/drive.py)."""
+        return []
 
     # ---- inputs -----------------------------------------------------------------------------
     def swivel(self, side: str, q: np.ndarray) -> float:

@@ -60,14 +60,15 @@ class HarvestEpisode:
         self.scenario, self.seed, self.client = scenario, int(seed), int(client)
         self.cfg = cfg = scenario.harvest
         self.on_progress = on_progress or (lambda event, info: None)
-        self.world = world = World.build(client, scenario.world, scenario.camera, seed=self.seed,
-                                         robot=scenario.robot, finger_force_n=cfg.gripper.force_n)
+        self.world = world = self.world_class(World).build(
+            client, scenario.world, scenario.camera, seed=self.seed, robot=scenario.robot,
+            finger_force_n=cfg.gripper.force_n)
         self.model = model = RobotModel.load(scenario.robot)
         self.profile = RobotProfile.load(model)
         crate = self._crate_calibration()
-        self.controller = ctl = HarvestController(model, self.profile, cfg, scenario.control,
-                                                  crate["deck_height_in_base_m"],
-                                                  scenario.world.box.size_m[2])
+        self.controller = ctl = self.controller_class(model, self.profile, cfg, scenario.control,
+                                                      crate["deck_height_in_base_m"],
+                                                      scenario.world.box.size_m[2])
         q0 = world.robot.read_q(model.q_names)
         self.ready_q = self._ready_q(q0)
         self._skills: Skills | None = None
@@ -86,7 +87,7 @@ class HarvestEpisode:
         self.planning = HarvestPlanning(self.planner, ctl, self.ready_q, self.seed)
         # builds (and compiles, once per machine) the IK's safety distances now, not mid-episode
         ctl.safety_margins(0.0)(self.ready_q)
-        self.skills = Skills(self.robot, ctl, self.planning, cfg, self.detector, self.ready_q)
+        self.skills = Skills(self.skills_robot(), ctl, self.planning, cfg, self.detector, self.ready_q)
         self._skills = self.skills
         self.crate = crate_target(crate["opening_centre"], crate["floor_z"], crate["inner_half"])
         self.policy = HarvestPolicy(self.skills, self.planning, self.planner, cfg,
@@ -105,6 +106,17 @@ class HarvestEpisode:
         self.scored: tuple | None = None
 
     # ---- construction -----------------------------------------------------------------------
+    #: the whole-body controller's class (a row episode adds the base command)
+    controller_class = HarvestController
+
+    def world_class(self, world_cls):
+        """The World class to build (hook: a row episode's box follows the base)."""
+        return world_cls
+
+    def skills_robot(self):
+        """The robot interface the skills get (hook: a row episode's person guard)."""
+        return self.robot
+
     def _crate_calibration(self) -> dict[str, Any]:
         """Where the crate sits on the robot (its calibration, measured once at the start): the
         deck top in the base frame, the opening centre and floor height in the world [m]."""

@@ -38,6 +38,8 @@ class RobotIO:
         self._i_tilt = self.model.q_index(profile.head_tilt)
         #: called after each tick's physics, world side (grasp physics, contact monitors)
         self._after_physics = []
+        #: ``f() -> range [m]`` of the nearest person (None: no person sensor)
+        self._person_sensor = None
 
     def after_physics(self, fn) -> None:
         """Register a world-side update run after every tick's physics (sim only)."""
@@ -90,6 +92,19 @@ class RobotIO:
             log.warning("t = %.2f s: head camera view unusable (%s); no detections", self.t, exc)
             return None
         return frame.to_rgbd(self.t)
+
+    def set_person_sensor(self, sensor) -> None:
+        """Install the person sensor ``f() -> range [m]`` (sim only). In simulation it is a
+        STAND-IN for a person detector: the distance between the worker's capsule and the
+        nearest robot link, measured in the world (harvest_sim/world/worker.py); the reports
+        label it so."""
+        self._person_sensor = sensor
+
+    def person_range(self) -> float:
+        """Range of the nearest person [m] (inf when none is sensed or no sensor is fitted)."""
+        if self._person_sensor is None:
+            return float("inf")
+        return float(self._person_sensor())
 
     def head_error(self, q: np.ndarray, pan: float, tilt: float) -> float:
         """Largest head joint error of the measured ``q`` from (pan, tilt) [rad]."""

@@ -97,6 +97,9 @@ def _robot_home(robot_name: str) -> dict[str, float]:
 class World:
     """One built vineyard scene in a PyBullet client (see the module docstring)."""
 
+    #: the box follows the base (a constraint) in this world: a base that drives (a whole row)
+    box_follows_base = False
+
     def __init__(self, client: int, cfg: WorldConfig, camera_cfg: CameraConfig, seed: int) -> None:
         self.client = int(client)
         self.cfg = cfg
@@ -141,7 +144,8 @@ class World:
         cfg, rng, client = self.cfg, self.rng, self.client
         p.setGravity(0.0, 0.0, -cfg.gravity_m_s2, physicsClientId=client)
         place = cfg.placement
-        self.layout = vineyard.sample_layout(cfg, rng, place.along_row_m)
+        self.layout = vineyard.sample_layout(cfg, rng,
+                                             place.along_row_m + cfg.row.centre_offset_m)
         h = self.layout.canopy_height
         palette = appearance.make_palette(cfg.appearance, self.seed)
         bc = cfg.bunches
@@ -268,7 +272,7 @@ class World:
                               physicsClientId=self.client)[5]
         self.box = create_box(self.client, cfg, world_pos, quat, robot=self.robot.body_id,
                               base_link=base, offset_in_base=offset,
-                              follow_base=BOX_FOLLOWS_BASE)
+                              follow_base=BOX_FOLLOWS_BASE or self.box_follows_base)
 
     # ---- bunches ----------------------------------------------------------------------------
     def _bunch(self, bunch_id: int) -> Bunch:

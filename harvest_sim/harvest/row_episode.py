@@ -1,0 +1,200 @@
+"""A whole-row episode (issue 17), assembled: the harvest episode with a driving base, a person
+guard, a worker in the inter-row and the row's numbers.
+
+World side: the crate follows the base (a constraint), the worker walks (harvest_sim/world/
+worker.py) and its distance to the robot is the robot's person sensor (a stand-in for a person
+detector, labelled so in the report); :class:`RowEvaluator` scores each bunch's reachability
+from a stop in front of it. Robot side: :class:`~harvest_sim.harvest.row_policy.RowPolicy` over
+a :class:`~harvest_sim.harvest.row_policy.GuardedRobot`, with the
+:class:`~harvest_sim.harvest.drive.RowController` (the HQP with the base command).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from harvest_sim.config.row import drive_path
+from harvest_sim.harvest.drive import RowController
+from harvest_sim.harvest.episode import HarvestEpisode
+from harvest_sim.harvest.evaluation import Evaluator
+from harvest_sim.harvest.planning import HarvestPlanning, PlanCache, Unreachable
+from harvest_sim.harvest.policy import crate_target
+from harvest_sim.harvest.row_policy import (
+    DRIVE_PHASES,
+    SCAN_PHASES,
+    WAIT_PHASES,
+    GuardedRobot,
+    PersonGuard,
+    RowPolicy,
+)
+from harvest_sim.planner import HarvestPlanner
+
+#: Arms count as moving when a commanded arm rate exceeds this [rad/s].
+ARM_MOVING_RAD_S = 1e-4
+
+
+class RowEvaluator(Evaluator):
+    """Reachability of a bunch from a stop in front of it: the base where the robot's station
+    window would have it centred on the true cut point (the same planning, safety constraints
+    and crate as every station), whatever stops the robot chose."""
+
+    def __init__(self, world, planner, controller, ready_q, crate_in_base, window_m, seed,
+                 settle_speed_mps, model, base_frame) -> None:
+        self._planner0, self._ctl, self._model, self._base_frame = planner, controller, model, \
+            base_frame
+        self._crate_in_base, self._window, self._seed = crate_in_base, window_m, seed
+        self._i_x = model.q_index("base_x")
+        super().__init__(world, HarvestPlanning(planner, controller, ready_q, seed), ready_q,
+                         None, settle_speed_mps)
+
+    def truly_reachable(self, bunch_id: int) -> tuple[bool, str | None]:
+        tr = self.start[bunch_id]
+        q = np.asarray(self.ready_q, float).copy()
+        q[self._i_x] = float(tr.cut_point[0]) - 0.5 * sum(self._window)
+        base = self._model.frame_pose(self._base_frame, q)
+        planner = HarvestPlanner(self._planner0.config, self._planner0.reach, base)
+        planning = HarvestPlanning(planner, self._ctl, q, self._seed)
+        reach = planner.check(tr.cut_point)
+        if not reach.reachable:
+            return False, reach.reason
+        centre, floor_dz, half = self._crate_in_base
+        crate = crate_target((base @ np.append(centre, 1.0))[:3], float(base[2, 3] + floor_dz),
+                             half)
+        try:
+            planning.plan(tr.cut_point, crate(0), tr.length, q, PlanCache())
+        except Unreachable as exc:
+            return False, exc.reason
+        return True, None
+
+
+class RowEpisode(HarvestEpisode):
+    """Build one whole-row episode; :meth:`run` it (arguments as HarvestEpisode)."""
+
+    controller_class = RowController
+
+    def world_class(self, world_cls):
+        class RowWorld(world_cls):
+            box_follows_base = True
+
+        return RowWorld
+
+    def skills_robot(self):
+        cfg = self.cfg
+        self.guard = PersonGuard(cfg.row.person, cfg.controller.velocity_limit_scale)
+        self.guarded = GuardedRobot(self.robot, self.guard)
+        return self.guarded
+
+    def __init__(self, scenario, seed, client, video=None, on_progress=None,
+                 detector=None) -> None:
+        self._last_zeta: np.ndarray | None = None
+        super().__init__(scenario, seed, client, video, on_progress, detector)
+        row = self.cfg.row
+        self.guarded.skills = self.skills
+        model = self.model
+        self._arm_zeta = np.array([model.zeta_index(n) for s in ("left", "right")
+                                   for n in model.groups.get(f"arm_{s}", [])])
+        self.worker = None
+        if row.worker is not None:
+            from harvest_sim.world.worker import Worker
+
+            self.worker = Worker(client, row.worker, self.world.robot,
+                                 row.person.stop_distance_m)
+            self.robot.after_physics(self._update_worker)
+            self.robot.set_person_sensor(self.worker.range_m)
+        # the crate in the base frame (the robot's calibration, measured once at the start)
+        base = model.frame_pose(self.profile.base_frame, self.ready_q)
+        inv = np.linalg.inv(base)
+        opening = (inv @ np.append(self.crate(0).opening_centre, 1.0))[:3]
+        box = self.crate(0)
+        self.crate_in_base = (opening, float(box.floor_z - base[2, 3]), tuple(box.inner_half))
+        scan = scenario.camera.scan
+        y_scan = float(np.mean(scenario.world.bunches.lateral_offset_m)) + scan.target_offset_m
+        self.row_policy = RowPolicy(
+            self.skills, self.policy, self.cfg, self.planner.reach, self.crate_in_base,
+            drive_path(scenario), scan.target_height_m, y_scan,
+            scenario.perception.fusion_radius_m, self.seed, self.on_progress)
+        self.evaluator = RowEvaluator(self.world, self.planner, self.controller, self.ready_q,
+                                      self.crate_in_base, row.stations.window_m, self.seed,
+                                      self.cfg.settle_speed_mps, model, self.profile.base_frame)
+
+    # ---- per tick ---------------------------------------------------------------------------
+    def _control(self, q_d, ctx):
+        if getattr(self, "guard", None) is not None and self.guard.restricted \
+                and self._skills is not None:
+            # a rollout was computed without the guard's DoF switches: step live
+            self._skills._rollout = None
+        step = super()._control(q_d, ctx)
+        self._last_zeta = np.asarray(step.zeta, float)
+        return step
+
+    def _update_worker(self) -> None:
+        z = self._last_zeta
+        moving = z is not None and bool(np.max(np.abs(z[self._arm_zeta]), initial=0.0)
+                                        > ARM_MOVING_RAD_S)
+        self.worker.update(self.runner.t, moving)
+
+    # ---- the episode ------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        wall0 = time.perf_counter()
+        try:
+            self.row_policy.run()
+            self._settle()
+        finally:
+            self.wall_time_s = time.perf_counter() - wall0
+        return self.results()
+
+    def results(self) -> dict[str, Any]:
+        out = super().results()
+        out["row"] = self.row_summary(out)
+        return out
+
+    def row_summary(self, out: dict[str, Any]) -> dict[str, Any]:
+        """The robot's account of the row, the worker's closest approach, the grower's
+        numbers (bunches, kg and metres of row per hour of robot time, time shares, what was
+        left on the vine and why)."""
+        rp = self.row_policy
+        own = rp.summary()
+        sim_t = max(self.t, 1e-9)
+        hours = sim_t / 3600.0
+        rows = out["bunches"]
+        start = self.evaluator.start
+        in_box = [r for r in rows if r["in_box"]]
+        kg = float(sum(start[r["id"]].mass for r in in_box))
+        xs = [st["base"][0] for st in own["stations"]]
+        lo, hi = self.cfg.row.stations.window_m
+        covered = (max(xs) + hi) - (min(xs) + lo) if xs else 0.0
+        phases = dict(self.skills.phase_time)
+        total = sum(phases.values()) or 1.0
+        drive = sum(phases.get(p, 0.0) for p in DRIVE_PHASES)
+        scan = sum(phases.get(p, 0.0) for p in SCAN_PHASES)
+        wait = sum(phases.get(p, 0.0) for p in WAIT_PHASES)
+        other = phases.get("settle", 0.0) + phases.get("done", 0.0) + phases.get("start", 0.0)
+        pick = total - drive - scan - wait - other
+        left = [r for r in rows if not r["in_box"]]
+        reasons: dict[str, int] = {}
+        for r in left:
+            reasons[r["failure"] or "unknown"] = reasons.get(r["failure"] or "unknown", 0) + 1
+        grower = {
+            "robot_time_h": hours,
+            "bunches_per_h": len(in_box) / hours,
+            "kg_per_h": kg / hours,
+            "kg_in_crate": kg,
+            "row_m_per_h": covered / hours,
+            "row_covered_m": covered,
+            "driven_m": own["driven_m"],
+            "time_share": {"driving": drive / total, "scanning": scan / total,
+                           "picking": pick / total, "waiting_for_worker": wait / total,
+                           "other": other / total},
+            "left_on_vine_share": len(left) / len(rows) if rows else None,
+            "left_on_vine_reasons": dict(sorted(reasons.items())),
+        }
+        worker = None
+        if self.worker is not None:
+            worker = {**self.worker.summary(self.runner.dt),
+                      "frozen_s": self.guard.frozen_s, "stopped_s": self.guard.stopped_s,
+                      "violations_arm_moving_inside_stop_distance_ticks":
+                          self.worker.arm_moving_inside_stop_ticks}
+        return {**own, "grower": grower, "worker": worker}
