@@ -25,6 +25,8 @@ POLICY_MODULES = (
     "harvest_sim/sensing.py",
     "harvest_sim/robot_profile.py",
     "harvest_sim/planner.py",
+    "harvest_sim/harvest/drive.py",
+    "harvest_sim/harvest/row_policy.py",
 )
 #: Modules they may not import (prefix match on the dotted name).
 FORBIDDEN_IMPORTS = ("pybullet", "harvest_sim.world", "harvest_sim.harvest.evaluation",

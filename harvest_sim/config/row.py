@@ -67,7 +67,7 @@ class StationConfig(StrictModel):
 class CrateCapacity(StrictModel):
     """How much the crate holds; the run ends cleanly when it is full."""
 
-    bunches: int | None = Field(None, description="Bunches the crate holds [-] (null: no limit; "
+    bunch_count: int | None = Field(None, description="Bunches the crate holds [-] (null: no limit; "
                                 "0 is an error).")
     kg: float | None = Field(None, description="Mass the crate holds [kg] (estimated from the "
                              "wrist load at each release; null: no limit; 0 is an error).")
@@ -172,8 +172,8 @@ def check_row(path, scenario) -> None:
         return
     row, world = h.row, scenario.world
     cap = row.crate_capacity
-    if cap.bunches is not None and cap.bunches <= 0:
-        raise ScenarioError(f"{path}: harvest.row.crate_capacity.bunches: {cap.bunches}; "
+    if cap.bunch_count is not None and cap.bunch_count <= 0:
+        raise ScenarioError(f"{path}: harvest.row.crate_capacity.bunch_count: {cap.bunch_count}; "
                             "allowed: an integer >= 1 or null (no limit)")
     if cap.kg is not None and cap.kg <= 0:
         raise ScenarioError(f"{path}: harvest.row.crate_capacity.kg: {cap.kg}; allowed: > 0 kg "

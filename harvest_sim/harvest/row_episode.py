@@ -116,6 +116,7 @@ class RowEpisode(HarvestEpisode):
             self.skills, self.policy, self.cfg, self.planner.reach, self.crate_in_base,
             drive_path(scenario), scan.target_height_m, y_scan,
             scenario.perception.fusion_radius_m, self.seed, self.on_progress)
+        self.skills.observers.append(self._record_person)
         self.evaluator = RowEvaluator(self.world, self.planner, self.controller, self.ready_q,
                                       self.crate_in_base, row.stations.window_m, self.seed,
                                       self.cfg.settle_speed_mps, model, self.profile.base_frame)
@@ -129,6 +130,14 @@ class RowEpisode(HarvestEpisode):
         step = super()._control(q_d, ctx)
         self._last_zeta = np.asarray(step.zeta, float)
         return step
+
+    def _record_person(self, skills, ctx) -> None:
+        """Per tick: the sensed person range and the guard's state (0 free, 1 freeze, 2 stop),
+        as the guard will use them on the next tick."""
+        state = {"free": 0.0, "freeze": 1.0, "stop": 2.0}[self.guard.state]
+        rng = self.robot.person_range()
+        self.runner.recorder.series("person", ["range_m", "guard_state"],
+                                    [rng if np.isfinite(rng) else np.nan, state])
 
     def _update_worker(self) -> None:
         z = self._last_zeta

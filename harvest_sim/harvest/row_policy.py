@@ -363,7 +363,7 @@ class RowPolicy:
 
     def _crate_full(self) -> bool:
         cap = self.row.crate_capacity
-        if cap.bunches is not None and self.hp.releases >= cap.bunches:
+        if cap.bunch_count is not None and self.hp.releases >= cap.bunch_count:
             return True
         return cap.kg is not None and self.released_kg_estimate >= cap.kg
 
