@@ -22,7 +22,15 @@ class EpisodeProgress:
             return
         from tqdm import tqdm
 
-        if event == "scanned":
+        if event == "station":  # a whole row: one bar over the candidates of every station
+            if self.bar is None:
+                self.bar = tqdm(total=0, desc="row", unit="candidate", file=sys.stderr,
+                                leave=True, dynamic_ncols=True)
+            self.bar.set_description(f"row: station {info['index']} at x = {info['x']:.2f} m")
+        elif event == "scanned" and "station" in info and self.bar is not None:
+            self.bar.total += info["detections"]
+            self.bar.refresh()
+        elif event == "scanned":
             self.bar = tqdm(total=info["detections"], desc="harvest", unit="candidate",
                             file=sys.stderr, leave=True, dynamic_ncols=True)
         elif self.bar is not None and event == "candidate":

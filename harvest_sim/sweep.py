@@ -840,7 +840,54 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
         "episode_wall_time_s": distribution(walls),
         "episodes_per_hour": ran / wall_time_s * 3600.0 if ran and wall_time_s > 0 else None,
         "per_seed": per_seed,
+        **_row_totals(records),
     }
+
+
+def _row_totals(records: dict[int, dict]) -> dict[str, Any]:
+    """A whole row's grower numbers pooled over the episodes (issue 17): bunches, kg and metres
+    of row per hour of robot time (sums over sums), time shares weighted by time, what was left
+    on the vine and why, how the rows ended, the worker's closest approach and freeze times."""
+    rows = [(rec["report"]["row"], rec["report"]) for rec in records.values()
+            if isinstance(rec.get("report", {}).get("row"), dict)]
+    if not rows:
+        return {}
+    grower = [r["grower"] for r, _ in rows]
+    hours = sum(g["robot_time_h"] for g in grower)
+    in_box = sum(sum(bool(b.get("in_box")) for b in bunch_rows(rep)) for _, rep in rows)
+    shares: dict[str, float] = {}
+    for g in grower:
+        for k, v in g["time_share"].items():
+            shares[k] = shares.get(k, 0.0) + v * g["robot_time_h"] / hours
+    reasons: dict[str, int] = {}
+    for g in grower:
+        for k, v in g["left_on_vine_reasons"].items():
+            reasons[k] = reasons.get(k, 0) + v
+    ended: dict[str, int] = {}
+    for r, _ in rows:
+        ended[str(r.get("ended"))] = ended.get(str(r.get("ended")), 0) + 1
+    workers = [r["worker"] for r, _ in rows if r.get("worker")]
+    approach = [w["closest_approach_m"] for w in workers if w.get("closest_approach_m") is not None]
+    n_bunches = sum(len(bunch_rows(rep)) for _, rep in rows)
+    return {"row": {
+        "episodes": len(rows),
+        "robot_time_h": hours,
+        "bunches_per_h": in_box / hours if hours else None,
+        "kg_per_h": sum(g["kg_in_crate"] for g in grower) / hours if hours else None,
+        "row_m_per_h": sum(g["row_covered_m"] for g in grower) / hours if hours else None,
+        "bunches_per_h_by_seed": distribution(g["bunches_per_h"] for g in grower),
+        "time_share": shares,
+        "left_on_vine_share": (n_bunches - in_box) / n_bunches if n_bunches else None,
+        "left_on_vine_reasons": dict(sorted(reasons.items())),
+        "ended": ended,
+        "worker": {"episodes": len(workers),
+                   "closest_approach_m": min(approach) if approach else None,
+                   "frozen_s": distribution(w.get("frozen_s") for w in workers),
+                   "stopped_s": distribution(w.get("stopped_s") for w in workers),
+                   "arm_moving_inside_stop_distance_ticks": sum(
+                       w.get("violations_arm_moving_inside_stop_distance_ticks", 0)
+                       for w in workers)},
+    }}
 
 
 def write_outputs(out_dir: Path, records: dict[int, dict], summary: dict,

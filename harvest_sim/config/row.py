@@ -130,11 +130,14 @@ class RowPlanConfig(StrictModel):
     vine_clearance_m: float = Field(0.6, gt=0.0, le=2.0,
                                     description="Least distance of the drive path from a trunk "
                                     "line [m].")
-    drive: DriveConfig = Field(default_factory=DriveConfig)
-    stations: StationConfig = Field(default_factory=StationConfig)
-    crate_capacity: CrateCapacity = Field(default_factory=CrateCapacity)
+    drive: DriveConfig = Field(default_factory=DriveConfig, description="The path follower.")
+    stations: StationConfig = Field(default_factory=StationConfig,
+                                    description="Where the robot stops.")
+    crate_capacity: CrateCapacity = Field(default_factory=CrateCapacity,
+                                          description="What the crate holds.")
     worker: WorkerConfig | None = Field(None, description="A worker in the row (null: none).")
-    person: PersonSafetyConfig = Field(default_factory=PersonSafetyConfig)
+    person: PersonSafetyConfig = Field(default_factory=PersonSafetyConfig,
+                                       description="Near a person: freeze, stop, timeout.")
     rescan: bool = Field(False, description="The lowered-torso rescan at each station.")
 
 

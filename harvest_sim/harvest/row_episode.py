@@ -158,6 +158,10 @@ class RowEpisode(HarvestEpisode):
     def results(self) -> dict[str, Any]:
         out = super().results()
         out["row"] = self.row_summary(out)
+        if self.worker is not None:  # an arm moving inside the stop distance is a violation
+            n = int(self.worker.arm_moving_inside_stop_ticks)
+            out["safety"]["violations"]["person_arm_moving_inside_stop_distance"] = n
+            out["safety"]["violations_count"] += n
         return out
 
     def row_summary(self, out: dict[str, Any]) -> dict[str, Any]:
