@@ -71,7 +71,9 @@ harvest:
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 1800.0, settle_s: 3.0}
-  video: {fps: 30, width: 960, height: 540, inset_width: 320}
+  # a whole row is 10 min of simulated time: 8 frames per simulated second keep the video to
+  # about 5000 frames (each a TinyRenderer view of the overview camera)
+  video: {fps: 8, width: 640, height: 360, inset_width: 200, distance_m: 2.8}
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: null}
   row:
     end_x_m: 10.3

@@ -90,6 +90,7 @@ class RowEpisode(HarvestEpisode):
     def __init__(self, scenario, seed, client, video=None, on_progress=None,
                  detector=None) -> None:
         self._last_zeta: np.ndarray | None = None
+        self._timed: set[int] = set()
         super().__init__(scenario, seed, client, video, on_progress, detector)
         row = self.cfg.row
         self.guarded.skills = self.skills
@@ -156,6 +157,15 @@ class RowEpisode(HarvestEpisode):
         return self.results()
 
     def results(self) -> dict[str, Any]:
+        # the candidates' times were read on the skills' clock (it waits while the robot stops
+        # for a person): simulated time for the report and the evaluator's event matching
+        for c in self.policy.candidates:
+            if id(c) in self._timed or c.t_end_s is None:
+                continue
+            self._timed.add(id(c))
+            for name in ("t_start_s", "t_end_s"):
+                if getattr(c, name) is not None:
+                    setattr(c, name, self.guarded.to_sim_time(getattr(c, name)))
         out = super().results()
         out["row"] = self.row_summary(out)
         if self.worker is not None:  # an arm moving inside the stop distance is a violation

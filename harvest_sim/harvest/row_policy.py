@@ -108,15 +108,19 @@ class PersonGuard:
         return since is not None and t - since > self.cfg.timeout_s
 
     def params(self) -> dict[str, float]:
-        """The guard's ControlInput.extra entries for the current state."""
+        """The guard's ControlInput.extra entries for the current state (every parameter it
+        owns, also when free: the compiled problem keeps a parameter's last value)."""
         if self.state == FREE:
-            return {}
+            return {"dof_switch.lock_torso_lift": 0.0, "dof_switch.lock_torso_yaw": 0.0,
+                    "dof_switch.lock_arm_right": 0.0, "joint_velocity_limits.scale": self.scale}
         out = {"dof_switch.lock_torso_lift": 1.0, "dof_switch.lock_torso_yaw": 1.0,
-               "dof_switch.lock_base": 1.0, "base_command.velocity": np.zeros(2)}
+               "dof_switch.lock_base": 1.0, "base_command.velocity": np.zeros(2),
+               "dof_switch.lock_arm_right": 0.0}
         if self.state == FREEZE:
             out["joint_velocity_limits.scale"] = self.scale * self.cfg.arm_speed_fraction
         else:
-            out.update({"dof_switch.lock_arm_left": 1.0, "dof_switch.lock_arm_right": 1.0})
+            out.update({"dof_switch.lock_arm_left": 1.0, "dof_switch.lock_arm_right": 1.0,
+                        "joint_velocity_limits.scale": self.scale})
         return out
 
     def rate(self) -> float:
@@ -135,6 +139,10 @@ class GuardedRobot:
         self.guard = guard
         self.skills = None
         self._clock = float(robot.t)
+        #: (skills' clock, simulated time) after every tick: the candidates' times are turned
+        #: into simulated time for the report (:meth:`to_sim_time`)
+        self._clocks: list[float] = [self._clock]
+        self._sims: list[float] = [float(robot.t)]
 
     def __getattr__(self, name: str):
         return getattr(self._robot, name)
@@ -153,7 +161,7 @@ class GuardedRobot:
         for key in GUARD_KEYS:
             u.extra.pop(key, None)
         params = self.guard.params()
-        if params and self.guard.driving:
+        if self.guard.restricted and self.guard.driving:
             u.extra.update(parked_params())
         u.extra.update(params)
         rate = self.guard.rate()
@@ -191,7 +199,14 @@ class GuardedRobot:
         if state != FREE:
             guard.frozen_s += dt
         self._clock += rate * dt
+        self._clocks.append(self._clock)
+        self._sims.append(float(robot.t))
         return ctx
+
+    def to_sim_time(self, clock: float) -> float:
+        """The simulated time [s] at which the skills' clock first read ``clock``."""
+        k = int(np.searchsorted(np.asarray(self._clocks), float(clock) - 1e-9, side="left"))
+        return float(self._sims[min(k, len(self._sims) - 1)])
 
 
 @dataclass

@@ -112,7 +112,9 @@ def test_person_guard_freezes_stops_and_resumes_with_hysteresis() -> None:
     g.update(1.0, 13.0)
     p = g.params()
     assert p["dof_switch.lock_base"] == 1.0 and p["dof_switch.lock_torso_lift"] == 1.0
-    assert "dof_switch.lock_arm_right" not in p
+    assert p["dof_switch.lock_arm_right"] == 0.0  # set back: the compiled problem keeps values
+    g.update(3.0, 14.0)
+    assert g.params()["dof_switch.lock_torso_yaw"] == 0.0
     assert p["joint_velocity_limits.scale"] == pytest.approx(0.95 * 0.4)
 
 
@@ -206,3 +208,20 @@ def test_a_worker_standing_beside_the_robot_ends_the_station_with_a_reason(tmp_p
     assert st["ended"] == "worker_timeout" or row["ended"] == "worker_timeout" or \
         "worker_timeout" in reasons
     assert rep["summary"]["sim_time_s"] < 120.0  # ended, not hung
+
+
+@pytest.mark.slow
+def test_a_full_crate_ends_the_row_cleanly(tmp_path) -> None:
+    path = _small(tmp_path, "row_crate", None, end_x=0.9)
+    d = yaml.safe_load(path.read_text())
+    d["harvest"]["row"]["crate_capacity"] = {"bunch_count": 1, "kg": None}
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    out = tmp_path / "run"
+    main(["run", str(path), "--seed", "0", "--out", str(out)])
+    rep = json.loads((out / "report.json").read_text())
+    row = rep["row"]
+    assert row["ended"] == "crate_full" and "crate is full" in row["end_reason"]
+    assert row["crate"]["bunches"] == 1 and len(row["stations"]) == 1
+    assert rep["summary"]["in_box"] == 1
+    left = row["grower"]["left_on_vine_reasons"]
+    assert left.get("crate_full", 0) + left.get("not_attempted", 0) >= 1
