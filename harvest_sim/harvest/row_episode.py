@@ -151,6 +151,7 @@ class RowEpisode(HarvestEpisode):
         wall0 = time.perf_counter()
         try:
             self.row_policy.run()
+            self.guarded.passive = True  # the robot holds while the world settles
             self._settle()
         finally:
             self.wall_time_s = time.perf_counter() - wall0

@@ -138,6 +138,9 @@ class GuardedRobot:
         self._robot = robot
         self.guard = guard
         self.skills = None
+        #: True: the guard's DoF switches apply, but a stop does not wait (the robot only
+        #: holds still: the end of the episode, while the world settles)
+        self.passive = False
         self._clock = float(robot.t)
         #: (skills' clock, simulated time) after every tick: the candidates' times are turned
         #: into simulated time for the report (:meth:`to_sim_time`)
@@ -176,7 +179,7 @@ class GuardedRobot:
         robot, guard, skills = self._robot, self.guard, self.skills
         dt = robot.dt
         state = guard.update(robot.person_range(), robot.t)
-        while state == STOP:
+        while state == STOP and not self.passive:
             if guard.timed_out(robot.t):
                 guard.timeouts += 1
                 raise WorkerTimeout(f"a person stood {robot.person_range():.2f} m from the robot "
@@ -189,7 +192,7 @@ class GuardedRobot:
             for observe in skills.observers:
                 observe(skills, ctx)
             state = guard.update(robot.person_range(), robot.t)
-        if guard.driving and guard.timed_out(robot.t):
+        if guard.driving and guard.timed_out(robot.t) and not self.passive:
             guard.timeouts += 1
             raise WorkerTimeout(f"a person kept the base frozen ({robot.person_range():.2f} m "
                                 f"away) for more than {guard.cfg.timeout_s:.0f} s")

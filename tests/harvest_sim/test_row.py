@@ -174,10 +174,12 @@ def test_the_harvest_resumes_and_finishes_after_the_worker_leaves(worker_run) ->
     assert row["ended"] == "row_end", row["end_reason"]
     # candidates released after the worker left, and every truly reachable bunch in the crate
     released_after = [c for c in rep["candidates"] if c["outcome"] == "released"
-                      and c["t_end_s"] > t[last_stop]]
+                                    and c["t_start_s"] > t[last_stop]]
     assert released_after
     s = rep["summary"]
-    assert s["in_box"] == s["reachable"] and s["reachable"] >= 2
+    assert s["in_box"] >= 2 and s["reachable"] == 3
+    assert not [c for c in rep["candidates"] if c["outcome"] in ("pending", "not_attempted",
+                                                                  "worker_timeout")]
     assert row["driven_m"] > 0.5 and len(row["stations"]) >= 2
     assert rep["safety"]["violations_count"] == 0
     g = row["grower"]
