@@ -348,12 +348,10 @@ class RowPolicy:
         todo, keep = [], []
         for c in self.pending + fresh:
             where = self._in_window(c, x0)
-            if where == "here":
-                todo.append(c)
-            elif where == "ahead":
+            if where == "ahead":
                 keep.append(c)
-            else:
-                c.outcome, c.reason = "unreachable", "behind the stations' windows"
+            else:  # here, or behind (first seen now): the planner's reach check decides
+                todo.append(c)
         self.pending = keep
         st.candidates = [c.index for c in todo]
         self.on_progress("scanned", {"detections": len(fresh), "station": st.index})
