@@ -81,7 +81,9 @@ harvest:
     inter_row_width_m: 2.8
     drive: {speed_mps: 0.3, accel_mps2: 0.3, turn_rate_rad_s: 0.5, lookahead_m: 0.5}
     stations: {window_m: [-0.45, 0.75], scan_ahead_m: [1.0, 2.2], scan_views: 3}
-    crate_capacity: {bunch_count: 40, kg: 30.0}
+    # the 30 x 40 x 16 cm crate holds the six bunches of a section (world.box); a worker exchanges
+    # a full one in 20 s (null exchange_s: a full crate ends the row)
+    crate_capacity: {bunch_count: 6, kg: 5.0, exchange_s: 20.0}
     person: {freeze_distance_m: 1.5, stop_distance_m: 0.4, arm_speed_fraction: 0.4, timeout_s: 30.0}
     # a worker comes from the far end down the aisle side of the inter-row, stops to look at a
     # vine for 8 s on the way, and walks past the robot

@@ -71,6 +71,10 @@ class CrateCapacity(StrictModel):
                                 "0 is an error).")
     kg: float | None = Field(None, description="Mass the crate holds [kg] (estimated from the "
                              "wrist load at each release; null: no limit; 0 is an error).")
+    exchange_s: float | None = Field(
+        None, gt=0.0, le=600.0, description="A full crate is exchanged for an empty one by a "
+        "worker, taking this long [s] (the bunches at rest in it count as harvested; the time "
+        "is waiting for the worker); null: a full crate ends the row.")
 
 
 class PauseConfig(StrictModel):

@@ -50,6 +50,25 @@ class RowEvaluator(Evaluator):
         super().__init__(world, HarvestPlanning(planner, controller, ready_q, seed), ready_q,
                          None, settle_speed_mps)
 
+    #: bunch -> time its crate was exchanged (collected at rest in the crate) [s]
+    collected: dict[int, float] = {}
+
+    def evaluate(self, candidates, events):
+        rows, cand_rows, summary = super().evaluate(candidates, events)
+        if not self.collected:
+            return rows, cand_rows, summary
+        for r in rows:
+            if r.id in self.collected:
+                r.in_box, r.reachable, r.failure, r.reason = True, True, None, None
+                cutter = next((c for c in candidates if c.index == r.candidate), None)
+                if cutter is not None:
+                    r.cycle_time_s = cutter.time_s
+        return rows, cand_rows, self._summary({r.id: r for r in rows}, cand_rows)
+
+    def bunch_speeds(self) -> np.ndarray:
+        return np.array([0.0 if b.index in self.collected else self.world.bunch_speed(b.index)
+                         for b in self.world.bunches])
+
     def truly_reachable(self, bunch_id: int) -> tuple[bool, str | None]:
         tr = self.start[bunch_id]
         q = np.asarray(self.ready_q, float).copy()
@@ -105,6 +124,8 @@ class RowEpisode(HarvestEpisode):
                                  row.person.stop_distance_m)
             self.robot.after_physics(self._update_worker)
             self.robot.set_person_sensor(self.worker.range_m)
+        self.collected: dict[int, float] = {}  # bunch -> time its crate was exchanged [s]
+        self.robot.set_crate_exchange(self._exchange_crate)
         # the crate in the base frame (the robot's calibration, measured once at the start)
         base = model.frame_pose(self.profile.base_frame, self.ready_q)
         inv = np.linalg.inv(base)
@@ -121,6 +142,7 @@ class RowEpisode(HarvestEpisode):
         self.evaluator = RowEvaluator(self.world, self.planner, self.controller, self.ready_q,
                                       self.crate_in_base, row.stations.window_m, self.seed,
                                       self.cfg.settle_speed_mps, model, self.profile.base_frame)
+        self.evaluator.collected = self.collected
 
     # ---- per tick ---------------------------------------------------------------------------
     def _control(self, q_d, ctx):
@@ -139,6 +161,27 @@ class RowEpisode(HarvestEpisode):
         rng = self.robot.person_range()
         self.runner.recorder.series("person", ["range_m", "guard_state"],
                                     [rng if np.isfinite(rng) else np.nan, state])
+
+    def _exchange_crate(self) -> None:
+        """World side: the bunches at rest in the crate are collected (scored as harvested)
+        and put on a pallet at the start of the row; the crate is empty again."""
+        import pybullet as p
+
+        w = self.world
+        pallet = np.array([self.scenario.world.placement.along_row_m - 1.5, -1.6, 0.15])
+        for b in w.bunches:
+            tr = w.truth(b.index)
+            if b.index in self.collected or b.on_vine or b.attach_constraint is not None:
+                continue
+            if w.box.contains(w.client, tr.centroid) and \
+                    w.bunch_speed(b.index) < 5 * self.cfg.settle_speed_mps:
+                self.collected[b.index] = self.runner.t
+                k = len(self.collected)
+                pos = pallet + np.array([0.25 * (k % 6), 0.25 * (k // 6), 0.0])
+                p.resetBasePositionAndOrientation(b.body, pos.tolist(), [0, 0, 0, 1],
+                                                  physicsClientId=w.client)
+                p.resetBaseVelocity(b.body, [0, 0, 0], [0, 0, 0], physicsClientId=w.client)
+                p.changeDynamics(b.body, -1, mass=0.0, physicsClientId=w.client)
 
     def _update_worker(self) -> None:
         z = self._last_zeta
@@ -186,6 +229,7 @@ class RowEpisode(HarvestEpisode):
         rows = out["bunches"]
         start = self.evaluator.start
         in_box = [r for r in rows if r["in_box"]]
+        own["crate"]["collected_in_exchanges"] = sorted(self.collected)
         kg = float(sum(start[r["id"]].mass for r in in_box))
         xs = [st["base"][0] for st in own["stations"]]
         lo, hi = self.cfg.row.stations.window_m

@@ -267,6 +267,9 @@ class RowPolicy:
         self.end_reason: str | None = None
         self.pending: list[Candidate] = []
         self.released_kg_estimate = 0.0
+        #: releases and kg before the current crate (crate exchanges)
+        self.released_before, self.kg_before = 0, 0.0
+        self.exchanges: list[dict[str, Any]] = []
         self.release_loads: list[float] = []
         self._load_samples: list[float] = []
         self.drive_m = 0.0
@@ -379,9 +382,25 @@ class RowPolicy:
 
     def _crate_full(self) -> bool:
         cap = self.row.crate_capacity
-        if cap.bunch_count is not None and self.hp.releases >= cap.bunch_count:
-            return True
-        return cap.kg is not None and self.released_kg_estimate >= cap.kg
+        full = (cap.bunch_count is not None
+                and self.hp.releases - self.released_before >= cap.bunch_count) or \
+            (cap.kg is not None and self.released_kg_estimate - self.kg_before >= cap.kg)
+        if full and cap.exchange_s is not None:
+            self._exchange()
+            return False
+        return full
+
+    def _exchange(self) -> None:
+        """A worker exchanges the full crate: the robot holds still meanwhile."""
+        s = self.s
+        log.info("t = %.1f s: the crate is full; a worker exchanges it", s.robot.sim_t)
+        self.exchanges.append({"t_s": s.robot.sim_t, "bunches": self.hp.releases -
+                               self.released_before,
+                               "kg_estimated": self.released_kg_estimate - self.kg_before})
+        s.phase = "wait_worker"
+        s.hold(self.row.crate_capacity.exchange_s)
+        s.robot.exchange_crate()
+        self.released_before, self.kg_before = self.hp.releases, self.released_kg_estimate
 
     def _next_stop(self, x0: float) -> float | None:
         """The next station's base x from the pending candidates and a look ahead (None: the
@@ -582,7 +601,7 @@ class RowPolicy:
         return {"ended": self.ended, "end_reason": self.end_reason,
                 "stations": [st.as_dict() for st in self.stations],
                 "driven_m": self.drive_m,
-                "crate": {"bunches": self.hp.releases,
+                "crate": {"bunches": self.hp.releases, "exchanges": list(self.exchanges),
                           "kg_estimated_from_wrist_load": self.released_kg_estimate,
                           "capacity": self.row.crate_capacity.model_dump()},
                 "person_guard": {"frozen_s": g.frozen_s, "stopped_s": g.stopped_s,

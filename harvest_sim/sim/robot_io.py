@@ -100,6 +100,17 @@ class RobotIO:
         label it so."""
         self._person_sensor = sensor
 
+    def set_crate_exchange(self, exchange) -> None:
+        """Install ``f()``: a worker takes the full crate and puts an empty one (sim only)."""
+        self._crate_exchange = exchange
+
+    def exchange_crate(self) -> None:
+        """Ask for the full crate to be exchanged for an empty one (a worker does it)."""
+        fn = getattr(self, "_crate_exchange", None)
+        if fn is None:
+            raise SimulationError("no crate exchange on this robot")
+        fn()
+
     def person_range(self) -> float:
         """Range of the nearest person [m] (inf when none is sensed or no sensor is fitted)."""
         if self._person_sensor is None:
