@@ -869,6 +869,8 @@ def _row_totals(records: dict[int, dict]) -> dict[str, Any]:
     workers = [r["worker"] for r, _ in rows if r.get("worker")]
     approach = [w["closest_approach_m"] for w in workers if w.get("closest_approach_m") is not None]
     n_bunches = sum(len(bunch_rows(rep)) for _, rep in rows)
+    left = sum(sum(not b.get("in_box") and not b.get("cut") for b in bunch_rows(rep))
+               for _, rep in rows)
     return {"row": {
         "episodes": len(rows),
         "robot_time_h": hours,
@@ -877,7 +879,8 @@ def _row_totals(records: dict[int, dict]) -> dict[str, Any]:
         "row_m_per_h": sum(g["row_covered_m"] for g in grower) / hours if hours else None,
         "bunches_per_h_by_seed": distribution(g["bunches_per_h"] for g in grower),
         "time_share": shares,
-        "left_on_vine_share": (n_bunches - in_box) / n_bunches if n_bunches else None,
+        "left_on_vine_share": left / n_bunches if n_bunches else None,
+        "not_in_crate_share": (n_bunches - in_box) / n_bunches if n_bunches else None,
         "left_on_vine_reasons": dict(sorted(reasons.items())),
         "ended": ended,
         "worker": {"episodes": len(workers),

@@ -241,10 +241,15 @@ class RowEpisode(HarvestEpisode):
         wait = sum(phases.get(p, 0.0) for p in WAIT_PHASES)
         other = phases.get("settle", 0.0) + phases.get("done", 0.0) + phases.get("start", 0.0)
         pick = total - drive - scan - wait - other
-        left = [r for r in rows if not r["in_box"]]
+        missed = [r for r in rows if not r["in_box"]]
+        left = [r for r in missed if not r["cut"]]  # still hanging on the vine
         reasons: dict[str, int] = {}
         for r in left:
             reasons[r["failure"] or "unknown"] = reasons.get(r["failure"] or "unknown", 0) + 1
+        lost: dict[str, int] = {}
+        for r in missed:
+            if r["cut"]:
+                lost[r["failure"] or "unknown"] = lost.get(r["failure"] or "unknown", 0) + 1
         grower = {
             "robot_time_h": hours,
             "bunches_per_h": len(in_box) / hours,
@@ -258,6 +263,8 @@ class RowEpisode(HarvestEpisode):
                            "other": other / total},
             "left_on_vine_share": len(left) / len(rows) if rows else None,
             "left_on_vine_reasons": dict(sorted(reasons.items())),
+            "cut_not_in_crate": len(missed) - len(left),
+            "cut_not_in_crate_reasons": dict(sorted(lost.items())),
         }
         worker = None
         if self.worker is not None:
