@@ -134,8 +134,10 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
             if report["outcome"] in ("interrupted", "error"):
                 try:  # partial results of what ran
                     partial = episode.results()
-                    for key in ("bunches", "candidates", "summary", "safety", "controller"):
-                        report.setdefault(key, partial[key])
+                    for key in ("bunches", "candidates", "summary", "safety", "controller",
+                                "row"):
+                        if key in partial:
+                            report.setdefault(key, partial[key])
                 except Exception as exc:  # keep the report writable
                     report["partial_results_error"] = str(exc)
             try:
