@@ -227,3 +227,19 @@ def test_a_full_crate_ends_the_row_cleanly(tmp_path) -> None:
     assert rep["summary"]["in_box"] == 1
     left = row["grower"]["left_on_vine_reasons"]
     assert left.get("crate_full", 0) + left.get("not_attempted", 0) >= 1
+
+
+@pytest.mark.slow
+def test_a_worker_exchanges_a_full_crate_and_the_harvest_goes_on(tmp_path) -> None:
+    path = _small(tmp_path, "row_exchange", None, end_x=0.0)
+    d = yaml.safe_load(path.read_text())
+    d["harvest"]["row"]["crate_capacity"] = {"bunch_count": 1, "kg": None, "exchange_s": 2.0}
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    out = tmp_path / "run"
+    main(["run", str(path), "--seed", "0", "--out", str(out)])
+    rep = json.loads((out / "report.json").read_text())
+    crate = rep["row"]["crate"]
+    assert crate["exchanges"] and crate["collected_in_exchanges"]
+    assert rep["row"]["ended"] != "crate_full"
+    assert rep["summary"]["in_box"] >= len(crate["collected_in_exchanges"]) >= 1
+    assert rep["row"]["grower"]["time_share"]["waiting_for_worker"] > 0
