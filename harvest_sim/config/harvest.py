@@ -16,7 +16,6 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from harvest_sim.config.base import StrictModel, real, vector
-from harvest_sim.config.row import RowPlanConfig
 from harvest_sim.config.harvest_tuning import (
     HarvestControllerConfig,
     HarvestIkConfig,
@@ -24,6 +23,7 @@ from harvest_sim.config.harvest_tuning import (
     HarvestSafetyConfig,
     HarvestSensingConfig,
 )
+from harvest_sim.config.row import RowPlanConfig
 
 #: Project's choice: Ruckig limits of the position DoFs (x, y, z) [m/s], [m/s²]: about a third of the
 #: TIAGo arm's Cartesian speed, fast enough for the 5-11 s per-fruit cycles of dual-arm harvesters
