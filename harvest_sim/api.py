@@ -105,6 +105,8 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                             frames_every)
 
     try:
+        if scenario.harvest.row is not None:  # a whole row (issue 17)
+            from harvest_sim.harvest.row_episode import RowEpisode as HarvestEpisode
         episode = HarvestEpisode(scenario, seed, client,
                                  make_video if video and inline_video else None, bar,
                                  detector=detector, frames_every=frames_every)
@@ -139,8 +141,10 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
             if report["outcome"] in ("interrupted", "error"):
                 try:  # partial results of what ran
                     partial = episode.results()
-                    for key in ("bunches", "candidates", "summary", "safety", "controller"):
-                        report.setdefault(key, partial[key])
+                    for key in ("bunches", "candidates", "summary", "safety", "controller",
+                                "row"):
+                        if key in partial:
+                            report.setdefault(key, partial[key])
                 except Exception as exc:  # keep the report writable
                     report["partial_results_error"] = str(exc)
             try:

@@ -23,6 +23,7 @@ from harvest_sim.config.harvest_tuning import (
     HarvestSafetyConfig,
     HarvestSensingConfig,
 )
+from harvest_sim.config.row import RowPlanConfig
 
 #: Project's choice: Ruckig limits of the position DoFs (x, y, z) [m/s], [m/s²]: about a third of the
 #: TIAGo arm's Cartesian speed, fast enough for the 5-11 s per-fruit cycles of dual-arm harvesters
@@ -366,6 +367,10 @@ class HarvestConfig(StrictModel):
     timeouts: TimeoutConfig = Field(default_factory=TimeoutConfig)
     gripper: GripperConfig = Field(default_factory=GripperConfig)
     video: VideoConfig = Field(default_factory=VideoConfig)
+    row: RowPlanConfig | None = Field(
+        None, description="A whole row: drive along it, stop at stations chosen from the "
+        "detections, harvest each; crate capacity; a worker (harvest_sim/config/row.py; null: one "
+        "station, the base locked).")
     safety: HarvestSafetyConfig = Field(default_factory=HarvestSafetyConfig)
     controller: HarvestControllerConfig = Field(default_factory=HarvestControllerConfig)
     ik: HarvestIkConfig = Field(default_factory=HarvestIkConfig)
