@@ -22,8 +22,9 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from control.spatial import wrap_angle
 from control.tasks.base import Bounds, BuildContext, Task, TaskOutput
-from harvest_sim.harvest.controller import HarvestController, wrap_angle
+from harvest_sim.harvest.controller import HarvestController
 
 #: Base ζ names of a unicycle.
 UNICYCLE = ("base_v", "base_omega")
