@@ -6,6 +6,8 @@ value and what is allowed, so the command exits 2 before anything is run or writ
 
 from __future__ import annotations
 
+import argparse
+import os
 import tempfile
 from pathlib import Path
 
@@ -71,3 +73,13 @@ def check_seed(seed: int | None, flag: str = "--seed") -> int | None:
     if seed is not None and seed < 0:
         raise ScenarioError(f"{flag} {seed}: allowed: an integer >= 0")
     return seed
+
+
+def add_executor_options(parser: argparse.ArgumentParser) -> None:
+    """``--workers`` and ``--scheduler``: where a command's episodes run (local processes or a
+    Dask cluster; sweep and envelope)."""
+    parser.add_argument("--workers", type=int, default=None,
+                        help=f"local worker processes (default: os.cpu_count() = "
+                             f"{os.cpu_count()})")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="Dask scheduler address tcp://HOST:PORT (needs the 'dask' extra)")

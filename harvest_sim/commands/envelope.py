@@ -20,7 +20,7 @@ import os
 import sys
 from pathlib import Path
 
-from harvest_sim.commands.arguments import check_out_dir
+from harvest_sim.commands.arguments import add_executor_options, check_out_dir
 from harvest_sim.envelope import (
     AXES,
     format_table,
@@ -46,11 +46,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                              "0,5,10,15,20,30); 0 is run once and shared by the axes")
     parser.add_argument("--axis", default=",".join(AXES),
                         help=f"axes, comma list of {', '.join(AXES)} (default: all)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help=f"local worker processes (default: os.cpu_count() = "
-                             f"{os.cpu_count()})")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="Dask scheduler address tcp://HOST:PORT (needs the 'dask' extra)")
+    add_executor_options(parser)
     parser.add_argument("--out", type=Path, default=None,
                         help="envelope directory (default: runs/envelope-<scenario>)")
     parser.add_argument("--no-builtin", action="store_true",

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 import sys
 from pathlib import Path
 
-from harvest_sim.commands.arguments import check_out_dir
+from harvest_sim.commands.arguments import add_executor_options, check_out_dir
 from harvest_sim.scenario import load_scenario
 from harvest_sim.sweep import check_scheduler_address, format_table, parse_seeds, run_sweep
 
@@ -31,11 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("scenario", help="scenario name or .yaml path")
     parser.add_argument("--seeds", required=True,
                         help="A:B (seeds A..B-1), N, or a comma list such as 0:10,15,20")
-    parser.add_argument("--workers", type=int, default=None,
-                        help=f"local worker processes (default: os.cpu_count() = "
-                             f"{os.cpu_count()})")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="Dask scheduler address tcp://HOST:PORT (needs the 'dask' extra)")
+    add_executor_options(parser)
     parser.add_argument("--out", type=Path, default=None,
                         help="sweep directory (default: runs/sweep-<scenario>)")
     parser.add_argument("--retry-errors", action="store_true",
