@@ -107,10 +107,11 @@ class RowEpisode(HarvestEpisode):
         return self.guarded
 
     def __init__(self, scenario, seed, client, video=None, on_progress=None,
-                 detector=None) -> None:
+                 detector=None, record: bool = True, frames_every: int = 0) -> None:
         self._last_zeta: np.ndarray | None = None
         self._timed: set[int] = set()
-        super().__init__(scenario, seed, client, video, on_progress, detector)
+        super().__init__(scenario, seed, client, video, on_progress, detector, record,
+                         frames_every)
         row = self.cfg.row
         self.guarded.skills = self.skills
         model = self.model
