@@ -164,35 +164,28 @@ def apply_depth_noise(depth: np.ndarray, cfg: DepthNoiseConfig,
     missing pixels at depth discontinuities (each edge pixel drops with ``edge_dropout``), random
     dropout, and nothing beyond ``max_range_m``.
     """
-    z = np.array(depth, dtype=np.float32, copy=True)
+    z = np.array(depth, dtype=np.float64, copy=True)
     valid = np.isfinite(z)
-    z[~valid] = 0.0
-    # float32 draws (a 640x480 frame takes half the time of float64's; the noise, a few mm,
-    # is far above float32's resolution at these ranges)
-    noise = rng.standard_normal(z.shape, dtype=np.float32)
-    noise *= np.float32(cfg.sigma_z2_per_m) * np.square(z)
-    z += noise
+    sigma = cfg.sigma_z2_per_m * np.square(np.where(valid, z, 0.0))
+    z = z + rng.standard_normal(z.shape) * sigma
     if cfg.quantization_m > 0.0:
-        step = np.float32(cfg.quantization_m)
-        z = np.round(z / step) * step
-    ref = np.where(valid, np.asarray(depth, dtype=np.float32), np.float32(np.inf))
+        z = np.round(z / cfg.quantization_m) * cfg.quantization_m
+    ref = np.where(valid, depth, np.inf)
     edge = np.zeros(z.shape, dtype=bool)
     for axis in (0, 1):
         with np.errstate(invalid="ignore"):  # inf - inf between two missing pixels
-            jump = np.abs(np.diff(ref, axis=axis)) > cfg.edge_threshold_m   # NaN compares False
+            jump = np.abs(np.diff(ref, axis=axis))
+        jump = np.where(np.isnan(jump), 0.0, jump) > cfg.edge_threshold_m
         if axis == 0:
             edge[1:, :] |= jump
             edge[:-1, :] |= jump
         else:
             edge[:, 1:] |= jump
             edge[:, :-1] |= jump
-    # each edge pixel drops with edge_dropout: one draw per edge pixel, not per pixel
-    rows, cols = np.nonzero(edge)
-    keep = rng.random(rows.size, dtype=np.float32) < cfg.edge_dropout
-    drop = rng.random(z.shape, dtype=np.float32) < cfg.random_dropout
-    drop[rows[keep], cols[keep]] = True
+    drop = (edge & (rng.random(z.shape) < cfg.edge_dropout)) | (rng.random(z.shape) <
+                                                                 cfg.random_dropout)
     z[drop | ~valid | (z > cfg.max_range_m) | (z <= 0.0)] = np.nan
-    return z
+    return z.astype(np.float32)
 
 
 def resolve_renderer(client: int, name: str) -> tuple[int, str]:
