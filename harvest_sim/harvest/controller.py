@@ -121,8 +121,8 @@ class HarvestController:
         wall = VirtualWall("deck_wall", plane.tolist(), wall_points, frame=profile.base_frame,
                            d_min=wall_d_min + margin, gain=gains.wall)
         # the seed's points (robots.md A.5: elbow, mid-forearm, wrist, tool) also see the
-        # supporting forearm under the harvesting arm (no extra capsules needed: measured
-        # >= 0.166 m against a checked 0.10 m on dual-arm seeds 0-4)
+        # supporting forearm under the harvesting arm (no forearm capsules needed: measured
+        # >= 0.166 m against a checked 0.10 m on dual-arm seeds 0-4); the palms need a pair
         pairs = seed_self_collision_pairs(model)
         tcps = set(self.tcp.values())
         pair_d_min = [
