@@ -137,21 +137,15 @@ def safety_checks(arrays: dict[str, np.ndarray], tolerances: Any, *,
     checks.append(check_at_most(
         "joint_velocity_limits", float(np.nanmax(ratio)), tolerances.velocity_ratio, "-",
         f"largest |q̇|/q̇_max over the run (joint {names[worst]})"))
-    if "wall_distance" in arrays and wall_d_min is not None and wall_d_min.size:
-        d = arrays["wall_distance"] - wall_d_min[None, :]
+    for key, d_min in (("wall_distance", wall_d_min), ("self_collision_distance", pair_d_min)):
+        if key not in arrays or d_min is None or not d_min.size:
+            continue
+        d = arrays[key] - d_min[None, :]
         worst = int(np.nanargmin(np.nanmin(d, axis=0)))
-        wnames = list(arrays["wall_distance_names"])
+        name = list(arrays[f"{key}_names"])[worst]
         checks.append(check_at_least(
-            "wall_distance", float(np.nanmin(d)), -tolerances.distance_m, "m",
-            f"smallest (d − d_min) over the run ({wnames[worst]}, d_min "
-            f"{wall_d_min[worst]:g} m)"))
-    if "self_collision_distance" in arrays and pair_d_min is not None and pair_d_min.size:
-        d = arrays["self_collision_distance"] - pair_d_min[None, :]
-        worst = int(np.nanargmin(np.nanmin(d, axis=0)))
-        pnames = list(arrays["self_collision_distance_names"])
-        checks.append(check_at_least(
-            "self_collision_distance", float(np.nanmin(d)), -tolerances.distance_m, "m",
-            f"smallest (d − d_min) over the run ({pnames[worst]}, d_min {pair_d_min[worst]:g} m)"))
+            key, float(np.nanmin(d)), -tolerances.distance_m, "m",
+            f"smallest (d − d_min) over the run ({name}, d_min {d_min[worst]:g} m)"))
     failures = float(np.sum(arrays["solver_ok"] < 0.5))
     checks.append(check_at_most("solver_failures", failures, 0.0, "ticks",
                                 "ticks where the controller fell back to a safe stop"))

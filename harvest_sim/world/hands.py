@@ -63,26 +63,26 @@ class Hand:
         return [pad.joint for pad in self.pads]
 
 
-def com_frame(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
-    """Position and rotation (3x3) of a link's centre-of-mass frame in the world."""
+def _frame(client: int, body: int, link: int, pos_i: int, orn_i: int):
+    """(position, 3x3 rotation) of a link frame from ``getLinkState`` entries ``pos_i``/``orn_i``;
+    for link -1 the base pose as PyBullet reports it."""
     if link == -1:
         pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
     else:
         st = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=client)
-        pos, orn = st[0], st[1]
+        pos, orn = st[pos_i], st[orn_i]
     rot = np.asarray(p.getMatrixFromQuaternion(orn), dtype=float).reshape(3, 3)
     return np.asarray(pos, dtype=float), rot
+
+
+def com_frame(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+    """Position and rotation (3x3) of a link's centre-of-mass frame in the world."""
+    return _frame(client, body, link, 0, 1)
 
 
 def link_frame(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
     """Position and rotation (3x3) of a link's URDF (or createMultiBody) link frame."""
-    if link == -1:
-        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
-    else:
-        st = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=client)
-        pos, orn = st[4], st[5]
-    rot = np.asarray(p.getMatrixFromQuaternion(orn), dtype=float).reshape(3, 3)
-    return np.asarray(pos, dtype=float), rot
+    return _frame(client, body, link, 4, 5)
 
 
 def box_of(client: int, body: int, link: int, what: str) -> tuple[np.ndarray, np.ndarray]:
