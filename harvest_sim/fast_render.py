@@ -29,7 +29,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import pybullet as p
@@ -117,14 +117,9 @@ class OverviewAccelerator:
         self.world = world
         self.max_edge_m = max_edge_m
         self.client = world.client
-        self._ground_rgba = list(p.getVisualShapeData(world.ground,
-                                                      physicsClientId=self.client)[0][7])
+        self._ground_rgba = ground_rgba(world.client, world.ground)
         self._trellis_fast = self._split_trellis()
-        self._helper = p.connect(p.DIRECT)
-        box = p.createVisualShape(p.GEOM_BOX, halfExtents=[GROUND_HALF_M, GROUND_HALF_M, 0.05],
-                                  rgbaColor=self._ground_rgba, physicsClientId=self._helper)
-        p.createMultiBody(0.0, -1, box, [0.0, 0.0, -0.05], physicsClientId=self._helper)
-        self._rays: dict[tuple, np.ndarray] = {}
+        self.ground_fill = GroundFill(self._ground_rgba, NEAR_M, FAR_M)
         self.overview = False
         self.overview_mode()
 
@@ -189,56 +184,99 @@ class OverviewAccelerator:
             w, h, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER,
             flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client, **light)
         rgb = np.array(np.reshape(rgba, (h, w, 4))[..., :3], dtype=np.uint8)
-        mask = self._ground_mask(view, np.reshape(zbuf, (h, w)), w, h, fov_deg)
-        np.copyto(rgb, self._ground_colour(view, proj, light), where=mask[..., None])
+        fill = self.ground_fill
+        mask, _ = fill.mask(view, np.reshape(zbuf, (h, w)), w, h, fov_deg)
+        np.copyto(rgb, fill.colour(view, proj, light), where=mask[..., None])
         return rgb
 
-    def _ground_colour(self, view: list[float], proj: list[float], light: dict) -> np.ndarray:
-        n = 4
-        _, _, rgba, _, _ = p.getCameraImage(
-            n, n, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._helper, **light)
-        return np.asarray(rgba, np.uint8).reshape(n, n, 4)[n - 1, n // 2, :3]
+    def close(self) -> None:
+        """Nothing to free (the ground helper client is shared by the process)."""
 
-    def _rays_of(self, rot: np.ndarray, w: int, h: int, fov_deg: float) -> tuple:
-        """Per pixel (float32): -1/d_z and d_x/d_z, d_y/d_z of its ray (0 where it points up)."""
-        key = (rot.round(12).tobytes(), w, h, fov_deg)
-        rays = self._rays.get(key)
-        if rays is None:
-            # TinyRenderer's pixel (i, j) looks along x = (i - W/2)/f, y = (j + 1 - H/2)/f
-            # (harvest_sim.sim.camera.TINY_PRINCIPAL_OFFSET_PX), planar depth 1
-            f = 0.5 * h / math.tan(math.radians(fov_deg) / 2.0)
-            x = (np.arange(w) - 0.5 * w) / f
-            y = (np.arange(h) + 1.0 - 0.5 * h) / f
-            cam = np.stack(np.broadcast_arrays(x[None, :], y[:, None], np.ones((h, 1))), -1)
-            d = cam @ rot.T
-            down = d[..., 2] < -1e-9
-            dz = np.where(down, d[..., 2], -1.0)
-            rays = tuple(np.where(down, v, 0.0).astype(np.float32)
-                         for v in (-1.0 / dz, d[..., 0] / dz, d[..., 1] / dz))
-            if len(self._rays) > 8:
-                self._rays.clear()
-            self._rays[key] = rays
-        return rays
 
-    def _ground_mask(self, view: list[float], zbuf: np.ndarray, w: int, h: int,
-                     fov_deg: float) -> np.ndarray:
-        """Pixels whose ray meets the ground top before a rendered surface (or nothing)."""
+#: (client, body) of the process's helper client with the ground alone (:class:`GroundFill`)
+_GROUND_HELPER: list[tuple[int, int]] = []
+
+
+def _ground_helper(rgba: list[float]) -> tuple[int, int]:
+    if not _GROUND_HELPER or not p.isConnected(_GROUND_HELPER[0][0]):
+        _GROUND_HELPER.clear()
+        client = p.connect(p.DIRECT)
+        box = p.createVisualShape(p.GEOM_BOX, halfExtents=[GROUND_HALF_M, GROUND_HALF_M, 0.05],
+                                  physicsClientId=client)
+        body = p.createMultiBody(0.0, -1, box, [0.0, 0.0, -0.05], physicsClientId=client)
+        _GROUND_HELPER.append((client, body))
+    client, body = _GROUND_HELPER[0]
+    p.changeVisualShape(body, -1, rgbaColor=list(rgba), physicsClientId=client)
+    return client, body
+
+
+def ground_rgba(client: int, ground: int) -> list[float]:
+    """The ground body's visual colour (RGBA)."""
+    return list(p.getVisualShapeData(ground, physicsClientId=client)[0][7])
+
+
+class GroundFill:
+    """The ground's pixels of a TinyRenderer view computed instead of rasterized.
+
+    The ground (harvest_sim.world.vineyard.create_ground: a flat slab, top at z = 0, one colour)
+    is hidden while rendering; :meth:`mask` finds the pixels whose ray meets its top before any
+    rendered surface, with the ground's z-buffer value there, and :meth:`colour` its shaded
+    colour, from a 4×4 render of the ground alone under the same light (a helper client, one
+    per process). Valid without shadows (a shadow on the ground is not in the helper's render).
+
+    Args:
+        rgba: the ground's colour.
+        near_m, far_m: the camera's clipping planes [m] (the z-buffer's mapping).
+    """
+
+    def __init__(self, rgba: Sequence[float], near_m: float, far_m: float) -> None:
+        self.near_m, self.far_m = float(near_m), float(far_m)
+        self.rgba = [float(v) for v in rgba]
+        self._colours: dict[tuple, np.ndarray] = {}
+
+    def colour(self, view: Sequence[float], proj: Sequence[float], light: dict) -> np.ndarray:
+        """(3,) uint8: the ground's shaded colour seen with ``view`` under ``light`` (the
+        getCameraImage light arguments)."""
+        key = (tuple(np.round(view, 9)), tuple(proj), tuple(sorted(
+            (k, tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in light.items())))
+        cached = self._colours.get(key)
+        if cached is None:
+            n = 4
+            helper, _ = _ground_helper(self.rgba)
+            _, _, rgba, _, _ = p.getCameraImage(
+                n, n, viewMatrix=list(view), projectionMatrix=list(proj),
+                renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK,
+                physicsClientId=helper, **light)
+            cached = np.asarray(rgba, np.uint8).reshape(n, n, 4)[n - 1, n // 2, :3]
+            if len(self._colours) > 64:
+                self._colours.clear()
+            self._colours[key] = cached
+        return cached
+
+    def mask(self, view: Sequence[float], zbuf: np.ndarray, w: int, h: int,
+             fov_deg: float) -> tuple[np.ndarray, np.ndarray]:
+        """(pixels whose ray meets the ground top before a rendered surface or nothing, the
+        ground's z-buffer values (float32, where the mask is set))."""
         from harvest_sim.sim.camera import GL_TO_OPTICAL
 
+        near, far = self.near_m, self.far_m
         world_to_gl = np.asarray(view, float).reshape(4, 4).T
         optical = np.linalg.inv(world_to_gl) @ GL_TO_OPTICAL
-        eye = optical[:3, 3]
-        inv, ax, ay = self._rays_of(optical[:3, :3], w, h, fov_deg)
-        t = np.float32(eye[2]) * inv                 # planar depth of the ground hit [m]
-        hz = np.float32(eye[2])
-        inside = (np.abs(np.float32(eye[0]) - hz * ax) <= GROUND_HALF_M) & \
-                 (np.abs(np.float32(eye[1]) - hz * ay) <= GROUND_HALF_M) & (t > NEAR_M)
-        # the ground's z-buffer value: the inverse of perception.depth.linearize_depth
-        with np.errstate(divide="ignore"):
-            z_ground = (FAR_M - FAR_M * NEAR_M / t) / (FAR_M - NEAR_M)
-        return inside & (zbuf > z_ground)
-
-    def close(self) -> None:
-        with contextlib.suppress(Exception):
-            p.disconnect(self._helper)
+        eye, rot = optical[:3, 3], optical[:3, :3]
+        # TinyRenderer's pixel (i, j) looks along x = (i - W/2)/f, y = (j + 1 - H/2)/f
+        # (harvest_sim.sim.camera.TINY_PRINCIPAL_OFFSET_PX) at planar depth 1: its world
+        # direction d = x R[:, 0] + y R[:, 1] + R[:, 2] is a sum of a row and a column term
+        f = 0.5 * h / math.tan(math.radians(fov_deg) / 2.0)
+        x = ((np.arange(w) - 0.5 * w) / f)[None, :]
+        y = ((np.arange(h) + 1.0 - 0.5 * h) / f)[:, None]
+        d = [(x * rot[k, 0]).astype(np.float32) + (y * rot[k, 1] + rot[k, 2]).astype(np.float32)
+             for k in range(3)]
+        down = d[2] < -1e-9
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(down, np.float32(-eye[2]) / d[2], np.float32(np.inf))  # planar depth [m]
+            inside = down & (t > near) \
+                & (np.abs(np.float32(eye[0]) + t * d[0]) <= GROUND_HALF_M) \
+                & (np.abs(np.float32(eye[1]) + t * d[1]) <= GROUND_HALF_M)
+            # the ground's z-buffer value: the inverse of perception.depth.linearize_depth
+            z_ground = (far - far * near / t) / (far - near)
+        return inside & (zbuf > z_ground), z_ground

@@ -24,6 +24,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -267,6 +268,11 @@ class HeadCamera:
         self.free_pose: np.ndarray | None = None
         #: bodies a depth camera measures nothing on (the field preset's sky): depth NaN there
         self.no_depth_bodies: tuple[int, ...] = ()
+        #: (ground body, harvest_sim.fast_render.GroundFill) or None: the plain ground's pixels
+        #: are computed, not rasterized (its triangles' screen boxes cover the whole image:
+        #: ~40 ms of a 640x480 head view of ~140 ms); set by the world when nothing else lies on
+        #: the ground (no field backdrop), used only without shadows
+        self.ground_fill: tuple[int, Any] | None = None
         #: the last rendered frames (with their segmentation), for the oracle detector only
         self.recent_frames: deque[CameraFrame] = deque(maxlen=RECENT_FRAMES)
         # (link, shape index, rgba) of the visuals that move rigidly with the camera: its housing
@@ -379,6 +385,20 @@ class HeadCamera:
             p.changeVisualShape(self.robot.body_id, link, shapeIndex=shape, rgbaColor=colour,
                                 physicsClientId=self.client)
 
+    @staticmethod
+    def _light_args(light: Lighting) -> dict[str, Any]:
+        """getCameraImage's light arguments. TinyRenderer's shadow map is taken from the light at
+        lightDistance; without shadows that argument is left out."""
+        extra = {"lightDistance": SHADOW_LIGHT_DISTANCE_M} if light.shadows else {}
+        return {"lightDirection": list(light.direction), "lightAmbientCoeff": light.ambient,
+                "lightDiffuseCoeff": light.diffuse, "lightSpecularCoeff": light.specular,
+                "shadow": int(light.shadows), **extra}
+
+    def _show_ground(self, fill: tuple[int, Any], visible: bool) -> None:
+        ground, ground_fill = fill
+        p.changeVisualShape(ground, -1, rgbaColor=[*ground_fill.rgba[:3], float(visible)],
+                            physicsClientId=self.client)
+
     def render(self, cam_to_world: np.ndarray | None = None, *, noise: bool = True) -> CameraFrame:
         """Render RGB, metric depth and segmentation from the current (or given) pose.
 
@@ -394,24 +414,33 @@ class HeadCamera:
         # triangles round the eye took 20-40 ms of a 640x480 view (of ~140 ms). A transparent
         # visual is skipped: the images are the same, pixel for pixel (tests/harvest_sim).
         hide = self._own_visuals if cam_to_world is None else []
+        fill = self.ground_fill if self.ground_fill is not None and not light.shadows \
+            and self.renderer_name == "tiny" else None
+        view = view_matrix(pose)
+        light_args = self._light_args(light)
         t0 = time.perf_counter()
         self._set_alpha(hide, visible=False)
-        # TinyRenderer's shadow map is taken from the light at lightDistance; without shadows
-        # the argument is left out (the clean images stay as they were)
-        extra = {"lightDistance": SHADOW_LIGHT_DISTANCE_M} if light.shadows else {}
+        if fill is not None:
+            self._show_ground(fill, visible=False)
         try:
             out = p.getCameraImage(
-                w, h, viewMatrix=view_matrix(pose), projectionMatrix=self._projection,
+                w, h, viewMatrix=view, projectionMatrix=self._projection,
                 renderer=self._renderer, flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-                lightDirection=list(light.direction), lightAmbientCoeff=light.ambient,
-                lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular,
-                shadow=int(light.shadows), physicsClientId=self.client, **extra,
+                physicsClientId=self.client, **light_args,
             )
         finally:
             self._set_alpha(hide, visible=True)
+            if fill is not None:
+                self._show_ground(fill, visible=True)
         rgba = np.asarray(out[2], dtype=np.uint8).reshape(h, w, 4)
         zbuf = np.asarray(out[3], dtype=np.float64).reshape(h, w)
         seg = np.asarray(out[4], dtype=np.int64).reshape(h, w)
+        if fill is not None:
+            ground, ground_fill = fill
+            mask, z_ground = ground_fill.mask(view, zbuf, w, h, self.cfg.vertical_fov_deg)
+            rgba[mask, :3] = ground_fill.colour(view, self._projection, light_args)
+            zbuf[mask] = z_ground[mask]
+            seg[mask] = ground
         if not np.any(zbuf < FAR_PLANE_ZBUFFER) and np.all(seg < 0):
             logger.debug("render saw nothing (all pixels at the far plane)")
         depth = linearize_depth(np.clip(zbuf, 0.0, 1.0), self.cfg.near_m, self.cfg.far_m)

@@ -310,7 +310,11 @@ class Grasping:
             return None
         p.removeConstraint(hold.constraint, physicsClientId=self.client)
         body = self._stem_of(hold.bunch).body
+        # a let-go bunch may sleep once at rest (Bullet's deactivation: 2 s below its speed
+        # thresholds; a body that touches it wakes it): a section's bunches at rest in the crate
+        # doubled the physics step by the sixth (0.33 -> 0.7 ms, harvest_single_arm seed 1)
         p.changeDynamics(body, -1, angularDamping=FREE_ANGULAR_DAMPING,
+                         activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING,
                          physicsClientId=self.client)
         self._event(reason, side, hold.bunch, **extra)
         return hold.bunch
@@ -507,7 +511,8 @@ class Grasping:
             childFramePosition=on_stem.tolist(), physicsClientId=self.client))
         p.changeConstraint(constraint, maxForce=cap, physicsClientId=self.client)
         p.changeDynamics(stem.body, -1, angularDamping=self.settings.held_angular_damping,
-                         physicsClientId=self.client)
+                         activationState=p.ACTIVATION_STATE_WAKE_UP
+                         | p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=self.client)
         self._holds[side] = Hold(bunch=stem.index, constraint=constraint, on_palm=on_palm,
                                  on_stem=on_stem, gap_m=self.gap(side), cap_n=cap)
         # the constraint carries the grip now: hold the fingers where they stopped, with a

@@ -216,6 +216,11 @@ class World:
                                  noise=cfg.depth_noise, rng=rng)
         if self.backdrop is not None:
             self.camera.no_depth_bodies = tuple(self.backdrop.no_depth)
+        else:  # the plain ground alone: its pixels are filled in, not rasterized (the same image)
+            from harvest_sim.fast_render import GroundFill, ground_rgba
+
+            self.camera.ground_fill = (self.ground, GroundFill(
+                ground_rgba(client, self.ground), self.camera_cfg.near_m, self.camera_cfg.far_m))
         if self.robot is None:
             base = self.base_pose()
             yaw = base[2]
