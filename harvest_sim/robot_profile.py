@@ -3,11 +3,13 @@
 Read from the ``profile:`` section of ``assets/robots/<name>/robot.yaml`` (written by
 tools/make_robots.py), so the harvest names no joint of its own: the head's pan and tilt, the torso
 lift, the base frame, and per hand its finger joints, finger pads, blade and the links that carry a
-held object. Every name is checked against the robot's kinematic model when the profile is made.
+held object, and the palm centre. Every name is checked against the robot's kinematic model when the
+profile is made.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,8 +22,9 @@ SIDES = ("left", "right")
 
 @dataclass(frozen=True)
 class HandProfile:
-    """One hand: finger joints (prismatic, 0 = closed), pad links, blade link (or None) and the
-    name prefixes of the links that carry what the hand holds."""
+    """One hand: finger joints (prismatic, 0 = closed), pad links, blade link (or None), the
+    name prefixes of the links that carry what the hand holds, and the palm's centre in the arm
+    flange frame [m] (the flange origin when robot.yaml gives none)."""
 
     side: str
     tcp_frame: str
@@ -29,6 +32,7 @@ class HandProfile:
     pads: tuple[str, ...]
     blade: str | None
     hand_link_prefixes: tuple[str, ...]
+    palm_centre_in_flange_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -73,7 +77,9 @@ class RobotProfile:
             hands[side] = HandProfile(
                 side=side, tcp_frame=model.tcp_frame(side), fingers=fingers, pads=pads,
                 blade=name(f"hands.{side}.blade", hand.get("blade"), frames, optional=True),
-                hand_link_prefixes=tuple(str(p) for p in hand.get("hand_link_prefixes") or ()))
+                hand_link_prefixes=tuple(str(p) for p in hand.get("hand_link_prefixes") or ()),
+                palm_centre_in_flange_m=_point(path, f"hands.{side}.palm_centre_in_flange_m",
+                                               hand.get("palm_centre_in_flange_m")))
         return cls(
             name=model.name,
             base_frame=name("base_frame", data.get("base_frame", "base_link"), frames),
@@ -89,3 +95,17 @@ class RobotProfile:
         """The links among ``link_names`` that belong to the hands of ``sides``."""
         prefixes = tuple(p for s in sides for p in self.hands[s].hand_link_prefixes)
         return [n for n in link_names if n.startswith(prefixes)]
+
+
+def _point(path: Path, field: str, value) -> tuple[float, float, float]:
+    """A 3-vector field of the profile [m] (None: the origin); ScenarioError when malformed."""
+    if value is None:
+        return (0.0, 0.0, 0.0)
+    try:
+        point = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        point = ()
+    if len(point) != 3 or not all(math.isfinite(v) for v in point):
+        raise ScenarioError(f"{path}: profile.{field}: {value!r}; allowed: three finite numbers "
+                            "[m]")
+    return point

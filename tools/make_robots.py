@@ -1280,6 +1280,9 @@ def application_profile(robot: Robot) -> dict:
             # bunch and the wrist-load reading refer to them
             "hand_link_prefixes": [f"gripper_{side}", f"arm_{side}_7", f"arm_{side}_tool",
                                    f"arm_{side}_tcp", f"arm_{side}_wrist"],
+            # the palm's collision box centre in the flange frame (add_tool): the dual-arm
+            # harvest keeps the two palms apart by it
+            "palm_centre_in_flange_m": [round((PALM_START + PALM_END) / 2, 6), 0.0, 0.0],
         }
     return {
         "base_frame": "base_link",

@@ -42,9 +42,6 @@ from control.tasks import (
 from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
 
 SIDES = ("left", "right")
-#: Centre of the flange's collision box (the gripper palm) in the flange frame [m]
-#: (assets/robots/farming_robot: arm_*_tool_link, box 0.07 x 0.1 x 0.06 at x = 0.045).
-PALM_CENTRE_IN_FLANGE_M = (0.045, 0.0, 0.0)
 
 
 @dataclass
@@ -132,8 +129,8 @@ class HarvestController:
         if self.dual:
             # the seed's points miss the palms: measured in contact (dual seed 17) while the TCP
             # points stayed 0.11 m apart; one extra pair, palm centre to palm centre
-            pairs.append(tuple(Point(model.flange_frame(s), PALM_CENTRE_IN_FLANGE_M)
-                               for s in SIDES))
+            pairs.append(tuple(Point(model.flange_frame(s),
+                                     profile.hands[s].palm_centre_in_flange_m) for s in SIDES))
             pair_d_min.append(safety.palm_pair_d_min_m)
         pair_d_min = np.array(pair_d_min)
         self.geometry = SafetyGeometry(plane, wall_points, wall_d_min, pairs, pair_d_min)

@@ -31,8 +31,10 @@ profile:
       pads: [gripper_left_left_finger_link, gripper_left_right_finger_link]
       blade: gripper_left_blade_link
       hand_link_prefixes: [gripper_left, arm_left_7, arm_left_tool, arm_left_tcp, arm_left_wrist]
+      palm_centre_in_flange_m: [0.045, 0.0, 0.0]
     right:
       fingers: [gripper_right_left_finger_joint, gripper_right_right_finger_joint]
       pads: [gripper_right_left_finger_link, gripper_right_right_finger_link]
       blade: gripper_right_blade_link
       hand_link_prefixes: [gripper_right, arm_right_7, arm_right_tool, arm_right_tcp, arm_right_wrist]
+      palm_centre_in_flange_m: [0.045, 0.0, 0.0]
