@@ -44,7 +44,7 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                 frames_every: int = 0, progress: bool = False,
                 on_progress: Callable[[str, dict], None] | None = None,
                 detector: Any = None, rerun: Path | None = None, video_workers: int = 2,
-                inline_video: bool = False) -> tuple[int, dict[str, Any]]:
+                inline_video: bool = False, plots: bool = True) -> tuple[int, dict[str, Any]]:
     """Run one episode and write its run directory; returns (exit status, report).
 
     The run directory always gets ``replay.npz``, the scene recorded at the video rate
@@ -55,7 +55,8 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
     ``detector``: a ``perception.detector`` spec (``builtin``, ``oracle``, ``module:factory``,
     ``file.py:factory``) that overrides the scenario's, or an object with
     ``detect(perception.RgbdFrame) -> detections`` (guarded like any detector). ``rerun``: write
-    a rerun recording there (needs the ``rerun`` extra). Raises
+    a rerun recording there (needs the ``rerun`` extra). ``plots``: draw ``plots/`` (seed Figs.
+    29–31; sweeps leave them out: about 3 s an episode, and timeseries.npz has the data). Raises
     :class:`~harvest_sim.exceptions.ScenarioError` for bad input (before anything is written).
     Everything else that goes wrong inside the episode ends up in the report (``outcome``
     ``error`` or ``interrupted``), which is always written.
@@ -149,7 +150,7 @@ def run_episode(scenario_name: str | Path | None, seed: int | None = None,
                     report["partial_results_error"] = str(exc)
             try:
                 report["outputs"] = [str(pth.relative_to(run_dir))
-                                     for pth in episode.write_outputs(run_dir)]
+                                     for pth in episode.write_outputs(run_dir, plots=plots)]
             except Exception as exc:
                 report["outputs_error"] = f"{type(exc).__name__}: {exc}"
             if episode.video is not None:

@@ -179,11 +179,14 @@ def distribution(values: Iterable[float | None]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------
 # the episode function and the task that runs in a worker
 # ------------------------------------------------------------------------------------------------
-def default_episode(scenario: str, seed: int, out_dir: Path) -> dict:
-    """The real harvesting episode without video or progress bar; returns its report."""
+def default_episode(scenario: str, seed: int, out_dir: Path, *, plots: bool = False) -> dict:
+    """The real harvesting episode without video or progress bar; returns its report.
+    ``plots``: also draw the episode's ``plots/`` (off: about 3 s of a 15-20 s episode;
+    timeseries.npz keeps the data)."""
     from harvest_sim.api import run_episode
 
-    _, report = run_episode(scenario, seed, Path(out_dir), video=False, progress=False)
+    _, report = run_episode(scenario, seed, Path(out_dir), video=False, progress=False,
+                            plots=plots)
     return report
 
 

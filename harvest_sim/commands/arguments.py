@@ -77,9 +77,12 @@ def check_seed(seed: int | None, flag: str = "--seed") -> int | None:
 
 def add_executor_options(parser: argparse.ArgumentParser) -> None:
     """``--workers`` and ``--scheduler``: where a command's episodes run (local processes or a
-    Dask cluster; sweep and envelope)."""
+    Dask cluster; sweep and envelope); ``--episode-plots``: each episode also draws its plots."""
     parser.add_argument("--workers", type=int, default=None,
                         help=f"local worker processes (default: os.cpu_count() = "
                              f"{os.cpu_count()})")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="Dask scheduler address tcp://HOST:PORT (needs the 'dask' extra)")
+    parser.add_argument("--episode-plots", action="store_true",
+                        help="also draw each episode's plots/ (seed Figs. 29-31; off by default: "
+                             "about 3 s an episode, and each timeseries.npz keeps the data)")

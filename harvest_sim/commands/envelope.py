@@ -16,6 +16,7 @@ then says what is missing).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 from pathlib import Path
@@ -28,7 +29,7 @@ from harvest_sim.envelope import (
     parse_error_levels,
     run_envelope,
 )
-from harvest_sim.sweep import check_scheduler_address, parse_seeds
+from harvest_sim.sweep import check_scheduler_address, default_episode, parse_seeds
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -76,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
                           workers=args.workers or os.cpu_count() or 1,
                           scheduler=args.scheduler, builtin=not args.no_builtin,
                           retry_errors=args.retry_errors, progress=not args.no_progress,
-                          plot=not args.no_plot)
+                          plot=not args.no_plot,
+                          episode=functools.partial(default_episode, plots=True)
+                          if args.episode_plots else None)
     env = result.envelope
     sys.stdout.write(format_table(env) + f"\nenvelope: {out / 'envelope.json'}\n")
     errors = sum(len(p["episodes"]["with_error"]) for c in env["curves"].values() for p in c)

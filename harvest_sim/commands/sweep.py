@@ -18,7 +18,13 @@ from pathlib import Path
 
 from harvest_sim.commands.arguments import add_executor_options, check_out_dir
 from harvest_sim.scenario import load_scenario
-from harvest_sim.sweep import check_scheduler_address, format_table, parse_seeds, run_sweep
+from harvest_sim.sweep import (
+    check_scheduler_address,
+    default_episode,
+    format_table,
+    parse_seeds,
+    run_sweep,
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -43,13 +49,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
-def detector_episode(scenario: str, seed: int, out_dir: Path, *, detector: str) -> dict:
+def detector_episode(scenario: str, seed: int, out_dir: Path, *, detector: str,
+                     plots: bool = False) -> dict:
     """The real harvesting episode with ``--detector`` (a module-level function: workers
     unpickle it by name)."""
     from harvest_sim.api import run_episode
 
     _, report = run_episode(scenario, seed, Path(out_dir), video=False, progress=False,
-                            detector=detector)
+                            detector=detector, plots=plots)
     return report
 
 
@@ -73,8 +80,11 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"{scenario.source_path}: harvest: required for `sweep`; allowed: a "
                             "harvesting scenario such as harvest_single_arm")
     out = args.out or Path("runs") / f"sweep-{scenario.name}"
-    episode = None if args.detector is None else \
-        functools.partial(detector_episode, detector=scenario.perception.detector)
+    if args.detector is not None:
+        episode = functools.partial(detector_episode, detector=scenario.perception.detector,
+                                    plots=args.episode_plots)
+    else:
+        episode = functools.partial(default_episode, plots=True) if args.episode_plots else None
     result = run_sweep(str(args.scenario), seeds, out, workers=args.workers, episode=episode,
                        scheduler=args.scheduler, scenario_name=scenario.name,
                        retry_errors=args.retry_errors, progress=not args.no_progress,

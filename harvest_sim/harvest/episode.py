@@ -340,12 +340,13 @@ class HarvestEpisode:
             parts["outside_runner"] = round(1e3 * (self.wall_time_s - runner_s) / timing.ticks, 4)
         return parts
 
-    def write_outputs(self, run_dir: Path) -> list[Path]:
-        """timeseries.npz, replay.npz (the scene recording) and the plots of seed Figs. 29–31
-        into ``run_dir``."""
+    def write_outputs(self, run_dir: Path, plots: bool = True) -> list[Path]:
+        """timeseries.npz, replay.npz (the scene recording) and, with ``plots``, the plots of
+        seed Figs. 29–31 into ``run_dir``."""
         rec = self.runner.recorder
         out = [rec.write(Path(run_dir))]
         if self.scene is not None:
             out.append(self.scene.write(Path(run_dir)))
-        out += write_plots(Path(run_dir), rec.arrays(), self.model)
+        if plots:
+            out += write_plots(Path(run_dir), rec.arrays(), self.model)
         return out

@@ -147,6 +147,14 @@ def test_summary_records_the_detector(tmp_path, monkeypatch):
     assert (seen["detector"], seen["detector_from"]) == ("oracle", "--detector")
     assert cli_main(["sweep", SCENARIO, "--seeds", "0:1", "--out", str(tmp_path / "b")]) == 130
     assert (seen["detector"], seen["detector_from"]) == ("builtin", "scenario")
+    assert seen["episode"] is None  # the default episode: no per-episode plots
+    assert cli_main(["sweep", SCENARIO, "--seeds", "0:1", "--episode-plots",
+                     "--out", str(tmp_path / "b")]) == 130
+    assert seen["episode"].func is sweep.default_episode and seen["episode"].keywords == \
+        {"plots": True}
+    assert cli_main(["sweep", SCENARIO, "--seeds", "0:1", "--episode-plots", "--detector",
+                     "oracle", "--out", str(tmp_path / "b")]) == 130
+    assert seen["episode"].keywords == {"detector": "oracle", "plots": True}
 
 
 # --- executors ------------------------------------------------------------------------------
@@ -328,6 +336,10 @@ def test_tiny_real_sweep_writes_reports_and_resumes(tmp_path, caplog):
         assert report["outcome"] in ("success", "failed"), report.get("error")
         assert len(report["bunches"]) == 1 and "min_joint_limit_margin" in report["safety"]
         assert (sweep.episode_dir(out, seed) / "episode.log").exists()
+        # a sweep's episodes keep their data but draw no plots (--episode-plots does)
+        assert (sweep.episode_dir(out, seed) / "timeseries.npz").exists()
+        assert not (sweep.episode_dir(out, seed) / "plots").exists()
+        assert not any(o.startswith("plots") for o in report["outputs"])
     assert res.summary["success_rate_all"]["trials"] == 2
     assert res.summary["scenario"] == "tiny_harvest"
     caplog.set_level("WARNING", logger="harvest_sim.sweep")
