@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from harvest_sim.commands.arguments import check_out_file
+from harvest_sim.exceptions import HarvestSimError
 
 log = logging.getLogger(__name__)
 
@@ -56,9 +57,18 @@ def run(args: argparse.Namespace) -> int:
 
     size = parse_size(args.size)
     check_out_file(args.out)
-    result = render_video(args.run_dir, args.out, camera=args.camera, fps=args.fps, size=size,
-                          workers=args.workers, scheduler=args.scheduler,
-                          progress=not args.no_progress)
+    try:
+        result = render_video(args.run_dir, args.out, camera=args.camera, fps=args.fps,
+                              size=size, workers=args.workers, scheduler=args.scheduler,
+                              progress=not args.no_progress)
+    except (HarvestSimError, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # a worker that raised or died: one line, the traceback with -v
+        log.debug("render failed", exc_info=True)
+        sys.stderr.write(f"harvest-sim: render failed: {type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())} (no video written; -v shows the "
+                         "traceback, --workers 0 renders in this process)\n")
+        return 1
     sys.stderr.write(f"rendered {result.frames} frames ({args.camera}, {result.fps:g} fps) in "
                      f"{result.wall_time_s:.1f} s with "
                      f"{args.scheduler or f'{result.workers} worker(s)'}: {result.path}\n")

@@ -192,3 +192,26 @@ def test_render_on_a_dask_cluster(recorded, tmp_path) -> None:
                               scheduler=cluster.scheduler_address)
     assert result.frames == len(Replay(run_dir / REPLAY_FILE).frame_indices(5)) > 0
     assert result.path.stat().st_size > 0
+
+
+def test_render_that_fails_gives_one_line_and_exit_1(recorded, tmp_path, capsys,
+                                                     monkeypatch) -> None:
+    """A renderer that raises mid-video (in a worker or here): one line naming the error, exit
+    1, no video file (the traceback only with -v)."""
+    run_dir, _ = recorded
+    calls = {"n": 0}
+    real = FrameRenderer.render
+
+    def render(self, i, k=None):
+        calls["n"] += 1
+        if calls["n"] > 2:
+            raise RuntimeError("the renderer lost its context\nsecond line")
+        return real(self, i, k)
+
+    monkeypatch.setattr(FrameRenderer, "render", render)
+    out = tmp_path / "broken.mp4"
+    assert main(["render", str(run_dir), "--workers", "0", "--out", str(out),
+                 "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "RuntimeError: the renderer lost its context second line" in err
+    assert "Traceback" not in err and not out.exists()
