@@ -33,7 +33,7 @@ import numpy as np
 
 from harvest_sim.exceptions import HarvestSimError, ScenarioError
 from harvest_sim.report import write_npz
-from harvest_sim.video import FrameClock, detection_outlines, follow_focus
+from harvest_sim.video import FrameClock, Text, detection_outlines, follow_focus, text_lines
 
 #: File name of the scene recording inside a run directory.
 REPLAY_FILE = "replay.npz"
@@ -111,7 +111,7 @@ class SceneRecorder:
         return len(self._frames)
 
     def tick(self, t: float, focus_world: Sequence[float], base_yaw: float = 0.0,
-             caption: Sequence[str] = (), status: Sequence[str] = (), phase: str = "") -> bool:
+             caption: Text = (), status: Text = (), phase: str = "") -> bool:
         """Advance the overview focus filter; when a frame is due, record the state.
 
         ``focus_world``: the point the overview camera follows (the active tool) [m];
@@ -122,6 +122,7 @@ class SceneRecorder:
         self._focus = follow_focus(self._focus, focus_world, dt, self.config.follow_gain)
         if not self.clock.due(t):
             return False
+        caption, status = text_lines(caption), text_lines(status)
         state = capture_state(self.world, self.joint_names)
         state.update(t=float(t), focus=self._focus.copy(), caption=list(caption),
                      status=list(status), phase=str(phase), view=len(self._views) - 1)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,9 @@ _BANNER_RGB = (20, 24, 28)
 #: Direction towards the overview camera's light (project's choice).
 OVERVIEW_LIGHT = [0.4, -0.6, 1.0]
 
+
+#: caption or status lines, or a function that makes them (called when a frame is due)
+Text = Sequence[str] | Callable[[], Sequence[str]]
 
 class VideoError(HarvestSimError):
     """The video could not be written (bad size, ffmpeg failure)."""
@@ -422,7 +425,7 @@ class EpisodeVideo:
         return self.clock.due(t)
 
     def tick(self, t: float, focus_world: Sequence[float], base_yaw: float = 0.0,
-             caption: Sequence[str] = (), status: Sequence[str] = (), phase: str = "") -> bool:
+             caption: Text = (), status: Text = (), phase: str = "") -> bool:
         """Advance the camera filter and, when a frame is due, render and encode it.
 
         Returns True when a frame was written (``phase`` is for recorders; unused here).
@@ -432,6 +435,7 @@ class EpisodeVideo:
         self.camera.follow(focus_world, dt)
         if not self.due(t):
             return False
+        caption, status = text_lines(caption), text_lines(status)
         overview = self.camera.render(base_yaw, self.writer.width, self.writer.height)
         frame = compose_frame(overview, self._head, caption, status, self.config.inset_width)
         self.writer.write(frame)
@@ -440,3 +444,8 @@ class EpisodeVideo:
     def close(self) -> Path | None:
         """Finish the mp4; returns its path (None when no frame was written)."""
         return self.writer.close()
+
+
+def text_lines(lines: Text) -> list[str]:
+    """Caption or status lines, given as lines or as a function that makes them."""
+    return list(lines() if callable(lines) else lines)

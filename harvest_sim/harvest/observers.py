@@ -53,7 +53,8 @@ class SetActivity:
 class VideoObserver:
     """Feeds the video of the run: harvest_sim.video.EpisodeVideo (frames rendered inline) or
     harvest_sim.replay.SceneRecorder (the world's state recorded at the video rate, rendered
-    afterwards), both through ``tick(t, focus, base_yaw, caption, status)``."""
+    afterwards), both through ``tick(t, focus, base_yaw, caption, status)`` (caption and status
+    as functions, called when a frame is due)."""
 
     def __init__(self, video, model, dual: bool, released) -> None:
         self.video, self.model, self.dual, self.released = video, model, dual, released
@@ -63,11 +64,12 @@ class VideoObserver:
         from harvest_sim.video import caption_lines, status_lines
 
         coordinated = bool(skills.u.coordinated)
-        caption = caption_lines(skills.phase, skills.label, self.released(), self.dual,
-                                coordinated)
-        status = status_lines(ctx.t, self.video.speedup)
-        self.video.tick(ctx.t, skills.tool_pose("right")[:3, 3], float(ctx.q[self._yaw]),
-                        caption, status, phase=skills.phase)
+        phase, label, t = skills.phase, skills.label, ctx.t
+        # the text is made only for the ticks that take a frame (one in three at 30 fps)
+        self.video.tick(t, skills.tool_pose("right")[:3, 3], float(ctx.q[self._yaw]),
+                        lambda: caption_lines(phase, label, self.released(), self.dual,
+                                              coordinated),
+                        lambda: status_lines(t, self.video.speedup), phase=phase)
 
 
 def write_plots(run_dir: Path, arrays: dict, model, sides=SIDES) -> list[Path]:
