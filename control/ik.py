@@ -17,6 +17,7 @@ configurations when the first solve does not converge.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -26,7 +27,7 @@ import numpy as np
 
 from control.exceptions import ControlError
 from control.kinematics import RobotModel
-from control.spatial import log_so3
+from control.spatial import _log_so3_scalars
 
 log = logging.getLogger(__name__)
 
@@ -76,20 +77,31 @@ class IkResult:
     min_constraint_margin: float = math.inf
 
 
-def _pose_errors(poses: Sequence[np.ndarray], targets: Sequence[np.ndarray],
-                 position_only: Sequence[bool]) -> tuple[np.ndarray, float, float]:
-    """Stacked (dp, rotation vector) errors of the frames and the largest of each [m, rad]."""
-    err = np.zeros(6 * len(poses))
+def _pose_errors(poses: Sequence[np.ndarray], targets: Sequence[tuple[list[float], np.ndarray]],
+                 position_only: Sequence[bool]) -> tuple[list[float], float, float]:
+    """The weighted error rows of the frames and the largest position and rotation error [m, rad].
+
+    Rows, frame by frame: dp [m], then ROTATION_WEIGHT_M · rotation vector of target · poseᵀ [m]
+    unless the frame is position-only. ``targets``: per frame the target position (3 floats [m])
+    and rotation (3×3 array). Scalar arithmetic on Python floats where it gives the same numbers:
+    the numpy version spent ~1 µs of overhead on each of its ~10 small array operations per frame.
+    The rotation product stays numpy's: its rounding differs from a scalar product's in the last
+    bit, which a non-converging LM run amplified to 5e-9 in q within 24 iterations (measured).
+    """
+    rows: list[float] = []
     e_pos, e_rot = 0.0, 0.0
-    for k, (pose, target, pos_only) in enumerate(zip(poses, targets, position_only)):
-        dp = target[:3, 3] - pose[:3, 3]
-        err[6 * k:6 * k + 3] = dp
-        e_pos = max(e_pos, math.sqrt(float(dp @ dp)))
-        if not pos_only:
-            dr = log_so3(target[:3, :3] @ pose[:3, :3].T)
-            err[6 * k + 3:6 * k + 6] = dr
-            e_rot = max(e_rot, math.sqrt(float(dr @ dr)))
-    return err, e_pos, e_rot
+    for pose, (t_pos, t_rot), pos_only in zip(poses, targets, position_only):
+        (_, _, _, px), (_, _, _, py), (_, _, _, pz), _ = pose.tolist()
+        tx, ty, tz = t_pos
+        dx, dy, dz = tx - px, ty - py, tz - pz
+        rows += (dx, dy, dz)
+        e_pos = max(e_pos, math.sqrt(dx * dx + dy * dy + dz * dz))
+        if pos_only:
+            continue
+        wx, wy, wz = _log_so3_scalars(*(t_rot @ pose[:3, :3].T).ravel().tolist())
+        rows += (ROTATION_WEIGHT_M * wx, ROTATION_WEIGHT_M * wy, ROTATION_WEIGHT_M * wz)
+        e_rot = max(e_rot, math.sqrt(wx * wx + wy * wy + wz * wz))
+    return rows, e_pos, e_rot
 
 
 def solve_ik(
@@ -146,6 +158,7 @@ def solve_ik(
         allowed = [n for n in model.zeta_names if not n.startswith("base_")]
         raise ControlError(f"solve_ik: cannot solve for {unknown}; allowed: {', '.join(allowed)}")
     goal = [np.asarray(targets[f], float).reshape(4, 4) for f in frames]
+    goal_parts = [(g[:3, 3].tolist(), g[:3, :3]) for g in goal]  # see _pose_errors
     pos_only = [f in position_only for f in frames]
     q_idx = np.array([model.q_index(n) for n in joints])
     z_idx = np.array([model.zeta_index(n) for n in joints])
@@ -171,8 +184,8 @@ def solve_ik(
     best: IkResult | None = None
     total_iterations = 0
     for attempt, x0 in enumerate(starts, start=1):
-        result, used = _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower,
-                                   upper, preferred, posture_weight, max_iterations,
+        result, used = _solve_from(model, frames, goal_parts, pos_only, seed, q_idx, z_idx, x0,
+                                   lower, upper, preferred, posture_weight, max_iterations,
                                    position_tolerance_m, rotation_tolerance_rad, constraints,
                                    scales)
         total_iterations += used
@@ -201,33 +214,50 @@ def _better(a: IkResult, b: IkResult) -> bool:
 def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, upper, preferred,
                 posture_weight, max_iterations, tol_p, tol_r, constraints: ConstraintFn | None,
                 scales: np.ndarray) -> tuple[IkResult, int]:
+    """One Levenberg–Marquardt run from ``x0`` (the solved joints); the result and its iterations.
+
+    ``goal``: the target poses as (position, rotation) pairs (see :func:`_pose_errors`). About
+    10⁴ iterations an episode, most of their time Python and numpy overhead: what does not change
+    across iterations is built here once, and what depends on the accepted x only is kept across
+    rejected steps.
+    """
+    dposv = _lapack_dposv()
     q = seed.copy()
     x = x0.copy()
-    # rotation rows weighted so that 1 rad counts like ROTATION_WEIGHT_M metres (project's choice)
-    weights = np.concatenate([np.r_[np.ones(3), np.full(3, 0.0 if po else ROTATION_WEIGHT_M)]
-                              for po in pos_only])
-    rows = weights > 0.0
-    weights = weights[rows]
-    jac_rows = np.ix_(np.flatnonzero(rows), z_idx)
-    weight_col = weights[:, None]
+    # pose rows of the least-squares problem: position rows of every frame, rotation rows unless
+    # position-only, weighted so that 1 rad counts like ROTATION_WEIGHT_M metres (project's choice)
+    rows = [6 * k + i for k, po in enumerate(pos_only) for i in range(3 if po else 6)]
+    weight_col = np.array([1.0 if r % 6 < 3 else ROTATION_WEIGHT_M for r in rows])[:, None]
+    # flat indices of those rows' solved columns in the frames' stacked (6 · frames, nζ)
+    # Jacobian: one gather instead of np.vstack and a two-index fancy index
+    jac_take = np.array(rows)[:, None] * model.nzeta + z_idx
+    kinematics = model.frame_kinematics
 
     def evaluate(x_val: np.ndarray):
         q[q_idx] = x_val
-        poses, jacs = model.frame_kinematics(frames, q)
-        err, e_p, e_r = _pose_errors(poses, goal, pos_only)
-        e_all = weights * err[rows]
-        j_all = np.vstack(jacs)[jac_rows] * weight_col
+        poses, jacs = kinematics(frames, q)
+        e_rows, e_p, e_r = _pose_errors(poses, goal, pos_only)
+        e_all = np.array(e_rows)
+        j_all = (jacs[0] if len(jacs) == 1 else np.concatenate(jacs)).take(jac_take)
+        j_all *= weight_col
         c_min = math.inf
         if constraints is not None:
             margins, c_jac = constraints(q)
             margins = np.asarray(margins, float).ravel()
-            c_min = float(np.min(margins)) if margins.size else math.inf
-            # a violated margin asks for its own increase (one-sided, active rows only)
-            active = margins < 0.0
+            if margins.size:
+                c_min = float(margins.min())
             if c_min < 0.0:
-                e_all = np.r_[e_all, -margins[active]]
-                j_all = np.vstack([j_all, np.asarray(c_jac)[active][:, z_idx]])
+                # a violated margin asks for its own increase (one-sided, active rows only)
+                active = (margins < 0.0).nonzero()[0]
+                e_all = np.concatenate((e_all, -margins[active]))
+                j_all = np.concatenate((j_all, np.asarray(c_jac)[active[:, None], z_idx]))
         return e_all, j_all, e_p, e_r, c_min
+
+    def solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        # a = J Jᵀ + λI is symmetric positive definite (λ ≥ 1e-6): LAPACK's Cholesky solve,
+        # ~1.5 µs at these sizes against ~7 µs for np.linalg.solve (LU and its wrapper)
+        _, sol, info = dposv(a, b)
+        return sol if info == 0 else np.linalg.solve(a, b)
 
     def done(e_p: float, e_r: float, c_min: float) -> bool:
         return e_p < tol_p and e_r < tol_r and c_min >= -CONSTRAINT_TOLERANCE_M
@@ -238,47 +268,53 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
     costs = [cost]  # cost after each iteration (for the stall test)
     damping = 1e-3
     iterations = 0
+    moved = True  # x is new (the start or an accepted step): refresh what depends on x only
+    eyes: dict[int, np.ndarray] = {}  # identity matrices by size (rows vary with the constraints)
     while iterations < max_iterations:
         if done(e_pos, e_rot, c_min):
             break
         if iterations >= STALL_WINDOW and cost > STALL_RATIO * costs[-1 - STALL_WINDOW]:
             break  # creeping (a far start or an unreachable target): let the caller move on
         iterations += 1
-        # joints resting on a bound and pushed outwards are held (projected LM step)
-        pinned_low, pinned_high = x <= at_bound_lower, x >= at_bound_upper
-        free = None  # all joints free on the first pass
-        for _ in range(2):
+        if moved:
+            moved = False
             # the step in the scaled joints y = x / scale (weighted least-norm step in x)
-            sf = scales if free is None else scales[free]
-            jf = (jac if free is None else jac[:, free]) * sf
-            jjt = jf @ jf.T
-            jjt.flat[::jjt.shape[0] + 1] += damping
-            null_pull = posture_weight * (preferred - x if free is None
-                                          else (preferred - x)[free]) / sf
-            # one factorization for both right-hand sides: the pose step and the null-space pull
-            sol = np.linalg.solve(jjt, np.column_stack([e, jf @ null_pull]))
-            free_step = sf * (jf.T @ (sol[:, 0] - sol[:, 1]) + null_pull)
-            if free is None:
-                step = free_step
-            else:
-                step = np.zeros(len(x))
-                step[free] = free_step
+            js = jac * scales
+            jjt = js @ js.T
+            eye = eyes.get(len(e))
+            if eye is None:
+                eye = eyes[len(e)] = np.eye(len(e))
+            null_pull = posture_weight * (preferred - x) / scales
+            # one solve for both right-hand sides, the pose step and the null-space pull:
+            # A⁻¹ e − A⁻¹ J pull = A⁻¹ (e − J pull), A = J Jᵀ + λI
+            rhs = e - js @ null_pull
+            # joints resting on a bound and pushed outwards are held (projected LM step)
+            pinned_low, pinned_high = x <= at_bound_lower, x >= at_bound_upper
+            pinned = bool((pinned_low | pinned_high).any())
+        step = scales * (js.T @ solve(jjt + damping * eye, rhs) + null_pull)
+        if pinned:
             blocked = (pinned_low & (step < 0)) | (pinned_high & (step > 0))
-            if free is not None:
-                blocked &= free
-            if not blocked.any():
-                break
-            free = ~blocked if free is None else free & ~blocked
+            if blocked.any():
+                # once more without the blocked joints (once: what this step still pushes
+                # outwards is left to the clip below)
+                free = ~blocked
+                sf = scales[free]
+                jf = js[:, free]  # = jac[:, free] * sf
+                pull = null_pull[free]
+                step = np.zeros(len(x))
+                step[free] = sf * (jf.T @ solve(jf @ jf.T + damping * eye, e - jf @ pull) + pull)
         norm = math.sqrt(float(step @ step))
         if norm > MAX_STEP_RAD:  # Gauss–Newton is local: bound the step far from the goal
             step *= MAX_STEP_RAD / norm
-        x_new = np.clip(x + step, lower, upper)
+        # np.clip, without its wrapper's ~1 µs
+        x_new = np.minimum(np.maximum(x + step, lower), upper)
         e_new, jac_new, e_pos_new, e_rot_new, c_min_new = evaluate(x_new)
         cost_new = float(e_new @ e_new)
         if cost_new < cost:
             x, e, jac, e_pos, e_rot, c_min = x_new, e_new, jac_new, e_pos_new, e_rot_new, c_min_new
             cost = cost_new
             damping = max(damping * 0.3, 1e-6)
+            moved = True
         else:
             damping = min(damping * 10.0, 1e3)
             if damping >= 1e3:
@@ -289,3 +325,12 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
     converged = bool(done(e_pos, e_rot, c_min))
     return IkResult(q.copy(), converged, float(e_pos), float(e_rot),
                     _limit_margin(model, q_idx, x), iterations, 1, c_min), iterations
+
+
+@functools.cache
+def _lapack_dposv() -> Callable:
+    """scipy's LAPACK ``dposv`` (Cholesky solve), imported on first use: scipy.linalg takes ~0.3 s
+    to import, which users of control that never solve IK need not pay."""
+    from scipy.linalg.lapack import dposv
+
+    return dposv

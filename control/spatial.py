@@ -165,13 +165,21 @@ def log_so3(rot) -> np.ndarray:
 
     Goes through the quaternion so that it is accurate everywhere, including near 0 and near pi.
     """
-    x, y, z, w = _matrix_to_quat_scalars(_mat3(rot, "rotation"))
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _mat3(rot, "rotation").tolist()
+    return np.array(_log_so3_scalars(m00, m01, m02, m10, m11, m12, m20, m21, m22))
+
+
+def _log_so3_scalars(m00: float, m01: float, m02: float, m10: float, m11: float, m12: float,
+                     m20: float, m21: float, m22: float) -> tuple[float, float, float]:
+    """:func:`log_so3` of the rotation matrix with these elements (row by row), as Python floats
+    (control.ik forms its error rotations in scalar arithmetic, ~10⁴ of them an episode)."""
+    x, y, z, w = _quat_scalars(m00, m01, m02, m10, m11, m12, m20, m21, m22)
     s = math.sqrt(x * x + y * y + z * z)
     if s < _SMALL_ANGLE:
         # angle = 2 asin(s) ~ 2 s; rotvec = vec * 2 / w to second order.
-        return np.array([2.0 * x / w, 2.0 * y / w, 2.0 * z / w])
+        return 2.0 * x / w, 2.0 * y / w, 2.0 * z / w
     k = 2.0 * math.atan2(s, w) / s
-    return np.array([x * k, y * k, z * k])
+    return x * k, y * k, z * k
 
 
 def matrix_to_quat(rot) -> np.ndarray:
@@ -184,9 +192,16 @@ def matrix_to_quat(rot) -> np.ndarray:
 
 
 def _matrix_to_quat_scalars(m: np.ndarray) -> tuple[float, float, float, float]:
-    """:func:`matrix_to_quat` of a checked 3×3 array, as Python floats (scalar arithmetic: a
-    tenth of the time of the numpy element-wise version, which the IK calls ~10⁴ times)."""
+    """:func:`matrix_to_quat` of a checked 3×3 array, as Python floats."""
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()
+    return _quat_scalars(m00, m01, m02, m10, m11, m12, m20, m21, m22)
+
+
+def _quat_scalars(m00: float, m01: float, m02: float, m10: float, m11: float, m12: float,
+                  m20: float, m21: float, m22: float) -> tuple[float, float, float, float]:
+    """:func:`matrix_to_quat` of the matrix with these elements (row by row), as Python floats
+    (scalar arithmetic: a tenth of the time of the numpy element-wise version, which the IK
+    calls ~10⁴ times)."""
     tr = m00 + m11 + m22
     if tr >= max(m00, m11, m22):
         s = 2.0 * math.sqrt(1.0 + tr)
