@@ -150,6 +150,39 @@ def test_head_render_hides_only_the_camera_housing_and_sees_the_same_image(clien
     assert head_links & seen
 
 
+def test_head_ground_fill_gives_the_rasterized_image(client: int) -> None:
+    """The plain ground's pixels computed instead of rasterized (harvest_sim.fast_render): the
+    same RGB and segmentation, depth within 0.1 mm, from scan views and a view down at the
+    ground; the field preset (textured ground, shadows) rasterizes it."""
+    world = World.build(client, WorldConfig(), CFG, seed=3, robot="farming_robot")
+    cam = world.camera
+    assert cam.ground_fill is not None and cam.ground_fill[0] == world.ground
+    fill = cam.ground_fill
+    ground_share = []
+    for target in [*world.scan_targets()[::2], cam.pose()[:3, 3] + [0.8, 0.3, -1.5]]:
+        cam.look_at(target)
+        filled = cam.render(noise=False)
+        cam.ground_fill = None
+        try:
+            rasterized = cam.render(noise=False)
+        finally:
+            cam.ground_fill = fill
+        ground_share.append(float(np.mean(rasterized.seg_body == world.ground)))
+        np.testing.assert_array_equal(filled.rgb, rasterized.rgb)
+        np.testing.assert_array_equal(filled.seg_body, rasterized.seg_body)
+        np.testing.assert_array_equal(filled.seg_link, rasterized.seg_link)
+        np.testing.assert_array_equal(np.isnan(filled.depth_clean), np.isnan(rasterized.depth_clean))
+        np.testing.assert_allclose(filled.depth_clean, rasterized.depth_clean, atol=1e-4,
+                                   equal_nan=True)
+    assert max(ground_share) > 0.2  # the view down has the ground in it
+    field = World.build(p.connect(p.DIRECT), WorldConfig(appearance="field"), CFG, seed=3,
+                        robot="farming_robot")
+    try:
+        assert field.camera.ground_fill is None
+    finally:
+        p.disconnect(field.client)
+
+
 def test_depth_noise_grows_with_z_squared_and_drops_pixels() -> None:
     rng = np.random.default_rng(0)
     cfg = DepthNoiseConfig(enabled=True, quantization_m=0.0, random_dropout=0.01)
