@@ -26,7 +26,7 @@ import os
 import sys
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -171,6 +171,12 @@ class FrameRenderer:
             image = self._named_view(camera, f, yaw, w, h)
         return compose_frame(image, inset, f["caption"], f["status"], self.cfg.inset_width)
 
+    def overview_image(self, i: int) -> np.ndarray:
+        """Recorded frame ``i`` from the overview camera alone (no inset, no text)."""
+        f = self.replay.frame(i)
+        apply_state(self.world, self.replay.joint_names, f["q"], f["bunch_pose"], f["box_pose"])
+        return self.overview.render_at(f["focus"], float(f["q"][self._yaw]), *self.size)
+
     def _head_image(self) -> np.ndarray:
         """The head camera's RGB now, rendered from the world's own bodies."""
         with self.accelerator.head_mode() if self.accelerator else contextlib.nullcontext():
@@ -193,6 +199,76 @@ class FrameRenderer:
 
 
 _RENDERERS: dict[RenderSpec, FrameRenderer] = {}
+
+
+#: The harvest's key instants in a snapshot strip (seed Figs. 24-25, 28): (phase, where in the
+#: phase's first stretch after the first grasp begins: 0 its start, 1 its end, 0.5 the middle,
+#: caption). The scan comes before the grasp; the rest follow it.
+STRIP_INSTANTS: tuple[tuple[str, float, str], ...] = (
+    ("look", 0.5, "scan: the head camera looks along the vine"),
+    ("pre_grasp", 1.0, "pre-grasp: in front of the estimated cut point"),
+    ("grasp", 1.0, "grasp: the fingers round the peduncle"),
+    ("cut", 1.0, "cut: the blade across the stem"),
+    ("transport", 0.5, "transport: the bunch towards the crate"),
+    ("pre_release", 1.0, "pre-release: above the crate"),
+    ("release", 1.0, "release: the fingers open"),
+)
+#: One frame of a snapshot strip [px] (project's choice: seven fit a 2,400 px wide image).
+STRIP_FRAME_PX = (320, 240)
+
+
+def strip_frames(phases: Sequence[str]) -> list[tuple[int, str]]:
+    """(recorded frame, caption) of each :data:`STRIP_INSTANTS` entry found in a recording whose
+    frame k was taken in phase ``phases[k]``: the first harvest (the first ``grasp`` stretch and
+    the stretches of the other phases next after it; the scan before it). Phases not found are
+    left out."""
+    runs: list[tuple[str, int, int]] = []  # (phase, first frame, last frame)
+    for k, phase in enumerate(phases):
+        if runs and runs[-1][0] == phase:
+            runs[-1] = (phase, runs[-1][1], k)
+        else:
+            runs.append((phase, k, k))
+    first_grasp = next((i for i, r in enumerate(runs) if r[0] == "grasp"), None)
+    if first_grasp is None:
+        return []
+    out = []
+    for phase, where, caption in STRIP_INSTANTS:
+        if phase in ("look", "pre_grasp"):  # the last stretch before the grasp
+            found = [r for r in runs[:first_grasp] if r[0] == phase][-1:]
+        else:
+            found = [r for r in runs[first_grasp:] if r[0] == phase][:1]
+        if found:
+            _, a, b = found[0]
+            out.append((int(round(a + where * (b - a))), caption))
+    return out
+
+
+def write_snapshot_strip(run_dir: str | Path, out: str | Path | None = None,
+                         frame_px: tuple[int, int] = STRIP_FRAME_PX) -> Path | None:
+    """``run_dir/plots/snapshots.png``: the first harvest of a run at its key instants
+    (:data:`STRIP_INSTANTS`), rendered from its recording with the overview camera (seed Figs.
+    24-25, 28). Returns the path, or None when the run has no grasp to show."""
+    from harvest_sim.snapshots import compose_strip, write_png
+
+    run_dir = Path(run_dir)
+    replay = Replay(run_dir / REPLAY_FILE)
+    picks = strip_frames([str(x) for x in replay.data["phase"]])
+    if not picks:
+        log.info("%s: no grasp in the recording, no snapshot strip", run_dir)
+        return None
+    renderer = FrameRenderer(RenderSpec(str((run_dir / REPLAY_FILE).resolve()), "overview",
+                                        tuple(frame_px)))
+    try:
+        images = [renderer.overview_image(i) for i, _ in picks]
+    finally:
+        renderer.close()
+    scenario = replay.scenario()
+    captions = [f"{caption} (t = {replay.frame(i)['t']:.1f} s)" for i, caption in picks]
+    strip = compose_strip(images, captions, f"{scenario.name}, seed {replay.seed}: the first "
+                                            "harvest")
+    return write_png(Path(out) if out is not None else run_dir / "plots" / "snapshots.png", strip)
+
+
 
 
 def render_chunk(spec: RenderSpec, frames: list[tuple[int, int]]) -> tuple[list[np.ndarray],

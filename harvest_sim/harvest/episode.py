@@ -342,11 +342,22 @@ class HarvestEpisode:
 
     def write_outputs(self, run_dir: Path, plots: bool = True) -> list[Path]:
         """timeseries.npz, replay.npz (the scene recording) and, with ``plots``, the plots of
-        seed Figs. 29–31 into ``run_dir``."""
+        seed Figs. 29–31 and the first harvest's snapshot strip (Figs. 24–25, 28; rendered from
+        the recording) into ``run_dir``."""
         rec = self.runner.recorder
         out = [rec.write(Path(run_dir))]
         if self.scene is not None:
             out.append(self.scene.write(Path(run_dir)))
         if plots:
             out += write_plots(Path(run_dir), rec.arrays(), self.model)
+            if self.scene is not None:
+                from harvest_sim.render import write_snapshot_strip
+
+                try:  # a picture: a failure to render it must not lose the run's outputs
+                    strip = write_snapshot_strip(run_dir)
+                except Exception as exc:
+                    log.warning("snapshot strip not written: %s: %s", type(exc).__name__, exc)
+                    strip = None
+                if strip is not None:
+                    out.append(strip)
         return out

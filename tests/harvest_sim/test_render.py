@@ -14,7 +14,13 @@ import pytest
 
 from harvest_sim.cli import main
 from harvest_sim.harvest.episode import HarvestEpisode
-from harvest_sim.render import FrameRenderer, RenderSpec, render_video
+from harvest_sim.render import (
+    FrameRenderer,
+    RenderSpec,
+    render_video,
+    strip_frames,
+    write_snapshot_strip,
+)
 from harvest_sim.replay import REPLAY_FILE, Replay
 from harvest_sim.scenario import load_scenario
 from harvest_sim.video import EpisodeVideo
@@ -215,3 +221,31 @@ def test_render_that_fails_gives_one_line_and_exit_1(recorded, tmp_path, capsys,
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "RuntimeError: the renderer lost its context second line" in err
     assert "Traceback" not in err and not out.exists()
+
+
+def test_strip_frames_pick_the_first_harvest() -> None:
+    phases = (["look"] * 4 + ["pre_grasp"] * 3 + ["look_again"] * 2 + ["pre_grasp"] * 2
+              + ["grasp"] * 3 + ["cut"] * 2 + ["post_grasp", "transport", "transport",
+                                                "transport", "pre_release", "release", "release",
+                                                "pre_grasp", "grasp", "cut"])
+    picks = dict((caption.split(":")[0], k) for k, caption in strip_frames(phases))
+    assert picks == {"scan": 2, "pre-grasp": 10, "grasp": 13, "cut": 15, "transport": 18,
+                     "pre-release": 20, "release": 22}
+    assert strip_frames(["look", "pre_grasp", "ready"]) == []  # no grasp: no strip
+
+
+def test_snapshot_strip_of_a_run(recorded, tmp_path) -> None:
+    """The first harvest at its key instants (seed Figs. 24-25, 28), from the recording: one
+    frame per instant, each different from the one before (the robot moved)."""
+    run_dir, _ = recorded
+    out = write_snapshot_strip(run_dir, tmp_path / "strip.png", frame_px=(160, 120))
+    strip = iio.imread(out)
+    n = len(strip_frames([str(x) for x in Replay(run_dir / REPLAY_FILE).data["phase"]]))
+    assert n == 7
+    gap = 6  # harvest_sim.snapshots.GAP_PX
+    assert strip.shape[1] == n * 160 + (n + 1) * gap
+    top = 34  # the title bar
+    panels = [strip[top:top + 120, gap + i * (160 + gap):gap + i * (160 + gap) + 160]
+              for i in range(n)]
+    for a, b in zip(panels, panels[1:]):
+        assert np.mean(np.abs(a.astype(int) - b.astype(int))) > 0.5
