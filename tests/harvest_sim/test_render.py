@@ -136,18 +136,23 @@ def test_render_from_other_cameras_with_workers(recorded, tmp_path) -> None:
     assert not list(tmp_path.glob(".*partial*"))
 
 
-def test_interrupted_render_leaves_no_partial_file(recorded, tmp_path, monkeypatch) -> None:
-    run_dir, _ = recorded
+def _fail_after(monkeypatch, frames: int, exc: BaseException) -> None:
+    """FrameRenderer.render raises ``exc`` after ``frames`` good frames (in this process)."""
     calls = {"n": 0}
     real = FrameRenderer.render
 
     def render(self, i, k=None):
         calls["n"] += 1
-        if calls["n"] > 3:
-            raise KeyboardInterrupt
+        if calls["n"] > frames:
+            raise exc
         return real(self, i, k)
 
     monkeypatch.setattr(FrameRenderer, "render", render)
+
+
+def test_interrupted_render_leaves_no_partial_file(recorded, tmp_path, monkeypatch) -> None:
+    run_dir, _ = recorded
+    _fail_after(monkeypatch, 3, KeyboardInterrupt())
     out = tmp_path / "cut.mp4"
     with pytest.raises(KeyboardInterrupt):
         render_video(run_dir, out, workers=0)
@@ -205,16 +210,7 @@ def test_render_that_fails_gives_one_line_and_exit_1(recorded, tmp_path, capsys,
     """A renderer that raises mid-video (in a worker or here): one line naming the error, exit
     1, no video file (the traceback only with -v)."""
     run_dir, _ = recorded
-    calls = {"n": 0}
-    real = FrameRenderer.render
-
-    def render(self, i, k=None):
-        calls["n"] += 1
-        if calls["n"] > 2:
-            raise RuntimeError("the renderer lost its context\nsecond line")
-        return real(self, i, k)
-
-    monkeypatch.setattr(FrameRenderer, "render", render)
+    _fail_after(monkeypatch, 2, RuntimeError("the renderer lost its context\nsecond line"))
     out = tmp_path / "broken.mp4"
     assert main(["render", str(run_dir), "--workers", "0", "--out", str(out),
                  "--no-progress"]) == 1
