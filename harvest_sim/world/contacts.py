@@ -41,7 +41,8 @@ class _ContactTally:
 
 
 class ContactMonitor:
-    """Contacts of the robot with the vine and with bunches it does not hold (world side).
+    """Contacts of the robot with the vine and with bunches it does not hold, and of the bunches
+    it holds with everything else (world side).
 
     Call :meth:`update` once per control tick after physics; :meth:`summary` gives, for the
     report's safety section::
@@ -49,7 +50,9 @@ class ContactMonitor:
         {"vine": {"ticks": n, "peak_force_n": f, "links": {robot link: {...}},
                   "parts": {"cane" | "wire" | "trunk" | "post": {...}}},
          "bunches_not_held": {"ticks": n, "peak_force_n": f, "links": {...},
-                              "bunches": {index: {...}}}}
+                              "bunches": {index: {...}}},
+         "held_bunches": {"ticks": n, "peak_force_n": f,
+                          "against": {"crate" | "ground" | vine part | "bunch" | "other": {...}}}}
 
     ``ticks`` counts ticks with at least one contact; ``peak_force_n`` is the largest per-tick sum
     of normal forces [N]. A bunch counts as held while a hand's grip (``grasping.holding()``) holds it;
@@ -62,11 +65,14 @@ class ContactMonitor:
         bunches: the world's bunches (``index``, ``body``, ``hang_constraint``).
         grasping: the world's grasp model (:class:`harvest_sim.world.grasping.Grasping`: which
             bunches are held), or None.
+        surfaces: body id -> name of the other solid bodies a held bunch may strike (the
+            ``ground``, the ``crate``).
     """
 
     def __init__(self, client: int, robot, vine_bodies: dict[int, str], bunches: Sequence,
-                 grasping=None) -> None:
+                 grasping=None, surfaces: dict[int, str] | None = None) -> None:
         self.client = int(client)
+        self.surfaces = dict(surfaces or {})
         self.robot = robot
         self.vine_bodies = dict(vine_bodies)
         self.bunches = list(bunches)
@@ -76,6 +82,7 @@ class ContactMonitor:
         self.vine_parts = _ContactTally()
         self.bunch_links = _ContactTally()
         self.bunch_ids = _ContactTally()
+        self.held_against = _ContactTally()
         self._rest = {b.index: self._position(b.body) for b in self.bunches}
         self._peak_free = {b.index: 0.0 for b in self.bunches}
         self.ticks = 0
@@ -117,6 +124,8 @@ class ContactMonitor:
         self.vine_parts.add(vine_parts)
         self.bunch_links.add(bunch_links)
         self.bunch_ids.add(bunch_ids)
+        if held:
+            self.held_against.add(self._held_contacts(held))
         for bunch in self.bunches:
             if bunch.hang_constraint is None or bunch.index in held:
                 continue
@@ -126,13 +135,32 @@ class ContactMonitor:
             if d > self._peak_free[bunch.index]:
                 self._peak_free[bunch.index] = d
 
+    def _held_contacts(self, held: set[int]) -> dict[str, float]:
+        """Normal forces [N] on the held bunches from anything but the robot, by what they
+        touch: a surface (``crate``, ``ground``), a vine part, ``bunch`` or ``other``. A held
+        bunch that strikes something pushes on the hand that holds it."""
+        robot = self.robot.body_id
+        forces: dict[str, float] = {}
+        for bunch in self.bunches:
+            if bunch.index not in held:
+                continue
+            for c in p.getContactPoints(bodyA=bunch.body, physicsClientId=self.client) or ():
+                other = int(c[2])
+                if other == robot:
+                    continue
+                kind = self.surfaces.get(other) or self.vine_bodies.get(other) or \
+                    ("bunch" if other in self._bunch_of else "other")
+                forces[kind] = forces.get(kind, 0.0) + float(c[9])
+        return forces
+
     def summary(self) -> dict:
         """The tallies so far (see the class docstring)."""
         vine = self.vine_links.as_dict("links")
         vine["parts"] = self.vine_parts.as_dict("parts")["parts"]
         bunches = self.bunch_links.as_dict("links")
         bunches["bunches"] = self.bunch_ids.as_dict("bunches")["bunches"]
-        return {"vine": vine, "bunches_not_held": bunches}
+        return {"vine": vine, "bunches_not_held": bunches,
+                "held_bunches": self.held_against.as_dict("against")}
 
     def bunch_displacements(self) -> dict[int, dict]:
         """Per bunch index: ``now_m``, its centre of mass's distance from where it hung when the

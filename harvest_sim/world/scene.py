@@ -208,8 +208,11 @@ class World:
         self.vine_pieces = solid
         if self.robot is not None:
             self.grasping = Grasping(client, self.robot, self.bunches, grasp)
+            surfaces = {self.ground: "ground"}
+            if self.box is not None:
+                surfaces[self.box.body] = "crate"
             self.contacts = ContactMonitor(client, self.robot, self.vine, self.bunches,
-                                           self.grasping)
+                                           self.grasping, surfaces)
         else:
             apply_collision_table(client, None, [], [b.body for b in self.bunches])
         self.camera = HeadCamera(client, self.camera_cfg, self.robot, lighting=self.lighting,

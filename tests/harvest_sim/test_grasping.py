@@ -470,3 +470,28 @@ def test_fingers_opened_by_the_robot_directly_let_go(scene: Scene) -> None:
     assert scene.grasping.held_bunch("right") is None
     assert scene.grasping.events[-1]["event"] == "release"
     assert scene.cut_point(TARGET)[2] < scene.tcp()[2] - 0.2
+
+
+def test_held_bunch_striking_a_surface_is_tallied(scene: Scene) -> None:
+    """A held, cut bunch pressed onto a crate-like surface: its contacts (not the robot's) are
+    counted under safety.contacts.held_bunches, by what it touches."""
+    world, grasping = scene.world, scene.grasping
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    scene.step(5)
+    scene.close("right")
+    assert grasping.held_bunch("right") == TARGET and grasping.cut("right")
+    scene.step(60)
+    assert "crate" not in world.contacts.summary()["held_bunches"]["against"]
+    body = world.bunches[TARGET].body
+    lo, hi = (np.asarray(v) for v in p.getAABB(body, -1, physicsClientId=scene.client))
+    centre = 0.5 * (lo + hi)
+    half = [0.15, 0.15, 0.02]
+    shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=scene.client)
+    # the slab's top 1 cm above the bunch's bottom: the bunch rests on it
+    slab = p.createMultiBody(0.0, shape, -1, [centre[0], centre[1], lo[2] + 0.01 - half[2]],
+                             physicsClientId=scene.client)
+    world.contacts.surfaces[slab] = "crate"
+    scene.step(20)
+    held = world.contacts.summary()["held_bunches"]
+    assert held["against"]["crate"]["ticks"] > 0 and held["against"]["crate"]["peak_force_n"] > 0
+    assert held["peak_force_n"] >= held["against"]["crate"]["peak_force_n"]
