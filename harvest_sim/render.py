@@ -200,7 +200,6 @@ class FrameRenderer:
 
 _RENDERERS: dict[RenderSpec, FrameRenderer] = {}
 
-
 #: The harvest's key instants in a snapshot strip (seed Figs. 24-25, 28): (phase, where in the
 #: phase's first stretch after the first grasp begins: 0 its start, 1 its end, 0.5 the middle,
 #: caption). The scan comes before the grasp; the rest follow it.
@@ -267,8 +266,6 @@ def write_snapshot_strip(run_dir: str | Path, out: str | Path | None = None,
     strip = compose_strip(images, captions, f"{scenario.name}, seed {replay.seed}: the first "
                                             "harvest")
     return write_png(Path(out) if out is not None else run_dir / "plots" / "snapshots.png", strip)
-
-
 
 
 def render_chunk(spec: RenderSpec, frames: list[tuple[int, int]]) -> tuple[list[np.ndarray],
