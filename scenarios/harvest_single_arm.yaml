@@ -72,8 +72,10 @@ harvest:
   # segments are 0.1-0.4 m, where at 1.2 m/s2 the ramps took most of the time), at half that while
   # it carries a bunch (at full acceleration two bunches of dual seeds 0-19 swung out of the hand
   # and one of single seed 1 landed beside the crate)
+  # and it moves 1.5 times as fast with an empty hand to the pre-grasp (0.9 m/s, 1.8 rad/s: the
+  # first move from the ready pose turns the tool 2.9 rad; the joints' speed limits still hold)
   limits: {v_max_position: 0.6, a_max_position: 2.4, v_max_angle: 1.2, a_max_angle: 4.8,
-           carry_acceleration_factor: 0.5}
+           carry_acceleration_factor: 0.5, transit_speed_factor: 1.5}
   gripper: {open_m: 0.03, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)

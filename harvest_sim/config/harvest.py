@@ -83,6 +83,13 @@ class TrajectoryLimits(StrictModel):
         "tool's acceleration, and a swinging bunch slips or lands beside the crate "
         "(project's choice).",
     )
+    transit_speed_factor: float = Field(
+        1.0, ge=1.0, le=3.0,
+        description="Both cruise speeds (linear and angular) are scaled by this in the "
+        "empty-hand transits: every tool's move to the pre-grasp, and the supporting tool's "
+        "move to its park pose while the other releases [-] (the approach, cut, carry and "
+        "release keep the scenario's speeds; project's choice).",
+    )
 
 
 class ThresholdConfig(StrictModel):

@@ -309,9 +309,13 @@ class HarvestPolicy:
         for wp, ref in zip(plan.waypoints[2:], plan.postures[2:]):
             if wp.action == "release" and s.ctl.dual:
                 self._support_away()
+            # over the crate the hand lets go once it is there; the supporting tool goes on to
+            # its park pose meanwhile (it carries nothing)
+            lead = (side,) if wp.action == "release" else None
             try:
                 # lowering into the crate the bunch may touch down: its weight leaves the wrist
-                s.move_or_recover(wp, ref, watch=None if wp.action == "release" else watch)
+                s.move_or_recover(wp, ref, watch=None if wp.action == "release" else watch,
+                                  lead=lead)
             except Abandon as exc:
                 if exc.outcome == "lost_in_transport" and wp.name == "post_grasp":
                     # lost while lifting it off the vine: the stem held, the fingers slipped

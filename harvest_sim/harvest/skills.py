@@ -106,6 +106,9 @@ class Skills:
         self.head_views_limited = 0
         self.views: list[dict] = []
         self._rollout: Rollout | None = None
+        #: (segment, start time [s], sides): the rest of a segment whose move returned before
+        #: these tools arrived (``move(..., lead=...)``); every tick samples it until it ends
+        self._background: tuple[Segment, float, tuple[str, ...]] | None = None
         #: set by the policy while the hand carries a cut bunch (gentler accelerations)
         self.carrying = False
         self._tool_poses: dict[str, np.ndarray] | None = None
@@ -150,6 +153,8 @@ class Skills:
         return rollout.results[k]
 
     def tick(self) -> TickContext:
+        if self._background is not None:
+            self._apply_background()
         ctx = self.robot.tick(self.phase)
         step = ctx.step
         self.solver_failures_in_row = self.solver_failures_in_row + 1 \
@@ -165,6 +170,28 @@ class Skills:
                           f"{self.cfg.controller.solver_failure_ticks} ticks in phase {self.phase}")
         return ctx
 
+    def _apply_background(self) -> None:
+        seg, t0, sides = self._background
+        tau = self.t - t0
+        for side in sides:
+            p, rot, v, w = seg.trajs[side].sample(tau)
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = rot, p
+            self.u.poses[side] = pose
+            self.u.twists[side] = np.concatenate((v, w)) if tau < seg.duration else np.zeros(6)
+        if seg.follow is not None:
+            seg.follow(self.u, tau, seg.duration)
+        if tau >= seg.duration:
+            self._background = None
+
+    def finish_background(self) -> None:
+        """Hold until the tools left moving by ``move(..., lead=...)`` reach their goals (the
+        next motion starts from rest at its targets)."""
+        if self._background is not None:
+            seg, t0, _ = self._background
+            self.hold(max(seg.duration - (self.t - t0), self.dt))
+            self._background = None
+
     def tool_pose(self, side: str) -> np.ndarray:
         """Measured tool pose of ``side`` (world 4×4) at the last tick."""
         if self._tool_poses is None:
@@ -177,28 +204,34 @@ class Skills:
 
     # ---- Cartesian motions ------------------------------------------------------------------
     def _trajectory(self, start: np.ndarray, goal: Pose, angle_scale: float = 1.0,
-                    carrying: bool = False):
+                    carrying: bool = False, transit: bool = False):
+        """Ruckig segment from ``start`` to ``goal`` at the scenario's limits: accelerations
+        scaled while ``carrying``, cruise speeds scaled in an empty-hand ``transit``."""
         lim = self.cfg.limits
         goal_t = np.eye(4)
         goal_t[:3, :3], goal_t[:3, 3] = goal.rotation, goal.position
         accel = lim.carry_acceleration_factor if carrying else 1.0
-        return CartesianTrajectory(start, goal_t, lim.v_max_position, accel * lim.a_max_position,
-                                   angle_scale * lim.v_max_angle,
+        speed = lim.transit_speed_factor if transit else 1.0
+        return CartesianTrajectory(start, goal_t, speed * lim.v_max_position,
+                                   accel * lim.a_max_position,
+                                   speed * angle_scale * lim.v_max_angle,
                                    accel * angle_scale * lim.a_max_angle)
 
     def segment(self, wp: Waypoint, reference: np.ndarray | None) -> Segment:
         """The Ruckig segments from the current targets to ``wp`` and the blend of the rest
         posture and swivel targets towards ``reference`` (an IK posture at ``wp``)."""
         trajs = {}
+        transit = wp.name == "pre_grasp" and not self.carrying
         if wp.right is not None:
             trajs["right"] = self._trajectory(self.u.poses["right"], wp.right,
-                                              carrying=self.carrying)
+                                              carrying=self.carrying, transit=transit)
         if wp.left is not None:
             # the supporting tool carries nothing while it takes up its place or leaves
             free = wp.name in ("pre_grasp", "release")
             scale = self.cfg.motion.support_angle_limit_factor if free else 1.0
             trajs["left"] = self._trajectory(self.u.poses["left"], wp.left, scale,
-                                             carrying=self.carrying and not free)
+                                             carrying=self.carrying and not free,
+                                             transit=free)
         follow = None if reference is None else self._reference_blend(np.asarray(reference))
         return Segment(trajs, follow, max((tr.duration for tr in trajs.values()), default=0.0))
 
@@ -223,13 +256,18 @@ class Skills:
         return follow
 
     def move(self, wp: Waypoint, reference: np.ndarray | None = None,
-             timeout_s: float | None = None, watch: Callable[[], str | None] | None = None) -> None:
+             timeout_s: float | None = None, watch: Callable[[], str | None] | None = None,
+             lead: tuple[str, ...] | None = None) -> None:
         """Follow the segments to ``wp`` until the measured tools are within its thresholds.
 
-        ``watch``: called every tick; a returned reason abandons the candidate as ``lost``."""
+        ``watch``: called every tick; a returned reason abandons the candidate as ``lost``.
+        ``lead``: the tools whose arrival ends the move (default: all of ``wp``'s); the others
+        go on along their segments while the next skills tick."""
+        self.finish_background()
         self.phase = wp.name
         self.u.coordinated = wp.coordinated
         seg = self.segment(wp, reference)
+        ends = tuple(seg.trajs) if lead is None else tuple(s for s in seg.trajs if s in lead)
         t0 = self.t
         deadline = seg.duration + (self.cfg.timeouts.segment_s if timeout_s is None else timeout_s)
         while True:
@@ -242,7 +280,11 @@ class Skills:
                 lost = watch()
                 if lost is not None:
                     raise Abandon("lost_in_transport", f"{wp.name}: {lost}")
-            if tau >= seg.duration and all(wp.within(*self.errors(s)) for s in seg.trajs):
+            if (tau >= max(seg.trajs[s].duration for s in ends)
+                    and all(wp.within(*self.errors(s)) for s in ends)):
+                rest = tuple(s for s in seg.trajs if s not in ends)
+                if rest and tau < seg.duration:
+                    self._background = (seg, t0, rest)
                 return
             if tau > deadline:
                 e_p, e_o = self.errors("right")
@@ -256,6 +298,7 @@ class Skills:
         it on a copy of the input with the targets :meth:`move` will set is exactly the motion
         the robot is about to command (bit for bit; the segment then replays the steps). It stops
         when the tools arrive after the segment's end, or ``motion.transit_stall_s`` after it."""
+        self.finish_background()
         seg = self.segment(wp, reference)
         m, dt, k0 = self.model, self.dt, self.robot.k
         q = np.asarray(self.robot.q_d, float).copy()
@@ -284,12 +327,13 @@ class Skills:
         return out
 
     def move_or_recover(self, wp: Waypoint, ref: np.ndarray,
-                        watch: Callable[[], str | None] | None = None) -> None:
+                        watch: Callable[[], str | None] | None = None,
+                        lead: tuple[str, ...] | None = None) -> None:
         """A transit waypoint: the Cartesian segment, or in joint space to ``ref`` when the
         rollout stalls (a joint limit or the safety level blocks the straight line), and the
-        rest of the way in joint space after a real stall."""
+        rest of the way in joint space after a real stall. ``lead``: as in :meth:`move`."""
         if wp.name not in RECOVERABLE_WAYPOINTS:
-            self.move(wp, ref, watch=watch)
+            self.move(wp, ref, watch=watch, lead=lead)
             return
         motion = self.cfg.motion
         rollout = self.roll_out(wp, ref) if self.regulator is None else None
@@ -302,7 +346,7 @@ class Skills:
             return
         self._rollout = rollout
         try:
-            self.move(wp, ref, timeout_s=motion.transit_stall_s, watch=watch)
+            self.move(wp, ref, timeout_s=motion.transit_stall_s, watch=watch, lead=lead)
             return
         except Abandon as exc:
             if exc.outcome != "timeout":
@@ -326,6 +370,7 @@ class Skills:
         level), then Cartesian holding there. Every joint follows one time scaling: a quintic,
         or with ``trapezoid`` the shortest trapezoid with acceleration ≤ joint_accel_per_s ×
         each speed limit; ``speed_fraction``: the peak speed as a fraction of each limit."""
+        self.finish_background()
         self.phase = phase
         idx = self.ctl.joint_idx
         start = np.asarray(self.robot.q_d, float)[idx].copy()
@@ -395,6 +440,7 @@ class Skills:
 
     def hold_here(self) -> None:
         """Targets where the tools are now (after a failure)."""
+        self._background = None
         held = self.ctl.holding_input(self.robot.joint_state())
         self.u.poses, self.u.twists = held.poses, held.twists
         self.u.coordinated = False

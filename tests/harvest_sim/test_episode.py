@@ -314,6 +314,75 @@ def test_predicted_stall_is_made_in_joint_space(tmp_path: Path, monkeypatch) -> 
         p.disconnect(client)
 
 
+def test_a_move_led_by_one_tool_leaves_the_other_going_on(tmp_path: Path) -> None:
+    """Dual arm, ``move(..., lead=("right",))``: the move ends when the right tool is there
+    (before the left one's longer segment ends), the left tool's targets then go on along its
+    segment while the skills hold (no jump: the same per-tick steps as the segment), it reaches
+    its goal, and the next move starts only after it arrived."""
+    import pybullet as p
+
+    from harvest_sim.planner import Pose
+
+    client, episode, wp, _ = _episode_with_waypoint(tmp_path, "dual_arm", 0.05)
+    skills = episode.skills
+    try:
+        u = skills.u
+        left_goal = u.poses["left"][:3, 3] + np.array([0.0, 0.0, -0.3])
+        wp = dataclasses.replace(wp, name="release",
+                                 left=Pose.from_matrix(u.poses["left"][:3, :3], left_goal))
+        seg = skills.segment(wp, None)
+        assert seg.trajs["left"].duration > seg.trajs["right"].duration + 0.2
+        t0 = skills.t
+        skills.move(wp, lead=("right",))
+        assert skills.t - t0 < seg.trajs["left"].duration
+        assert np.linalg.norm(skills.tool_pose("right")[:3, 3] - wp.right.position) \
+            < wp.eps_position
+        targets = []
+        tick = skills.tick
+
+        def recording_tick():
+            ctx = tick()
+            targets.append(skills.u.poses["left"][:3, 3].copy())
+            return ctx
+
+        skills.tick = recording_tick
+        skills.hold(seg.duration)
+        steps = np.linalg.norm(np.diff(np.array(targets), axis=0), axis=1)
+        assert steps.max() <= episode.cfg.limits.v_max_position * skills.dt * 1.0001
+        assert steps[0] > 0.0  # still moving after the move returned
+        np.testing.assert_allclose(targets[-1], left_goal, atol=1e-9)
+        assert skills._background is None
+        assert np.linalg.norm(skills.tool_pose("left")[:3, 3] - left_goal) < wp.eps_position
+    finally:
+        p.disconnect(client)
+
+
+def test_empty_hand_transits_are_faster_by_their_factor(tmp_path: Path) -> None:
+    """``limits.transit_speed_factor`` scales the cruise speeds of the move to the pre-grasp
+    only: a long move at cruise speed is that much shorter as a pre-grasp than as a transport
+    (the hand carries a bunch there) or a grasp approach."""
+    import pybullet as p
+
+    client, episode, wp, _ = _episode_with_waypoint(tmp_path, "single_arm", 0.8)
+    skills = episode.skills
+    try:
+        factor = 1.5
+        skills.cfg = episode.cfg.model_copy(update={"limits": episode.cfg.limits.model_copy(
+            update={"transit_speed_factor": factor})})
+        transport = skills.segment(wp, None).duration
+        approach = skills.segment(dataclasses.replace(wp, name="grasp"), None).duration
+        pre_grasp = skills.segment(dataclasses.replace(wp, name="pre_grasp"), None).duration
+        lim = episode.cfg.limits
+        length = np.linalg.norm(wp.right.position - skills.u.poses["right"][:3, 3])
+        cruise = lim.v_max_position / lim.a_max_position  # one ramp's time [s]
+        assert approach == pytest.approx(transport)
+        assert transport == pytest.approx(length / lim.v_max_position + cruise, rel=1e-3)
+        assert pre_grasp == pytest.approx(length / (factor * lim.v_max_position)
+                                          + factor * cruise, rel=1e-3)
+    finally:
+        p.disconnect(client)
+
+
 def test_refined_plan_starts_from_the_postures_of_the_first_plan(tmp_path: Path,
                                                                  monkeypatch) -> None:
     """After the look-again the cut point moves by millimetres: every waypoint of the new plan
