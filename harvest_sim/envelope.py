@@ -659,6 +659,9 @@ def write_plot(path: Path, env: dict[str, Any]) -> Path:
     causes = sorted({k for axis in axes for p in env["curves"][axis]
                      for k in p["failures_reachable"]})
     cmap = plt.get_cmap("tab10")
+    # one scale for the three axes, with headroom for the legend above the tallest bar
+    tallest = max((sum(p["failures_reachable"].values()) for axis in axes
+                   for p in env["curves"][axis]), default=0)
     for i, axis in enumerate(axes):
         ax = grid[1, i]
         pts = env["curves"][axis]
@@ -671,6 +674,7 @@ def write_plot(path: Path, env: dict[str, Any]) -> Path:
         ax.set_xlabel(f"{axis} error [mm]")
         ax.set_ylabel("failed reachable bunches")
         ax.set_title(f"failure causes, {axis}", fontsize=9)
+        ax.set_ylim(0, 1.45 * max(tallest, 1))
         if causes:
             ax.legend(fontsize=7)
     for j in range(len(axes), grid.shape[1]):
