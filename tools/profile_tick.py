@@ -12,6 +12,8 @@ Usage (from the repository root)::
     PYTHONPATH=. python tools/profile_tick.py --case harvest --seed 0
     PYTHONPATH=. python tools/profile_tick.py --case safety --substeps 2 --iterations 10
     PYTHONPATH=. python tools/profile_tick.py --case harvest --cprofile 30
+    PYTHONPATH=. python tools/profile_tick.py --case harvest --scenario harvest_row --seed 1 \
+        --episode-s 60 --cprofile 40 --sort tottime      # the first station of a row
 
 ``--substeps`` and ``--iterations`` override the scenario's ``control.physics_substeps`` and the
 runner's solver iterations (``harvest_sim.sim.robot.LOOP_SOLVER``) for experiments;
@@ -114,6 +116,12 @@ def profile_harvest(args: argparse.Namespace) -> None:
 
         scene.BOX_FOLLOWS_BASE = True
     scenario = _override(load_scenario(args.scenario), args.substeps)
+    if args.episode_s is not None:  # a bounded part of a long episode (a row)
+        timeouts = scenario.harvest.timeouts.model_copy(update={"episode_s": args.episode_s})
+        scenario = scenario.model_copy(update={"harvest": scenario.harvest.model_copy(
+            update={"timeouts": timeouts})})
+    if scenario.harvest.row is not None:  # a whole row (issue 17)
+        from harvest_sim.harvest.row_episode import RowEpisode as HarvestEpisode
     client = p.connect(p.DIRECT)
     try:
         t0 = time.perf_counter()
@@ -184,8 +192,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--residual", type=float, default=None)
     parser.add_argument("--box-follows-base", action="store_true",
                         help="harvest box held by its constraint instead of static")
+    parser.add_argument("--episode-s", type=float, default=None, metavar="S",
+                        help="override harvest.timeouts.episode_s (bound a row episode)")
     parser.add_argument("--cprofile", type=int, default=0, metavar="N",
-                        help="also print the N most expensive functions (cumulative)")
+                        help="also print the N most expensive functions")
+    parser.add_argument("--sort", default="cumulative", choices=("cumulative", "tottime"),
+                        help="the cProfile listing's order")
     args = parser.parse_args(argv)
     _set_iterations(args.iterations, args.residual)
     jobs = {"safety": [profile_safety], "harvest": [profile_harvest],
@@ -194,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cprofile:
             prof = cProfile.Profile()
             prof.runcall(job, args)
-            pstats.Stats(prof, stream=sys.stdout).sort_stats("cumulative").print_stats(
+            pstats.Stats(prof, stream=sys.stdout).sort_stats(args.sort).print_stats(
                 args.cprofile)
         else:
             job(args)
