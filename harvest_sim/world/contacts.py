@@ -84,6 +84,7 @@ class ContactMonitor:
         self.bunch_ids = _ContactTally()
         self.held_against = _ContactTally()
         self._rest = {b.index: self._position(b.body) for b in self.bunches}
+        self._rest_xyz = {i: tuple(float(v) for v in r) for i, r in self._rest.items()}
         self._peak_free = {b.index: 0.0 for b in self.bunches}
         self.ticks = 0
 
@@ -126,14 +127,16 @@ class ContactMonitor:
         self.bunch_ids.add(bunch_ids)
         if held:
             self.held_against.add(self._held_contacts(held))
+        # every hanging bunch, every tick (a row has 30+): one PyBullet call and no array each
+        base_pose, client = p.getBasePositionAndOrientation, self.client
+        rest, peak = self._rest_xyz, self._peak_free
         for bunch in self.bunches:
-            if bunch.hang_constraint is None or bunch.index in held:
+            i = bunch.index
+            if bunch.hang_constraint is None or i in held:
                 continue
-            pos, _ = p.getBasePositionAndOrientation(bunch.body, physicsClientId=self.client)
-            rest = self._rest[bunch.index]
-            d = math.dist(pos, (rest[0], rest[1], rest[2]))
-            if d > self._peak_free[bunch.index]:
-                self._peak_free[bunch.index] = d
+            d = math.dist(base_pose(bunch.body, physicsClientId=client)[0], rest[i])
+            if d > peak[i]:
+                peak[i] = d
 
     def _held_contacts(self, held: set[int]) -> dict[str, float]:
         """Normal forces [N] on the held bunches from anything but the robot, by what they

@@ -495,3 +495,27 @@ def test_held_bunch_striking_a_surface_is_tallied(scene: Scene) -> None:
     held = world.contacts.summary()["held_bunches"]
     assert held["against"]["crate"]["ticks"] > 0 and held["against"]["crate"]["peak_force_n"] > 0
     assert held["peak_force_n"] >= held["against"]["crate"]["peak_force_n"]
+
+
+def _position(scene: Scene, index: int) -> np.ndarray:
+    body = scene.world.bunches[index].body
+    return np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=scene.client)[0])
+
+
+def test_peak_free_displacement_is_the_largest_per_tick_distance_from_the_start(
+        scene: Scene) -> None:
+    """The contact monitor's knock measure, checked tick by tick against the bunch's pose read
+    here: the largest distance of its centre of mass from where it hung at the start while it
+    hangs and no hand holds it (the left hand pushed 3 cm into its side)."""
+    world = scene.world
+    target = min(range(len(world.bunches)), key=lambda i: world.truth(i).centroid[0])
+    start = _position(scene, target)
+    truth = world.truth(target)
+    scene.place_hand("left", grasp_pose(truth.centroid + [0.5 * truth.width + 0.03, 0.0, 0.0]))
+    peak = 0.0
+    for _ in range(60):
+        scene.step(1)
+        peak = max(peak, float(np.linalg.norm(_position(scene, target) - start)))
+    assert peak > 0.02
+    assert world.contacts.bunch_displacements()[target]["peak_free_m"] == pytest.approx(
+        peak, rel=1e-12, abs=1e-15)
