@@ -8,8 +8,9 @@ named; the bounds too.
 
 Cross-field checks (:func:`check_row`, called by :func:`harvest_sim.scenario.load_scenario`): the
 drive path must stay inside the inter-row (``vine_clearance_m`` from either trunk line) and inside
-the built row, the worker's path must not pass through the robot's start pose, and a crate capacity
-must not be zero. Each error names the file and the field.
+the built row, the worker's path must not pass through the robot's start pose, a crate capacity
+must not be zero, and a station rescan needs its lift offset. Each error names the file and the
+field.
 """
 
 from __future__ import annotations
@@ -142,7 +143,11 @@ class RowPlanConfig(StrictModel):
     worker: WorkerConfig | None = Field(None, description="A worker in the row (null: none).")
     person: PersonSafetyConfig = Field(default_factory=PersonSafetyConfig,
                                        description="Near a person: freeze, stop, timeout.")
-    rescan: bool = Field(False, description="The lowered-torso rescan at each station.")
+    rescan: bool = Field(
+        False, description="Scan each station again after its candidates, with the torso lift "
+        "moved by harvest.recovery.rescan_lift_m (required then) from the ready pose, and "
+        "harvest the new detections in the station's window (new ones ahead wait for their "
+        "station).")
 
 
 def _seg_point_distance(a, b, p) -> float:
@@ -185,6 +190,10 @@ def check_row(path, scenario) -> None:
     if cap.kg is not None and cap.kg <= 0:
         raise ScenarioError(f"{path}: harvest.row.crate_capacity.kg: {cap.kg}; allowed: > 0 kg "
                             "or null (no limit)")
+    if row.rescan and h.recovery.rescan_lift_m is None:
+        raise ScenarioError(f"{path}: harvest.row.rescan: true needs "
+                            "harvest.recovery.rescan_lift_m; allowed: a lift offset in "
+                            "[-0.5, 0.5] m, or rescan: false")
     pers = row.person
     if pers.stop_distance_m > pers.freeze_distance_m:
         raise ScenarioError(f"{path}: harvest.row.person.stop_distance_m: "

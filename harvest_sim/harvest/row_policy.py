@@ -224,11 +224,13 @@ class Station:
     released: int = 0
     ended: str = "done"
     reason: str | None = None
+    rescanned: int | None = None  # new detections of the station's rescan (None: no rescan)
 
     def as_dict(self) -> dict[str, Any]:
         return {"index": self.index, "base": list(self.base), "t_arrive_s": self.t_arrive_s,
                 "t_leave_s": self.t_leave_s, "candidates": list(self.candidates),
-                "released": self.released, "ended": self.ended, "reason": self.reason}
+                "released": self.released, "ended": self.ended, "reason": self.reason,
+                "rescan_new_detections": self.rescanned}
 
 
 class RowPolicy:
@@ -362,7 +364,30 @@ class RowPolicy:
         for c in todo:
             c.outcome = "pending"
         self._harvest_until_full(todo)
+        self._rescan_station(st, x0)
         st.released = hp.releases - before
+
+    def _rescan_station(self, st: Station, x0: float) -> None:
+        """With ``row.rescan``: after the station's candidates, scan its views again with the
+        torso lift moved by ``recovery.rescan_lift_m`` from the ready pose (lower: the camera
+        looks up under the leaves, and the bunches just harvested no longer hide others) and
+        harvest the new detections in the window; new ones ahead wait for their station."""
+        hp, s = self.hp, self.s
+        lift, offset = s.ctl.profile.lift, self.cfg.recovery.rescan_lift_m
+        if not self.row.rescan or lift is None or offset is None or \
+                s.t > self.cfg.timeouts.episode_s:
+            return
+        fresh = hp._rescan(lift, offset)
+        todo = []
+        for c in fresh:
+            (self.pending if self._in_window(c, x0) == "ahead" else todo).append(c)
+        st.candidates += [c.index for c in todo]
+        st.rescanned = len(fresh)
+        self.on_progress("rescanned", {"detections": len(fresh), "station": st.index})
+        for c in todo:
+            c.outcome = "pending"
+        if todo:
+            self._harvest_until_full(todo)
 
     def _harvest_until_full(self, todo: list[Candidate]) -> None:
         hp, s = self.hp, self.s

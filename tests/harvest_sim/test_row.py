@@ -67,6 +67,9 @@ def _bad(tmp_path: Path, edit) -> Path:
      "harvest.row.crate_capacity.bunch_count", "allowed: an integer >= 1"),
     (lambda d: d["harvest"]["row"]["crate_capacity"].update(kg=0.0),
      "harvest.row.crate_capacity.kg", "allowed: > 0 kg"),
+    (lambda d: (d["harvest"]["row"].update(rescan=True),
+                d["harvest"]["recovery"].update(rescan_lift_m=None)),
+     "harvest.row.rescan", "harvest.recovery.rescan_lift_m"),
 ])
 def test_bad_row_input_exits_2_naming_file_and_field(tmp_path: Path, capsys, edit, field,
                                                        allowed) -> None:
@@ -243,3 +246,30 @@ def test_a_worker_exchanges_a_full_crate_and_the_harvest_goes_on(tmp_path) -> No
     assert rep["row"]["ended"] != "crate_full"
     assert rep["summary"]["in_box"] >= len(crate["collected_in_exchanges"]) >= 1
     assert rep["row"]["grower"]["time_share"]["waiting_for_worker"] > 0
+
+
+@pytest.mark.slow
+def test_a_station_rescan_scans_again_lower_and_adds_no_known_bunch(tmp_path) -> None:
+    """harvest.row.rescan: after each station's candidates the robot scans again with the torso
+    lift 0.15 m lower (the views of the rescan's look phase), every station reports its new
+    detections, and a bunch already a candidate does not become one again."""
+    path = _small(tmp_path, "row_rescan", None, end_x=0.9)
+    d = yaml.safe_load(path.read_text())
+    d["harvest"]["row"]["rescan"] = True
+    d["harvest"]["recovery"]["rescan_lift_m"] = -0.15
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    out = tmp_path / "run"
+    main(["run", str(path), "--seed", "0", "--out", str(out)])
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["outcome"] in ("success", "failed"), rep.get("error")
+    stations = rep["row"]["stations"]
+    assert stations and all(st["rescan_new_detections"] is not None for st in stations)
+    assert rep["summary"]["phase_times_s"]["rescan_posture"] > 0.0
+    data = np.load(out / "timeseries.npz")
+    lift = list(data["q_names"]).index("torso_lift_joint")
+    ready = float(load_scenario(path).harvest.ready_pose.get(
+        "torso_lift_joint", data["q_d"][0, lift]))
+    lows = data["q_d"][:, lift] < ready - 0.14
+    assert lows.any()
+    matched = [c["matched_bunch"] for c in rep["candidates"] if c["matched_bunch"] is not None]
+    assert len(matched) == len(set(matched)), matched
