@@ -57,9 +57,11 @@ class Segment:
     follow: Callable[[ControlInput, float, float], None] | None
     duration: float
 
-    def apply(self, u: ControlInput, tau: float) -> None:
-        """Set ``u``'s tool targets and reference blend at ``tau`` [s] into the segment."""
-        for side, tr in self.trajs.items():
+    def apply(self, u: ControlInput, tau: float, sides: tuple[str, ...] | None = None) -> None:
+        """Set ``u``'s tool targets (of ``sides``, default all) and reference blend at ``tau``
+        [s] into the segment."""
+        for side in self.trajs if sides is None else sides:
+            tr = self.trajs[side]
             p, rot, v, w = tr.sample(tau)
             pose = np.eye(4)
             pose[:3, :3], pose[:3, 3] = rot, p
@@ -173,14 +175,7 @@ class Skills:
     def _apply_background(self) -> None:
         seg, t0, sides = self._background
         tau = self.t - t0
-        for side in sides:
-            p, rot, v, w = seg.trajs[side].sample(tau)
-            pose = np.eye(4)
-            pose[:3, :3], pose[:3, 3] = rot, p
-            self.u.poses[side] = pose
-            self.u.twists[side] = np.concatenate((v, w)) if tau < seg.duration else np.zeros(6)
-        if seg.follow is not None:
-            seg.follow(self.u, tau, seg.duration)
+        seg.apply(self.u, tau, sides)
         if tau >= seg.duration:
             self._background = None
 
