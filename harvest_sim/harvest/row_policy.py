@@ -343,6 +343,18 @@ class RowPolicy:
         dx = float(c.estimate[0]) - x0
         return "behind" if dx < lo else "ahead" if dx > hi else "here"
 
+    def _take(self, st: Station, candidates: list[Candidate], x0: float) -> list[Candidate]:
+        """The ``candidates`` this station harvests, marked pending and listed on ``st``: those
+        in its window, or behind it (first seen now: the planner's reach check decides); the
+        ones ahead wait in ``self.pending`` for their station."""
+        todo = []
+        for c in candidates:
+            (self.pending if self._in_window(c, x0) == "ahead" else todo).append(c)
+        st.candidates += [c.index for c in todo]
+        for c in todo:
+            c.outcome = "pending"
+        return todo
+
     def _harvest_station(self, st: Station) -> None:
         s, hp = self.s, self.hp
         x0 = float(s.ready_q[self._i_base[0]])
@@ -350,19 +362,10 @@ class RowPolicy:
         known = [c.estimate for c in hp.candidates]
         fresh = hp.make_candidates(fused, first_index=len(hp.candidates), known=known)
         hp.candidates.extend(fresh)
-        todo, keep = [], []
-        for c in self.pending + fresh:
-            where = self._in_window(c, x0)
-            if where == "ahead":
-                keep.append(c)
-            else:  # here, or behind (first seen now): the planner's reach check decides
-                todo.append(c)
-        self.pending = keep
-        st.candidates = [c.index for c in todo]
+        waiting, self.pending = self.pending + fresh, []
+        todo = self._take(st, waiting, x0)
         self.on_progress("scanned", {"detections": len(fresh), "station": st.index})
         before = hp.releases
-        for c in todo:
-            c.outcome = "pending"
         self._harvest_until_full(todo)
         self._rescan_station(st, x0)
         st.released = hp.releases - before
@@ -378,14 +381,9 @@ class RowPolicy:
                 s.t > self.cfg.timeouts.episode_s:
             return
         fresh = hp._rescan(lift, offset)
-        todo = []
-        for c in fresh:
-            (self.pending if self._in_window(c, x0) == "ahead" else todo).append(c)
-        st.candidates += [c.index for c in todo]
+        todo = self._take(st, fresh, x0)
         st.rescanned = len(fresh)
         self.on_progress("rescanned", {"detections": len(fresh), "station": st.index})
-        for c in todo:
-            c.outcome = "pending"
         if todo:
             self._harvest_until_full(todo)
 

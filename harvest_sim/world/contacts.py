@@ -83,8 +83,9 @@ class ContactMonitor:
         self.bunch_links = _ContactTally()
         self.bunch_ids = _ContactTally()
         self.held_against = _ContactTally()
-        self._rest = {b.index: self._position(b.body) for b in self.bunches}
-        self._rest_xyz = {i: tuple(float(v) for v in r) for i, r in self._rest.items()}
+        # (x, y, z) tuples: the per-tick loop measures against them without an array each
+        self._rest = {b.index: tuple(float(v) for v in self._position(b.body))
+                      for b in self.bunches}
         self._peak_free = {b.index: 0.0 for b in self.bunches}
         self.ticks = 0
 
@@ -129,7 +130,7 @@ class ContactMonitor:
             self.held_against.add(self._held_contacts(held))
         # every hanging bunch, every tick (a row has 30+): one PyBullet call and no array each
         base_pose, client = p.getBasePositionAndOrientation, self.client
-        rest, peak = self._rest_xyz, self._peak_free
+        rest, peak = self._rest, self._peak_free
         for bunch in self.bunches:
             i = bunch.index
             if bunch.hang_constraint is None or i in held:
@@ -171,7 +172,7 @@ class ContactMonitor:
         while it hung on the vine and no hand held it (a knocked bunch swings back: this is
         the evaluator's measure); ``on_vine``."""
         return {b.index: {"now_m": float(np.linalg.norm(self._position(b.body)
-                                                        - self._rest[b.index])),
+                                                        - np.asarray(self._rest[b.index]))),
                           "peak_free_m": self._peak_free[b.index],
                           "on_vine": b.hang_constraint is not None}
                 for b in self.bunches}
