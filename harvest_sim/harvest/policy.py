@@ -193,7 +193,7 @@ class HarvestPolicy:
         self._harvest_all(self.candidates)
         lift = self.s.ctl.profile.lift
         if self.cfg.recovery.rescan_lift_m is not None and lift is not None:
-            new = self._rescan(lift, self.cfg.recovery.rescan_lift_m)
+            new = self.rescan(lift, self.cfg.recovery.rescan_lift_m)
             self.on_progress("rescanned", {"detections": len(new)})
             self._harvest_all(new)
         s.move_ready()
@@ -217,7 +217,7 @@ class HarvestPolicy:
             self._attempt(cand)
             self.on_progress("candidate_done", {"index": cand.index, "outcome": cand.outcome})
 
-    def _rescan(self, lift: str, offset_m: float) -> list[Candidate]:
+    def rescan(self, lift: str, offset_m: float) -> list[Candidate]:
         """Scan again with the torso lift ``offset_m`` [m] from the ready pose; the candidates
         whose estimates are new (not the same bunch as an earlier candidate's estimate)."""
         s, m = self.s, self.s.model

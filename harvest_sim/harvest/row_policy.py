@@ -380,7 +380,7 @@ class RowPolicy:
         if not self.row.rescan or lift is None or offset is None or \
                 s.t > self.cfg.timeouts.episode_s:
             return
-        fresh = hp._rescan(lift, offset)
+        fresh = hp.rescan(lift, offset)
         todo = self._take(st, fresh, x0)
         st.rescanned = len(fresh)
         self.on_progress("rescanned", {"detections": len(fresh), "station": st.index})
