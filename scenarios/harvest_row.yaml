@@ -74,9 +74,14 @@ harvest:
   # a whole row is 10 min of simulated time: 8 frames per simulated second keep the video to
   # about 5000 frames (each a TinyRenderer view of the overview camera)
   video: {fps: 8, width: 640, height: 360, inset_width: 200, distance_m: 2.8}
-  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: null}
+  # each station scans again 15 cm lower after its candidates (leaves hid some bunches from the
+  # first height), and a new estimate near a candidate that missed before its blade closed is
+  # tried once more (a first estimate 3-4 cm off misses; a later view sees the stem within 2 mm)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: -0.15,
+             new_estimate_retries: 1}
   row:
     end_x_m: 10.3
+    rescan: true
     lateral_m: 1.55
     inter_row_width_m: 2.8
     drive: {speed_mps: 0.3, accel_mps2: 0.3, turn_rate_rad_s: 0.5, lookahead_m: 0.5}

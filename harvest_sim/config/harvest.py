@@ -221,6 +221,19 @@ class RecoveryConfig(StrictModel):
         "camera sees bunches that leaves hid, and the harvested bunches no longer hide others "
         "(project's choice: 15 cm lower, looking up under the leaves); null: one scan only.",
     )
+    new_estimate_retries: int = Field(
+        0, ge=0, le=5,
+        description="A later scan's detection near a candidate that failed before its blade "
+        "closed (its bunch still hangs), but farther than retry_radius_m from every estimate "
+        "it was tried at, is a new candidate, at most this many times there [-] (a first "
+        "estimate 3-4 cm off misses; a later view often sees the stem within 2 mm); 0: a "
+        "detection near any earlier candidate is that bunch again.",
+    )
+    retry_radius_m: float = Field(
+        0.01, gt=0.0, le=0.1,
+        description="A detection this close to an estimate that failed is that estimate again "
+        "[m] (the scan localizes to a few mm; project's choice).",
+    )
 
 
 class TimeoutConfig(StrictModel):

@@ -56,6 +56,8 @@ class Candidate:
     reason: str | None = None
     grasp_attempts: int = 0
     refined: int = 0
+    #: the blade closed on this candidate (the robot's own action): its bunch may be gone
+    cut_tried: bool = False
     t_start_s: float | None = None
     t_end_s: float | None = None
     phase_times_s: dict[str, float] = field(default_factory=dict)
@@ -117,13 +119,17 @@ class HarvestPolicy:
         return fuse_detections(views, merge_radius_m=self.fusion_radius_m)
 
     def make_candidates(self, fused: list, first_index: int = 0,
-                        known: list[np.ndarray] = ()) -> list[Candidate]:
+                        earlier: list[Candidate] = ()) -> list[Candidate]:
         """Every fused detection with a finite estimate inside the camera's range, the most
         confident first; an estimate within ``sensing.dedupe_radius_m`` of a kept one, or inside
         the estimated body of a kept bunch (a stem cannot hang inside another bunch's berries:
-        a part of that bunch seen apart), is the same bunch. ``known``: estimates of earlier
-        candidates (a rescan): a detection near one of them is that bunch again."""
+        a part of that bunch seen apart), is the same bunch. ``earlier``: the candidates of
+        earlier scans (a rescan, the next station): a detection near one of them is that bunch
+        again, except near one that failed before its blade closed (its bunch still hangs):
+        there a detection farther than ``recovery.retry_radius_m`` from what was tried is a new
+        estimate, worth ``recovery.new_estimate_retries`` more candidates."""
         sensing = self.cfg.sensing
+        known, tried = self._earlier_estimates(earlier)
         cam = self.s.model.frame_pose(self.s.model.camera_frame, self.s.robot.joint_state())
         near: list[Any] = []
         for fb in sorted(fused, key=lambda f: -float(f.confidence)):
@@ -142,6 +148,10 @@ class HarvestPolicy:
             if any(np.linalg.norm(p - k) < sensing.dedupe_radius_m for k in known):
                 self._refuse(fb, "an earlier candidate's bunch, seen again")
                 continue
+            refusal = self._tried_here(p, tried)
+            if refusal is not None:
+                self._refuse(fb, refusal)
+                continue
             near.append(fb)
         kept: list[Any] = []
         # of two estimates one inside the other's bunch, the higher one is the stem
@@ -157,6 +167,34 @@ class HarvestPolicy:
             out.append(Candidate(i, np.asarray(fb.peduncle_world, float).copy(),
                                  float(fb.confidence), length, int(fb.n_views)))
         return out
+
+    def _earlier_estimates(self, earlier: list[Candidate]) -> tuple[list, list]:
+        """(known, tried): the estimates of ``earlier`` candidates whose bunch is taken (pending,
+        released, or the blade closed on it), and those that failed before the blade closed, each
+        with every estimate it was tried at (world) [m]. Without retries every one is known."""
+        retry = self.cfg.recovery.new_estimate_retries > 0
+        known, tried = [], []
+        for c in earlier:
+            if retry and c.outcome not in ("pending", "released") and not c.cut_tried:
+                tried.append([c.estimate] + ([] if c.final_estimate is None
+                                             else [c.final_estimate]))
+            else:
+                known.append(c.estimate)
+        return known, tried
+
+    def _tried_here(self, p: np.ndarray, tried: list) -> str | None:
+        """Why a detection at ``p`` near candidates that failed uncut is refused (None: a new
+        estimate of that bunch, or another bunch)."""
+        rec, sensing = self.cfg.recovery, self.cfg.sensing
+        near = [ests for ests in tried
+                if any(np.linalg.norm(p - e) < sensing.dedupe_radius_m for e in ests)]
+        if not near:
+            return None
+        if any(np.linalg.norm(p - e) < rec.retry_radius_m for ests in near for e in ests):
+            return "where an earlier candidate failed, seen again"
+        if len(near) > rec.new_estimate_retries:
+            return f"{len(near)} earlier candidates failed there"
+        return None
 
     def _refuse(self, fb, reason: str) -> None:
         log.info("detection refused: %s", reason)
@@ -226,7 +264,7 @@ class HarvestPolicy:
         q[i] = float(np.clip(q[i] + offset_m, m.q_lower[i], m.q_upper[i]))
         s.move_joints(q, "rescan_posture")
         fresh = self.make_candidates(self.scan(), first_index=len(self.candidates),
-                                     known=[c.estimate for c in self.candidates])
+                                     earlier=self.candidates)
         self.candidates.extend(fresh)
         s.move_ready()
         return fresh
@@ -279,6 +317,7 @@ class HarvestPolicy:
                 raise Abandon("not_confirmed", "after a sensed miss the look again saw nothing "
                               "near the estimate")
             plan, estimate, length = self._refine(cand, plan, seen)
+        cand.cut_tried = True
         state = s.cut(side)
         if state.wrist_load_n < cfg.sensing.min_load_n:
             raise Abandon("cut_failed", f"no load on the wrist after the cut "

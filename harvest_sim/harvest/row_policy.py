@@ -359,8 +359,7 @@ class RowPolicy:
         s, hp = self.s, self.hp
         x0 = float(s.ready_q[self._i_base[0]])
         fused = hp.scan()
-        known = [c.estimate for c in hp.candidates]
-        fresh = hp.make_candidates(fused, first_index=len(hp.candidates), known=known)
+        fresh = hp.make_candidates(fused, first_index=len(hp.candidates), earlier=hp.candidates)
         hp.candidates.extend(fresh)
         waiting, self.pending = self.pending + fresh, []
         todo = self._take(st, waiting, x0)

@@ -128,3 +128,50 @@ def test_non_finite_and_far_detections_are_refused_before_planning(tmp_path: Pat
         assert any("inside the estimated body" in r for r in reasons)
     finally:
         p.disconnect(client)
+
+
+def test_a_new_estimate_near_a_candidate_that_failed_uncut_is_a_new_candidate(
+        tmp_path: Path) -> None:
+    """A later scan's detection near a candidate that missed before its blade closed is tried
+    again when it is a new estimate (farther than retry_radius_m from what was tried), and only
+    ``new_estimate_retries`` times; near a released or cut candidate it is that bunch again."""
+    import pybullet as p
+
+    from harvest_sim.harvest.episode import HarvestEpisode
+    from harvest_sim.harvest.policy import Candidate
+
+    client = p.connect(p.DIRECT)
+    try:
+        episode = HarvestEpisode(load_scenario(_scenario(tmp_path)), 0, client)
+        policy = episode.policy
+        rec = policy.cfg.recovery
+
+        def fused(point):
+            return SimpleNamespace(peduncle_world=np.asarray(point, float), size_m=(0.1, 0.2),
+                                   confidence=0.9, n_views=1)
+
+        stem = episode.world.ground_truth()[0].cut_point
+        missed = Candidate(0, stem + [0.0, 0.033, 0.0], 0.9, 0.2, outcome="grasp_missed")
+        better, same = fused(stem + 0.001), fused(missed.estimate + 0.004)
+        # without retries (the default) both are the failed candidate's bunch again
+        assert rec.new_estimate_retries == 0
+        assert policy.make_candidates([better], 1, earlier=[missed]) == []
+        assert "seen again" in policy.refused[-1]["reason"]
+        policy.cfg = policy.cfg.model_copy(
+            update={"recovery": rec.model_copy(update={"new_estimate_retries": 1})})
+        assert policy.make_candidates([same], 1, earlier=[missed]) == []
+        assert "where an earlier candidate failed" in policy.refused[-1]["reason"]
+        (new,) = policy.make_candidates([better], 1, earlier=[missed])
+        np.testing.assert_allclose(new.estimate, better.peduncle_world)
+        # a second failure there uses up the one retry
+        new.outcome = "not_confirmed"
+        third = fused(stem + [0.015, 0.015, 0.0])  # 2 cm from both: near both failures
+        assert policy.make_candidates([third], 2, earlier=[missed, new]) == []
+        assert "2 earlier candidates failed there" in policy.refused[-1]["reason"]
+        # the blade closed on it (cut_failed, dropped): its bunch may be gone; released: taken
+        for outcome, cut in (("cut_failed", True), ("released", False)):
+            tried = Candidate(0, missed.estimate, 0.9, 0.2, outcome=outcome, cut_tried=cut)
+            assert policy.make_candidates([better], 1, earlier=[tried]) == []
+            assert "an earlier candidate's bunch" in policy.refused[-1]["reason"]
+    finally:
+        p.disconnect(client)
