@@ -30,18 +30,32 @@ class GripperState:
         wrist_load_n: magnitude of the force the outside world puts on the hand [N]: the held
             object's pull plus any contact on the hand's links, as a wrist force sensor tared
             with the hand's own weight reads it (the pads' opposed squeeze cancels out).
+        finger_positions_m: each finger joint's position from its encoder [m], 0 at its closed
+            stop, negative when pressed past it (the stop yields ~1.5 mm under the finger
+            force); None when the hand reports only the gap.
     """
 
     gap_m: float
     touch: bool
     touch_force_n: float
     wrist_load_n: float
+    finger_positions_m: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("gap_m", "touch_force_n", "wrist_load_n"):
             value = getattr(self, name)
             if not math.isfinite(value):
                 raise ValueError(f"GripperState.{name} = {value}; allowed: a finite number")
+        if self.finger_positions_m is not None and \
+                not all(math.isfinite(q) for q in self.finger_positions_m):
+            raise ValueError(f"GripperState.finger_positions_m = {self.finger_positions_m}; "
+                             "allowed: finite positions [m], or None")
+
+    def finger_on_stop(self, overtravel_m: float) -> bool:
+        """True when a finger is pressed past its closed stop by more than ``overtravel_m`` [m]:
+        it closed onto the stop, not onto what is between the pads."""
+        return self.finger_positions_m is not None and \
+            min(self.finger_positions_m, default=0.0) < -overtravel_m
 
 
 class HoldingThresholds(Protocol):
@@ -51,6 +65,7 @@ class HoldingThresholds(Protocol):
     stem_gap_m: tuple[float, float]
     min_touch_force_n: float
     min_load_n: float
+    finger_overtravel_m: float
 
 
 @dataclass(frozen=True)
@@ -63,18 +78,23 @@ class SensingThresholds:
             scenario's peduncles are 0.007 m thick.
         min_touch_force_n: least pad normal force that counts as holding something [N].
         min_load_n: least wrist load of a cut, held bunch [N] (the lightest bunch weighs ~3 N).
+        finger_overtravel_m: a finger farther than this past its closed stop is on the stop [m].
     """
 
     stem_gap_m: tuple[float, float] = (0.005, 0.012)
     min_touch_force_n: float = 0.5
     min_load_n: float = 1.0
+    finger_overtravel_m: float = 0.00075
 
 
 def is_holding(state: GripperState, cfg: HoldingThresholds) -> bool:
-    """True when the closed fingers hold a stem: the gap is a stem's and the pads feel it."""
+    """True when the closed fingers hold a stem: the gap is a stem's, the pads feel it, and
+    each finger stopped on it (a finger pressed onto its closed stop with the gap of a stem is
+    the other finger pushing the stem against the vine onto it: no pinch; cut, the bunch falls)."""
     lo, hi = cfg.stem_gap_m
     return bool(state.touch and state.touch_force_n >= cfg.min_touch_force_n
-                and lo <= state.gap_m <= hi)
+                and lo <= state.gap_m <= hi
+                and not state.finger_on_stop(cfg.finger_overtravel_m))
 
 
 def is_loaded(state: GripperState, cfg: HoldingThresholds) -> bool:

@@ -164,6 +164,13 @@ class HarvestSensingConfig(StrictModel):
     min_touch_force_n: float = Field(
         0.5, ge=0.0, le=100.0,
         description="Least normal force on the finger pads that counts as touch [N].")
+    finger_overtravel_m: float = Field(
+        0.00075, ge=0.0, le=0.01,
+        description="A finger farther than this past its closed stop (its encoder below 0) is "
+        "on the stop, not on a stem [m]: with a stem's gap, the other finger pushes the stem "
+        "against the vine onto it and nothing is pinched (project's choice: half of the "
+        "1.5-1.8 mm the stops yield under the 20 N finger force; fingers pinching a stem "
+        "read >= 0 mm, one pushed onto its stop by the other read -1.6 mm).")
     min_load_n: float = Field(
         1.0, ge=0.0, le=100.0,
         description="Least wrist load of a cut, held bunch [N] (the lightest bunch weighs ~3 N): "

@@ -392,7 +392,9 @@ class Grasping:
         load = self._hold_force(side) + self._contact_force_on_hand(hand, points)
         return GripperState(gap_m=self.gap(side), touch=bool(pads[0].touched or pads[1].touched),
                             touch_force_n=float(pads[0].total_n + pads[1].total_n),
-                            wrist_load_n=float(np.linalg.norm(load)))
+                            wrist_load_n=float(np.linalg.norm(load)),
+                            finger_positions_m=tuple(
+                                float(q) for q in self.robot.read_q(hand.finger_joints)))
 
     def held_bunch(self, side: str) -> int | None:
         """Index of the bunch the hand of ``side`` holds (evaluator and tests only)."""

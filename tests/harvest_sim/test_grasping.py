@@ -435,6 +435,17 @@ def test_sensing_thresholds() -> None:
     assert not is_holding(empty, SENSE) and not is_loaded(empty, SENSE)
     cane = GripperState(gap_m=0.016, touch=True, touch_force_n=40.0, wrist_load_n=2.0)
     assert not is_holding(cane, SENSE)
+    # a stem's gap and touch, but one finger pressed 1.6 mm past its closed stop (harvest_row
+    # seed 1: the other finger pushed the stem against the vine; cut, the bunch fell)
+    pushed = GripperState(gap_m=0.0085, touch=True, touch_force_n=21.4, wrist_load_n=18.5,
+                          finger_positions_m=(0.0045, -0.0016))
+    assert not is_holding(pushed, SENSE)
+    pinched = GripperState(gap_m=0.0072, touch=True, touch_force_n=4.0, wrist_load_n=5.0,
+                           finger_positions_m=(0.0032, -0.0001))
+    assert is_holding(pinched, SENSE)
+    with pytest.raises(ValueError, match="finger_positions_m"):
+        GripperState(gap_m=0.007, touch=True, touch_force_n=1.0, wrist_load_n=0.0,
+                     finger_positions_m=(0.001, float("inf")))
     with pytest.raises(ValueError, match="gap_m"):
         GripperState(gap_m=float("nan"), touch=False, touch_force_n=0.0, wrist_load_n=0.0)
 
@@ -519,3 +530,19 @@ def test_peak_free_displacement_is_the_largest_per_tick_distance_from_the_start(
     assert peak > 0.02
     assert world.contacts.bunch_displacements()[target]["peak_free_m"] == pytest.approx(
         peak, rel=1e-12, abs=1e-15)
+
+
+@pytest.mark.parametrize("lateral_mm", [-10.0, -4.0, 0.0, 3.0, 7.0, 12.0])
+def test_the_sensed_grasp_agrees_with_the_grip_across_the_fingers(scene: Scene,
+                                                                  lateral_mm: float) -> None:
+    """The hand closed with the stem off its centre line, across the fingers: the robot's
+    verdict (gap, touch, each finger's encoder) says "holding" exactly when the grip holds the
+    stem. Up to 12 mm off, one finger pushes the stem onto the other, which closes to within
+    0.1 mm of its stop: that is a pinch (the rule's 0.75 mm past the stop is not too tight)."""
+    along_row = np.array([1.0, 0.0, 0.0])   # the fingers close along the row
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET) + 1e-3 * lateral_mm
+                                         * along_row))
+    scene.close("right")
+    state = scene.state()
+    held = scene.grasping.held_bunch("right") == TARGET
+    assert is_holding(state, SENSE) is held, (state, held)
