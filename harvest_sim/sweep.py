@@ -837,7 +837,7 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
     margins: dict[str, float] = {}
     maxima: dict[str, float] = {}
     violations, with_violations = 0, 0
-    rtf = []
+    rtf, rtf_cpu = [], []
     for rec in records.values():
         report = rec["report"]
         safety = report.get("safety") if isinstance(report.get("safety"), dict) else {}
@@ -854,6 +854,7 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
         with_violations += v > 0
         summ = report.get("summary") if isinstance(report.get("summary"), dict) else {}
         rtf.append(summ.get("real_time_factor"))
+        rtf_cpu.append(summ.get("real_time_factor_cpu"))
     walls = [rec.get("wall_time_s") for rec in records.values() if not rec.get("resumed")]
     detectors: dict[str, int] = {}
     for rec in records.values():
@@ -886,6 +887,7 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
         "safety": {"violations_total": violations, "episodes_with_violations": with_violations,
                    "minimum": margins, "maximum": maxima},
         "real_time_factor": distribution(rtf),
+        "real_time_factor_cpu": distribution(rtf_cpu),
         "wall_time_s": wall_time_s,
         "episode_wall_time_s": distribution(walls),
         "episodes_per_hour": ran / wall_time_s * 3600.0 if ran and wall_time_s > 0 else None,
@@ -1068,8 +1070,19 @@ def format_table(summary: dict) -> str:
         ("safety violations", f"{summary['safety']['violations_total']} "
                               f"({summary['safety']['episodes_with_violations']} episodes)"),
         ("minimum margins", ", ".join(f"{k} {v:.3g}" for k, v in margins.items()) or "n/a"),
+        ("real-time factor", _rtf_line(summary)),
         ("wall time", f"{summary['wall_time_s']:.1f} s" +
          (f", {eph:.1f} episodes/hour" if eph else "")),
     ]
     width = max(len(k) for k, _ in lines)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in lines)
+
+
+def _rtf_line(summary: dict) -> str:
+    """Median and range of the episodes' real-time factors, by wall and by CPU time."""
+    parts = []
+    for key, label in (("real_time_factor", "wall"), ("real_time_factor_cpu", "CPU")):
+        d = summary.get(key) or {}
+        if d.get("n"):
+            parts.append(f"{label}: median {d['median']:.2f} ({d['min']:.2f}-{d['max']:.2f})")
+    return "; ".join(parts) or "n/a"

@@ -198,6 +198,8 @@ class HarvestEpisode:
                                                        lambda: self.policy.releases))
             self.skills.view_observers.append(self.scene.on_view)
         self.wall_time_s: float | None = None
+        #: CPU time of this process over run() [s] (all its threads)
+        self.cpu_time_s: float | None = None
         self.scored: tuple | None = None
 
     # ---- construction -----------------------------------------------------------------------
@@ -261,12 +263,13 @@ class HarvestEpisode:
     # ---- the episode ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         """Run the policy, let released bunches settle, score; returns the results."""
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         try:
             self.policy.run()
             self._settle()
         finally:
             self.wall_time_s = time.perf_counter() - wall0
+            self.cpu_time_s = time.process_time() - cpu0
         return self.results()
 
     def _settle(self) -> None:
@@ -303,6 +306,10 @@ class HarvestEpisode:
             "phase_times_s": dict(skills.phase_time),
             "wall_time_s": wall,
             "real_time_factor": sim_t / wall if wall else None,
+            # on a shared machine the wall clock counts the other jobs' turns on the cores; the
+            # process's CPU time counts only this episode's work
+            "cpu_time_s": self.cpu_time_s,
+            "real_time_factor_cpu": sim_t / self.cpu_time_s if self.cpu_time_s else None,
             "joint_space_transits": {"predicted": skills.stalls_predicted,
                                      "after_stall": skills.stall_recoveries},
             "head_views_limited": skills.head_views_limited,

@@ -192,13 +192,14 @@ class RowEpisode(HarvestEpisode):
 
     # ---- the episode ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         try:
             self.row_policy.run()
             self.guarded.passive = True  # the robot holds while the world settles
             self._settle()
         finally:
             self.wall_time_s = time.perf_counter() - wall0
+            self.cpu_time_s = time.process_time() - cpu0
         return self.results()
 
     def results(self) -> dict[str, Any]:

@@ -114,7 +114,7 @@ def test_same_seed_same_report(tmp_path: Path) -> None:
     _, b = run_episode(path, 3, tmp_path / "b")
     for key in ("bunches", "candidates", "safety"):
         assert a[key] == b[key]
-    timing = {"wall_time_s", "real_time_factor"}
+    timing = {"wall_time_s", "real_time_factor", "cpu_time_s", "real_time_factor_cpu"}
     assert {k: v for k, v in a["summary"].items() if k not in timing} == \
         {k: v for k, v in b["summary"].items() if k not in timing}
 
@@ -132,6 +132,11 @@ def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> No
     per_tick_ms = 1e3 * report["summary"]["wall_time_s"] / report["controller"]["ticks"]
     assert sum(stages.values()) == pytest.approx(per_tick_ms, rel=1e-3, abs=1e-3)
     assert min(stages.values()) >= 0.0
+    # the CPU-time real-time factor: this process's work only (a shared machine's wall clock
+    # also counts the other jobs)
+    summ = report["summary"]
+    assert summ["cpu_time_s"] > 0.0
+    assert summ["real_time_factor_cpu"] == pytest.approx(summ["sim_time_s"] / summ["cpu_time_s"])
     (cand,) = report["candidates"]
     assert cand["outcome"] == "released" and cand["matched_bunch"] == 0
     assert cand["bunches_held"] == [0] and cand["bunches_cut"] == [0]

@@ -42,7 +42,7 @@ def fake_episode(scenario: str, seed: int, out_dir: Path) -> dict:
     report = {"schema": REPORT_SCHEMA, "kind": "run", "scenario_name": Path(scenario).stem,
               "seed": seed, "outcome": "success" if all(r["in_box"] for r in rows) else "failed",
               "error": None, "bunches": rows,
-              "summary": {"real_time_factor": 5.0 + seed},
+              "summary": {"real_time_factor": 5.0 + seed, "real_time_factor_cpu": 6.0 + seed},
               "safety": {"min_joint_limit_margin": 0.01 * (seed + 1),
                          "min_wall_distance_m": 0.2 - 0.01 * seed,
                          "violations": {"joint_limits": seed % 2, "walls": 0},
@@ -193,6 +193,9 @@ def test_two_workers_equal_one_worker_and_summary_fields(tmp_path):
     assert summary["safety"]["minimum"]["min_wall_distance_m"] == pytest.approx(0.17)
     assert summary["episodes"]["finished"] == 4 and summary["episodes_per_hour"] > 0
     assert summary["wall_time_s"] > 0 and summary["cycle_time_s"]["n"] == in_box
+    assert summary["real_time_factor"]["median"] == pytest.approx(6.5)       # 5 + seed
+    assert summary["real_time_factor_cpu"]["min"] == pytest.approx(6.0)      # 6 + seed
+    assert "CPU: median 7.50 (6.00-9.00)" in sweep.format_table(summary)
 
     with open(tmp_path / "two" / "episodes.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
