@@ -99,6 +99,11 @@ harvest:
              left_park_offset: [0.0, 0.30, 0.0]}
   release_height_m: 0.04
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
+  # project's choice: capsules round the upper arms (the links' cylinders are 3.6-3.8 cm in
+  # radius): the seed's points miss an elbow or upper arm folded across the chest onto the other
+  # shoulder (single arm seeds 1 and 3 on main: the right elbow and upper arm in contact with
+  # the left upper arm, arm_left_2_link, while every seed pair kept its minimum)
+  safety: {upper_arm_radius_m: 0.04}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
   limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}

@@ -13,19 +13,24 @@ seed: 0
 world:
   # project's choice for the MOVO's reach (its shoulders are 0.75-1.22 m high, the Jaco arm
   # reaches 0.88 m): a lower pergola at 1.55-1.65 m (above the head, 1.53 m at the highest lift;
-  # the canes and wires are solid), a 1.2 m wide canopy (its edge 0.3 m ahead of the base) and
+  # the canes and wires are solid), a 1.2 m wide canopy and
   # the bunches 0.18-0.26 m below it, so the cut points are 1.25-1.45 m high, 0.2-0.4 m above
-  # the right shoulder at the ready lift
+  # the right shoulder at the ready lift (the canopy's edge 0.46 m ahead of the base)
   row: {length_m: 4.0, canopy_height_m: [1.55, 1.65], canopy_width_m: 1.2, post_spacing_m: 2.5,
         vine_spacing_m: 1.0}
   bunches:
     # project's choice: 4-5 bunches per section (the seed's MOVO experiments harvest one; a
     # shorter section keeps the numpy CLIK's episodes short)
     count: [4, 5]
-    span_m: 1.3
-    # the section is centred 0.15 m to the robot's right, in front of the harvesting right arm
-    centre_offset_m: 0.15
+    # project's choice: the section is 1.1 m long, centred 0.2 m to the robot's right, in front
+    # of the harvesting right arm (0.35 m left to 0.75 m right of the base; on main 1.3 m from
+    # 0.5 m left, where the right elbow folded across the chest onto the left upper arm)
+    span_m: 1.1
+    centre_offset_m: 0.2
     min_spacing_m: 0.17
+    # 0.12-0.24 m in front of the trunk line, as the farming robots' (tried 0.10-0.20 m: a cut
+    # point 0.107 m before it put a finger on a post, seed 1: 5 cm posts, fingers 2 cm past the
+    # TCP)
     lateral_offset_m: [-0.24, -0.12]
     drop_m: [0.18, 0.26]
     peduncle_length_m: [0.035, 0.055]
@@ -43,9 +48,13 @@ world:
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
-  # project's choice: 0.90 m from the trunk line puts the cut points 0.35-0.5 m ahead of the
-  # shoulders, inside the Jaco arm's reach, while the head camera still sees the bunches
-  placement: {distance_from_row_m: 0.90, along_row_m: 0.0}
+  # project's choice: 1.06 m from the trunk line puts the cut points 0.82-0.94 m ahead of the
+  # base origin (0.54-0.66 m ahead of the shoulders): at 0.66-0.78 m (0.90 m from the row, on
+  # main) the pre-grasp 0.12 m nearer folds the arm in front of the head, and 8 of 18 bunches of
+  # seeds 0-3 had no collision-free IK (residual 5-10 cm); a grid of collision-aware plans
+  # (heights 1.15-1.52 m, 0.35 m left to 0.75 m right of the base) reached every point 0.80-0.98
+  # m ahead but one (0.78 m ahead, 0.2 m right, 1.25-1.35 m high: 4-5 cm short)
+  placement: {distance_from_row_m: 1.06, along_row_m: 0.0}
 camera:
   width: 640
   height: 480
@@ -92,6 +101,11 @@ harvest:
   prerelease_height_m: 0.12
   release_height_m: 0.04
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
+  # project's choice: capsules round the upper arms (the links' cylinders are 3.6-3.8 cm in
+  # radius): the seed's points miss an elbow or upper arm folded across the chest onto the other
+  # shoulder (single arm seeds 1 and 3 on main: the right elbow and upper arm in contact with
+  # the left upper arm, arm_left_2_link, while every seed pair kept its minimum)
+  safety: {upper_arm_radius_m: 0.04}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
   limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}

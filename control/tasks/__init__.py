@@ -37,6 +37,8 @@ from control.tasks.self_collision import (
     seed_arm_points,
     seed_point,
     seed_self_collision_pairs,
+    upper_arm_capsule,
+    upper_arm_pairs,
 )
 from control.tasks.swivel import Swivel, swivel_angle, swivel_point_gradients
 from control.tasks.walls import VirtualWall
@@ -73,6 +75,8 @@ __all__ = [
     "seed_arm_points",
     "seed_point",
     "seed_self_collision_pairs",
+    "upper_arm_capsule",
+    "upper_arm_pairs",
     "swivel_angle",
     "swivel_point_gradients",
     "uncoordinated_targets",

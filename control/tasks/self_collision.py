@@ -27,7 +27,8 @@ from control.tasks.base import (
 )
 
 __all__ = ["SEED_JOINT_TO_ARM_JOINT", "SelfCollision", "forearm_capsule", "forearm_pairs",
-           "seed_arm_points", "seed_point", "seed_self_collision_pairs"]
+           "seed_arm_points", "seed_point", "seed_self_collision_pairs", "upper_arm_capsule",
+           "upper_arm_pairs"]
 
 DEFAULT_COLLISION_GAIN = 5.0  # k_c [1/s]; project's choice (seed-scenarios.md suggestion)
 DEFAULT_COLLISION_DMIN = 0.10  # d_min [m]; project's choice (seed value lost)
@@ -156,3 +157,35 @@ def forearm_pairs(model, radius: float) -> list[tuple]:
     return [(p, forearm_capsule(model, other, radius))
             for side, other in (("left", "right"), ("right", "left"))
             for p in seed_arm_points(model, side)]
+
+
+def upper_arm_capsule(model, side: str, radius: float) -> SegmentPoint:
+    """The upper arm of one arm as a capsule: the axis from the ``arm_<side>_2`` joint (the
+    shoulder) to the ``arm_<side>_4`` joint (the elbow), in ``arm_<side>_2_link`` coordinates
+    [m], of ``radius`` [m].
+
+    Joint 3 turns about the upper arm's own axis, so the elbow's origin is fixed in the link-2
+    frame. The seed's points of an arm start at its elbow, and the partner mid-points 3–4 and 4–6
+    sit at the shoulder and half way along the upper arm: an elbow or forearm folded across the
+    chest onto the other shoulder's half of the upper arm is seen by none of them."""
+    link, child = f"arm_{side}_2_link", f"arm_{side}_4_link"
+    for frame in (link, child):
+        if frame not in model.frame_names:
+            raise TaskDefinitionError(f"upper-arm capsule: robot {model.name!r} has no frame "
+                                      f"{frame!r}; allowed: an arm with arm_<side>_2/4 links")
+    q = model.home_q()
+    end = (np.linalg.inv(model.frame_pose(link, q)) @ model.frame_pose(child, q))[:3, 3]
+    return SegmentPoint(link, (0.0, 0.0, 0.0), tuple(float(v) for v in end), float(radius),
+                        f"upper_arm_{side}")
+
+
+def upper_arm_pairs(model, radius: float) -> list[tuple]:
+    """Each arm's upper-arm capsule (:func:`upper_arm_capsule`) against the other arm's
+    mid-upper-arm (the ``arm_<side>_3`` joint), elbow, mid forearm and wrist points, as
+    ``(point, capsule)`` pairs (a capsule is a pair's second member)."""
+    out = []
+    for side, other in (("left", "right"), ("right", "left")):
+        elbow, wrist = seed_point(side, 6), seed_point(side, 8)
+        points = [Point(f"arm_{side}_3_link"), elbow, Midpoint(elbow, wrist), wrist]
+        out += [(p, upper_arm_capsule(model, other, radius)) for p in points]
+    return out

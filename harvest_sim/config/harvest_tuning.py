@@ -37,6 +37,13 @@ class HarvestSafetyConfig(StrictModel):
         description="A head view is taken only where every self-collision distance of the head "
         "stays this far above its minimum along the whole head motion [m]: the head moves outside "
         "the HQP, so its distances are checked on the robot's own model before it turns.")
+    upper_arm_radius_m: float | None = Field(
+        None, gt=0.0, le=0.2,
+        description="Upper-arm capsules of this radius [m] (shoulder to elbow of each arm) "
+        "against the other arm's mid-upper-arm, elbow, mid-forearm and wrist points, checked at "
+        "the seed's 0.10 m; null: the seed's points only. Needed where an elbow can fold across "
+        "the chest onto the other shoulder, which none of the seed's points sees (MOVO single "
+        "arm seeds 1 and 3: the right elbow and upper arm on the left upper arm).")
 
 
 class HarvestControllerConfig(StrictModel):

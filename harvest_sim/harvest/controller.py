@@ -38,6 +38,7 @@ from control.tasks import (
     seed_self_collision_pairs,
     swivel_angle,
     uncoordinated_targets,
+    upper_arm_pairs,
 )
 from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
 
@@ -132,6 +133,10 @@ class HarvestController:
             pairs.append(tuple(Point(model.flange_frame(s),
                                      profile.hands[s].palm_centre_in_flange_m) for s in SIDES))
             pair_d_min.append(safety.palm_pair_d_min_m)
+        if safety.upper_arm_radius_m is not None:
+            extra = upper_arm_pairs(model, safety.upper_arm_radius_m)
+            pairs += extra
+            pair_d_min += [DEFAULT_COLLISION_DMIN] * len(extra)
         pair_d_min = np.array(pair_d_min)
         self.geometry = SafetyGeometry(plane, wall_points, wall_d_min, pairs, pair_d_min)
         self_col = SelfCollision("self_collision", [(a, b, d + margin) for (a, b), d

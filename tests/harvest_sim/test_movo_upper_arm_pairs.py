@@ -1,0 +1,129 @@
+"""Issue 16, MOVO single arm: the upper-arm capsules (harvest.safety.upper_arm_radius_m) see the
+right arm folded across the chest onto the left upper arm, which none of the seed's points sees,
+and the Set-Based CLIK holds them on the simulated MOVO during the motion that touched it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from control.kinematics import RobotModel
+from control.resources import robot_urdf
+from control.tasks import seed_self_collision_pairs, upper_arm_capsule, upper_arm_pairs
+from harvest_sim.harvest.clik_controller import build_harvest_controller
+from harvest_sim.robot_profile import RobotProfile
+from harvest_sim.scenario import load_scenario
+from harvest_sim.sim.robot import SimRobot
+from harvest_sim.sim.runner import ControlStep, Runner
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = ROOT / "scenarios" / "movo_harvest_single_arm.yaml"
+#: The posture in contact on main (movo_harvest_single_arm seed 1, release phase, t = 24.3 s): the
+#: right upper arm (arm_right_3_link) on the left upper arm (arm_left_2_link); lift [m], joints
+#: [rad]; the left arm at the scenario's ready pose.
+CROSSED = {"torso_lift_joint": 0.235, "arm_right_1_joint": 3.237, "arm_right_2_joint": -1.338,
+           "arm_right_3_joint": 0.266, "arm_right_4_joint": -1.872, "arm_right_5_joint": -0.072,
+           "arm_right_6_joint": 1.361, "arm_right_7_joint": -2.833}
+TOUCHING = [("arm_left_2_link", f"arm_right_{k}_link") for k in (3, 4, 5)]
+
+
+def ready_q(model, sc) -> np.ndarray:
+    q = model.home_q()
+    for name, value in sc.harvest.ready_pose.items():
+        q[model.q_index(name)] = value
+    return q
+
+
+def crossed_q(model, sc) -> np.ndarray:
+    q = ready_q(model, sc)
+    for name, value in CROSSED.items():
+        q[model.q_index(name)] = value
+    return q
+
+
+def test_upper_arm_capsule_ends_at_the_elbow() -> None:
+    model = RobotModel.load("movo")
+    q = model.home_q()
+    q[model.q_index("arm_right_3_joint")] = 1.3  # joint 3 turns about the upper arm's axis
+    cap = upper_arm_capsule(model, "right", 0.04)
+    link = model.frame_pose(cap.link, q)
+    end = link[:3, :3] @ np.asarray(cap.b) + link[:3, 3]
+    assert np.allclose(end, model.frame_pose("arm_right_4_link", q)[:3, 3], atol=1e-9)
+    assert np.linalg.norm(cap.b) == pytest.approx(0.41, abs=1e-3)  # the Jaco's upper arm
+    assert len(upper_arm_pairs(model, 0.04)) == 8
+
+
+def test_the_capsules_see_the_contact_the_seed_points_miss() -> None:
+    sc = load_scenario(SCENARIO)
+    model = RobotModel.load("movo")
+    q = crossed_q(model, sc)
+    client = p.connect(p.DIRECT)
+    try:
+        robot = SimRobot(robot_urdf("movo"), client)
+        robot.reset(q, names=model.q_names)
+        gap = min(robot.closest_distance(a, b) for a, b in TOUCHING)
+    finally:
+        p.disconnect(physicsClientId=client)
+    assert gap < 0.005  # PyBullet: the two upper arms touch
+    ctl = build_harvest_controller(model, RobotProfile.load(model), sc.harvest, sc.control,
+                                   0.284, sc.world.box.size_m[2])
+    margins = ctl.self_collision_margins(q)
+    seed = {f"{a.label}|{b.label}" for a, b in seed_self_collision_pairs(model)}
+    assert min(v for k, v in margins.items() if k in seed) > 0.0  # every seed pair is clear
+    assert margins["arm_right_3_link|upper_arm_left"] < -0.03  # the capsule pair is not
+
+
+def drive_to_crossed(upper_arm_radius_m: float | None) -> tuple[float, float]:
+    """Joint-space move (the ready level) from the ready pose to CROSSED in 8 s on the simulated
+    MOVO with the scenario's CLIK; returns (the smallest PyBullet distance of the touching links
+    [m], the smallest upper-arm pair distance minus its minimum the monitor measured [m])."""
+    sc = load_scenario(SCENARIO)
+    harvest = sc.harvest.model_copy(update={"safety": sc.harvest.safety.model_copy(
+        update={"upper_arm_radius_m": upper_arm_radius_m})})
+    model = RobotModel.load("movo")
+    ctl = build_harvest_controller(model, RobotProfile.load(model), harvest, sc.control,
+                                   0.284, sc.world.box.size_m[2])
+    q0, goal = ready_q(model, sc), crossed_q(model, sc)
+    idx = ctl.joint_idx
+    start, delta, duration = q0[idx], (goal - q0)[idx], 8.0
+    u = ctl.holding_input(q0)
+    gaps: list[float] = []
+    client = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=client)
+        plant = SimRobot(robot_urdf("movo"), client)
+
+        def controller(q_d, ctx) -> ControlStep:
+            s = min(ctx.t / duration, 1.0)
+            u.joint_target = start + s * delta
+            u.joint_velocity = delta / duration if s < 1.0 else np.zeros(len(idx))
+            res = ctl.step(q_d, u)
+            ctl.next_input(u, res)
+            gaps.append(min(plant.closest_distance(a, b) for a, b in TOUCHING))
+            return ControlStep(np.asarray(res.zeta), bool(res.ok), str(res.status),
+                               float(res.solve_time_s), list(res.level_slack_norms))
+
+        from harvest_sim.sim.runner import PairSpec, SafetySpec
+
+        check = upper_arm_pairs(model, 0.04)
+        spec = SafetySpec(pairs=tuple(PairSpec(f"{a.label}|{b.label}", a, b, 0.10)
+                                      for a, b in check))
+        runner = Runner(plant, model, sc.control, controller, safety=spec)
+        runner.reset(q0)
+        runner.run(duration + 1.0)
+        data = runner.recorder.arrays()
+    finally:
+        p.disconnect(physicsClientId=client)
+    return min(gaps), float(np.min(data["self_collision_distance"]) - 0.10)
+
+
+def test_clik_holds_the_upper_arm_pairs_on_the_simulated_movo() -> None:
+    gap, margin = drive_to_crossed(0.04)
+    # the controller's sets are held 0.01 m (controller margin) above the checked 0.10 m
+    assert margin > -1e-3, margin
+    assert gap > 0.02, gap  # PyBullet: the upper arms never touch
+    gap_seed, margin_seed = drive_to_crossed(None)
+    assert gap_seed < 0.005 and margin_seed < -0.03, (gap_seed, margin_seed)  # the seed's set
