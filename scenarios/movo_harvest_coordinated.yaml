@@ -30,7 +30,11 @@ world:
     span_m: 1.0
     centre_offset_m: 0.0
     min_spacing_m: 0.17
-    lateral_offset_m: [-0.24, -0.12]
+    # project's choice: 0.18-0.30 m in front of the trunk line (the supporting tool hangs 0.2 m
+    # under the bunch, where the trunks are: at 0.12-0.24 m, on main, its forearm struck a trunk
+    # carrying the bunch to the crate, seed 0: 506 ticks, 275 N, then a joint-velocity spike
+    # of arm_left_1 1.6 times its limit as it slid free)
+    lateral_offset_m: [-0.30, -0.18]
     drop_m: [0.18, 0.26]
     peduncle_length_m: [0.035, 0.055]
     length_m: [0.15, 0.22]
@@ -48,9 +52,10 @@ world:
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
-  # project's choice: 0.90 m from the trunk line puts the cut points 0.35-0.5 m ahead of the
-  # shoulders, inside the Jaco arm's reach, while the head camera still sees the bunches
-  placement: {distance_from_row_m: 0.90, along_row_m: 0.0}
+  # project's choice: 0.96 m from the trunk line keeps the cut points 0.66-0.78 m ahead of the
+  # base origin as on main (0.90 m with bunches 0.12-0.24 m before the trunk line), inside both
+  # Jaco arms' reach, while the head camera still sees the bunches
+  placement: {distance_from_row_m: 0.96, along_row_m: 0.0}
 camera:
   width: 640
   height: 480
@@ -66,7 +71,14 @@ camera:
 # self-collision > the tool task(s) > the rest posture; thresholds: project's choices
 control:
   rate_hz: 100.0
-  physics_substeps: 1
+  # project's choice: 300 Hz physics. Every joint-velocity violation of the MOVO runs on main
+  # and on this branch at 100 Hz (single arm seeds 2, 6, 8, 9; coordinated seed 0) came with the
+  # moving arm's joint 2 within 0.08 rad of 0, where joints 1 and 3 are coaxial: there the
+  # solver's motor rows do not converge at one step per tick and a joint runs away from its
+  # command (seed 6's recorded commands replayed open loop: joint 1 at 1.17 x its limit at
+  # 100 Hz, 0.73 at 200 Hz, 0.57 with 150 solver iterations; a constant command through the
+  # alignment: 1.45, 0.93, 0.74 at 100, 200, 300 Hz)
+  physics_substeps: 3
   intermediate_gain: 5.0
   controller: clik
   # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags
@@ -101,8 +113,10 @@ harvest:
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
   # project's choice: capsules round the upper arms (the links' cylinders are 3.6-3.8 cm in
   # radius): the seed's points miss an elbow or upper arm folded across the chest onto the other
-  # shoulder (single arm seeds 1 and 3 on main: the right elbow and upper arm in contact with
-  # the left upper arm, arm_left_2_link, while every seed pair kept its minimum)
+  # shoulder, or a hand folded back onto its own shoulder (single arm seeds 1 and 3 on main: the
+  # right elbow and upper arm in contact with the left upper arm, arm_left_2_link, while every
+  # seed pair kept its minimum; seed 8: the right fingers on arm_right_1/2_link in a joint-space
+  # move from the crate)
   safety: {upper_arm_radius_m: 0.04}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)

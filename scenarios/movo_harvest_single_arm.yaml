@@ -22,11 +22,14 @@ world:
     # project's choice: 4-5 bunches per section (the seed's MOVO experiments harvest one; a
     # shorter section keeps the numpy CLIK's episodes short)
     count: [4, 5]
-    # project's choice: the section is 1.1 m long, centred 0.2 m to the robot's right, in front
-    # of the harvesting right arm (0.35 m left to 0.75 m right of the base; on main 1.3 m from
-    # 0.5 m left, where the right elbow folded across the chest onto the left upper arm)
-    span_m: 1.1
-    centre_offset_m: 0.2
+    # project's choice: the section is 0.8 m long, centred 0.15 m to the robot's right, in front
+    # of the harvesting right arm (0.25 m left to 0.55 m right of the base). On main 1.3 m from
+    # 0.5 m left, where the right elbow folded across the chest onto the left upper arm; at 1.1 m
+    # (0.35 m left to 0.75 m right) the grasps 0.70-0.74 m right of the base stopped 1.3-1.8 cm
+    # short with the lift at its upper set (seeds 4, 6, 7, 9) and one 0.34 m left of it, with
+    # both upper-arm pairs active, 0.41 m short (seed 9)
+    span_m: 0.8
+    centre_offset_m: 0.15
     min_spacing_m: 0.17
     # 0.12-0.24 m in front of the trunk line, as the farming robots' (tried 0.10-0.20 m: a cut
     # point 0.107 m before it put a finger on a post, seed 1: 5 cm posts, fingers 2 cm past the
@@ -70,7 +73,14 @@ camera:
 # self-collision > the tool task(s) > the rest posture; thresholds: project's choices
 control:
   rate_hz: 100.0
-  physics_substeps: 1
+  # project's choice: 300 Hz physics. Every joint-velocity violation of the MOVO runs on main
+  # and on this branch at 100 Hz (single arm seeds 2, 6, 8, 9; coordinated seed 0) came with the
+  # moving arm's joint 2 within 0.08 rad of 0, where joints 1 and 3 are coaxial: there the
+  # solver's motor rows do not converge at one step per tick and a joint runs away from its
+  # command (seed 6's recorded commands replayed open loop: joint 1 at 1.17 x its limit at
+  # 100 Hz, 0.73 at 200 Hz, 0.57 with 150 solver iterations; a constant command through the
+  # alignment: 1.45, 0.93, 0.74 at 100, 200, 300 Hz)
+  physics_substeps: 3
   intermediate_gain: 5.0
   controller: clik
   # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags
@@ -103,8 +113,10 @@ harvest:
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
   # project's choice: capsules round the upper arms (the links' cylinders are 3.6-3.8 cm in
   # radius): the seed's points miss an elbow or upper arm folded across the chest onto the other
-  # shoulder (single arm seeds 1 and 3 on main: the right elbow and upper arm in contact with
-  # the left upper arm, arm_left_2_link, while every seed pair kept its minimum)
+  # shoulder, or a hand folded back onto its own shoulder (single arm seeds 1 and 3 on main: the
+  # right elbow and upper arm in contact with the left upper arm, arm_left_2_link, while every
+  # seed pair kept its minimum; seed 8: the right fingers on arm_right_1/2_link in a joint-space
+  # move from the crate)
   safety: {upper_arm_radius_m: 0.04}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)

@@ -181,11 +181,13 @@ def upper_arm_capsule(model, side: str, radius: float) -> SegmentPoint:
 
 def upper_arm_pairs(model, radius: float) -> list[tuple]:
     """Each arm's upper-arm capsule (:func:`upper_arm_capsule`) against the other arm's
-    mid-upper-arm (the ``arm_<side>_3`` joint), elbow, mid forearm and wrist points, as
-    ``(point, capsule)`` pairs (a capsule is a pair's second member)."""
+    mid-upper-arm (the ``arm_<side>_3`` joint), elbow, mid forearm and wrist points, and against
+    its own tool point (a hand folded back onto its own shoulder), as ``(point, capsule)`` pairs
+    (a capsule is a pair's second member)."""
     out = []
     for side, other in (("left", "right"), ("right", "left")):
         elbow, wrist = seed_point(side, 6), seed_point(side, 8)
         points = [Point(f"arm_{side}_3_link"), elbow, Midpoint(elbow, wrist), wrist]
         out += [(p, upper_arm_capsule(model, other, radius)) for p in points]
+        out.append((Point(model.tcp_frame(side)), upper_arm_capsule(model, side, radius)))
     return out

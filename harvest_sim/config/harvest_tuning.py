@@ -40,10 +40,12 @@ class HarvestSafetyConfig(StrictModel):
     upper_arm_radius_m: float | None = Field(
         None, gt=0.0, le=0.2,
         description="Upper-arm capsules of this radius [m] (shoulder to elbow of each arm) "
-        "against the other arm's mid-upper-arm, elbow, mid-forearm and wrist points, checked at "
-        "the seed's 0.10 m; null: the seed's points only. Needed where an elbow can fold across "
-        "the chest onto the other shoulder, which none of the seed's points sees (MOVO single "
-        "arm seeds 1 and 3: the right elbow and upper arm on the left upper arm).")
+        "against the other arm's mid-upper-arm, elbow, mid-forearm and wrist points and the own "
+        "arm's tool point, checked at the seed's 0.10 m; null: the seed's points only. Needed "
+        "where an elbow can fold across the chest onto the other shoulder, or a hand back onto "
+        "its own shoulder, which none of the seed's points sees (MOVO single arm seeds 1 and 3: "
+        "the right elbow and upper arm on the left upper arm; seed 8: the right fingers on the "
+        "right shoulder in a joint-space move from the crate).")
 
 
 class HarvestControllerConfig(StrictModel):

@@ -1,6 +1,8 @@
-"""Issue 16, MOVO single arm: the upper-arm capsules (harvest.safety.upper_arm_radius_m) see the
+"""Issue 16, MOVO harvests: the upper-arm capsules (harvest.safety.upper_arm_radius_m) see the
 right arm folded across the chest onto the left upper arm, which none of the seed's points sees,
-and the Set-Based CLIK holds them on the simulated MOVO during the motion that touched it."""
+and the Set-Based CLIK holds them on the simulated MOVO during the motion that touched it; the
+scenarios' physics rate keeps a joint on its command where the Jaco's joints 1 and 3 are
+coaxial (joint 2 through 0), where one physics step per tick let it run past its limit."""
 
 from __future__ import annotations
 
@@ -53,7 +55,7 @@ def test_upper_arm_capsule_ends_at_the_elbow() -> None:
     end = link[:3, :3] @ np.asarray(cap.b) + link[:3, 3]
     assert np.allclose(end, model.frame_pose("arm_right_4_link", q)[:3, 3], atol=1e-9)
     assert np.linalg.norm(cap.b) == pytest.approx(0.41, abs=1e-3)  # the Jaco's upper arm
-    assert len(upper_arm_pairs(model, 0.04)) == 8
+    assert len(upper_arm_pairs(model, 0.04)) == 10
 
 
 def test_the_capsules_see_the_contact_the_seed_points_miss() -> None:
@@ -127,3 +129,59 @@ def test_clik_holds_the_upper_arm_pairs_on_the_simulated_movo() -> None:
     assert gap > 0.02, gap  # PyBullet: the upper arms never touch
     gap_seed, margin_seed = drive_to_crossed(None)
     assert gap_seed < 0.005 and margin_seed < -0.03, (gap_seed, margin_seed)  # the seed's set
+
+
+#: A posture on the way to a pre-grasp (single arm seed 6, t = 26.3 s on this branch at 100 Hz
+#: physics) and the commands of that motion [m/s, rad/s]: joint 2 passes through 0, where the
+#: Jaco's joints 1 and 3 are coaxial.
+ALIGNMENT_START = {"torso_lift_joint": 0.251, "arm_right_1_joint": -2.012,
+                   "arm_right_2_joint": -0.384, "arm_right_3_joint": 0.293,
+                   "arm_right_4_joint": -1.74, "arm_right_5_joint": 1.708,
+                   "arm_right_6_joint": -1.402, "arm_right_7_joint": 1.364}
+ALIGNMENT_COMMAND = {"torso_lift_joint": 0.056, "arm_right_1_joint": -0.257,
+                     "arm_right_2_joint": 0.657, "arm_right_3_joint": -0.558,
+                     "arm_right_4_joint": 0.536, "arm_right_5_joint": -0.413,
+                     "arm_right_6_joint": 0.871, "arm_right_7_joint": 0.181}
+
+
+def joint1_peak_ratio(substeps: int) -> tuple[float, float]:
+    """(peak |q̇_1| / limit, final joint 2 [rad]) of the simulated MOVO under the constant
+    ALIGNMENT_COMMAND for 0.8 s with the runner's solver, at ``substeps`` physics steps per
+    100 Hz tick."""
+    from harvest_sim.sim.robot import LOOP_SOLVER, configure_solver
+
+    model = RobotModel.load("movo")
+    names = list(model.q_names)
+    q0 = model.home_q()
+    for name, value in ALIGNMENT_START.items():
+        q0[model.q_index(name)] = value
+    command = np.array([ALIGNMENT_COMMAND.get(n, 0.0) for n in names])
+    i1 = model.q_index("arm_right_1_joint")
+    client = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=client)
+        robot = SimRobot(robot_urdf("movo"), client)
+        p.setTimeStep(0.01 / substeps, physicsClientId=client)
+        configure_solver(client, LOOP_SOLVER)
+        robot.reset(q0, names=names)
+        forces = [robot.motor_force(n) for n in names]
+        peak = 0.0
+        for _ in range(80):
+            robot.command_velocities(names, command, forces)
+            for _ in range(substeps):
+                p.stepSimulation(physicsClientId=client)
+            q, qdot = robot.read_state(names)
+            peak = max(peak, abs(float(qdot[i1])) / float(model.qdot_max[i1]))
+    finally:
+        p.disconnect(physicsClientId=client)
+    return peak, float(q[model.q_index("arm_right_2_joint")])
+
+
+def test_the_scenarios_physics_rate_keeps_joint_1_on_its_command_through_the_alignment() -> None:
+    substeps = load_scenario(SCENARIO).control.physics_substeps
+    peak, q2_end = joint1_peak_ratio(substeps)
+    assert q2_end > 0.1  # joint 2 went through 0
+    # commanded: 0.37 of the limit; the monitor counts a violation above 1.01
+    assert peak < 0.85, peak
+    peak_100hz, _ = joint1_peak_ratio(1)
+    assert peak_100hz > 1.01, peak_100hz  # one step per tick: joint 1 runs away
