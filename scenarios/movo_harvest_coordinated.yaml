@@ -71,14 +71,17 @@ camera:
 # self-collision > the tool task(s) > the rest posture; thresholds: project's choices
 control:
   rate_hz: 100.0
-  # project's choice: 300 Hz physics. Every joint-velocity violation of the MOVO runs on main
-  # and on this branch at 100 Hz (single arm seeds 2, 6, 8, 9; coordinated seed 0) came with the
+  physics_substeps: 1
+  # project's choice: 500 solver iterations. Every joint-velocity violation of the MOVO runs on
+  # main and on this branch (single arm seeds 2, 6, 8, 9; coordinated seed 0) came with the
   # moving arm's joint 2 within 0.08 rad of 0, where joints 1 and 3 are coaxial: there the
-  # solver's motor rows do not converge at one step per tick and a joint runs away from its
-  # command (seed 6's recorded commands replayed open loop: joint 1 at 1.17 x its limit at
-  # 100 Hz, 0.73 at 200 Hz, 0.57 with 150 solver iterations; a constant command through the
-  # alignment: 1.45, 0.93, 0.74 at 100, 200, 300 Hz)
-  physics_substeps: 3
+  # default 60 iterations leave the motor rows unconverged and a joint runs away from its command
+  # (seed 6's recorded commands replayed open loop: joint 1 at 1.17 x its limit; 0.67 with 300
+  # iterations, 0.58 at 300 Hz); near it (joint 2 at 0.15 rad) joint 1 stalls against a
+  # 0.07 rad/s command, which left two grasps 8-9 mm short (seeds 4, 9: in 0.3 s it moves
+  # -0.001 rad of the commanded 0.021; 0.018 with 300 iterations, 0.021 with 500; -0.001 at
+  # 300 Hz)
+  solver_iterations: 500
   intermediate_gain: 5.0
   controller: clik
   # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags

@@ -123,6 +123,14 @@ class ControlConfig(StrictModel):
         None, gt=0.0, le=50_000.0,
         description="Optional physics rate [Hz]; must equal rate_hz × physics_substeps when given.",
     )
+    solver_iterations: int | None = Field(
+        None, ge=10, le=5000,
+        description="Harvests: PyBullet constraint-solver iterations per physics step [-] (null: "
+        "harvest_sim.sim.robot.LOOP_SOLVER's 60); its residual threshold (1e-6) stays, so a "
+        "step whose motor rows converge stops early. More are needed where joints are nearly "
+        "coaxial (the Jaco's joints 1 and 3 at joint 2 near 0: a motor row then converges "
+        "slowly and the joint runs away from, or stalls against, its command).",
+    )
     intermediate_gain: float | dict[str, float] = Field(
         DEFAULT_INTERMEDIATE_GAIN,
         description=(

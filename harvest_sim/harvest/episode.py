@@ -157,7 +157,7 @@ class HarvestEpisode:
         self.ready_q = self._ready_q(q0)
         self._skills: Skills | None = None
         self.runner = Runner(world.robot, model, scenario.control, self._control,
-                             safety=self._safety_spec())
+                             safety=self._safety_spec(), solver=self._solver())
         self.runner.reset(self.ready_q)
         self.robot = RobotIO(world, self.runner, self.profile)
         # world side, after each tick's physics: the grip follows the contacts, the contact
@@ -244,6 +244,18 @@ class HarvestEpisode:
         if self._skills is None:  # before the skills exist (never ticked then)
             raise HarvestSimError("the episode ticked before it was built")
         return self._skills.control(q_d, ctx)
+
+    def _solver(self):
+        """The constraint-solver settings of the run: the runner's default
+        (:data:`~harvest_sim.sim.robot.LOOP_SOLVER`), or ``control.solver_iterations`` with its
+        residual threshold."""
+        from harvest_sim.sim.robot import LOOP_SOLVER, SolverSettings
+
+        iterations = self.scenario.control.solver_iterations
+        if iterations is None:
+            return None
+        return SolverSettings(iterations=int(iterations),
+                              residual_threshold=LOOP_SOLVER.residual_threshold)
 
     def _safety_spec(self) -> SafetySpec:
         g = self.controller.geometry

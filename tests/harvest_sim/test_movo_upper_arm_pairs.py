@@ -144,44 +144,63 @@ ALIGNMENT_COMMAND = {"torso_lift_joint": 0.056, "arm_right_1_joint": -0.257,
                      "arm_right_6_joint": 0.871, "arm_right_7_joint": 0.181}
 
 
-def joint1_peak_ratio(substeps: int) -> tuple[float, float]:
-    """(peak |q̇_1| / limit, final joint 2 [rad]) of the simulated MOVO under the constant
-    ALIGNMENT_COMMAND for 0.8 s with the runner's solver, at ``substeps`` physics steps per
-    100 Hz tick."""
-    from harvest_sim.sim.robot import LOOP_SOLVER, configure_solver
+def joint1_motion(iterations: int | None, command: dict[str, float], start: dict[str, float],
+                  duration_s: float) -> tuple[float, float, float]:
+    """(peak |q̇_1| / limit, joint 1's travel [rad], final joint 2 [rad]) of the simulated MOVO
+    under a constant joint-velocity ``command`` from ``start`` for ``duration_s`` at one physics
+    step per 100 Hz tick, with ``iterations`` solver iterations (None: the runner's default)."""
+    from harvest_sim.sim.robot import LOOP_SOLVER, SolverSettings, configure_solver
 
     model = RobotModel.load("movo")
     names = list(model.q_names)
     q0 = model.home_q()
-    for name, value in ALIGNMENT_START.items():
+    for name, value in start.items():
         q0[model.q_index(name)] = value
-    command = np.array([ALIGNMENT_COMMAND.get(n, 0.0) for n in names])
+    qdot_cmd = np.array([command.get(n, 0.0) for n in names])
     i1 = model.q_index("arm_right_1_joint")
+    solver = LOOP_SOLVER if iterations is None else SolverSettings(
+        iterations, LOOP_SOLVER.residual_threshold)
     client = p.connect(p.DIRECT)
     try:
         p.setGravity(0, 0, -9.81, physicsClientId=client)
         robot = SimRobot(robot_urdf("movo"), client)
-        p.setTimeStep(0.01 / substeps, physicsClientId=client)
-        configure_solver(client, LOOP_SOLVER)
+        p.setTimeStep(0.01, physicsClientId=client)
+        configure_solver(client, solver)
         robot.reset(q0, names=names)
         forces = [robot.motor_force(n) for n in names]
         peak = 0.0
-        for _ in range(80):
-            robot.command_velocities(names, command, forces)
-            for _ in range(substeps):
-                p.stepSimulation(physicsClientId=client)
+        for _ in range(int(round(duration_s / 0.01))):
+            robot.command_velocities(names, qdot_cmd, forces)
+            p.stepSimulation(physicsClientId=client)
             q, qdot = robot.read_state(names)
             peak = max(peak, abs(float(qdot[i1])) / float(model.qdot_max[i1]))
     finally:
         p.disconnect(physicsClientId=client)
-    return peak, float(q[model.q_index("arm_right_2_joint")])
+    return peak, float(q[i1] - q0[i1]), float(q[model.q_index("arm_right_2_joint")])
 
 
-def test_the_scenarios_physics_rate_keeps_joint_1_on_its_command_through_the_alignment() -> None:
-    substeps = load_scenario(SCENARIO).control.physics_substeps
-    peak, q2_end = joint1_peak_ratio(substeps)
+#: Near the alignment (joint 2 at -0.149 rad): the right arm of a grasp posture of single arm
+#: seed 4 where the simulated joint 1 stayed 0.014 rad from the controller's state under a
+#: 0.071 rad/s command (the rest of the robot here at its home posture).
+STALL_START = {"torso_lift_joint": 0.283, "arm_right_1_joint": 0.509, "arm_right_2_joint": -0.149,
+               "arm_right_3_joint": -2.45, "arm_right_4_joint": -1.297,
+               "arm_right_5_joint": 0.953, "arm_right_6_joint": -1.068,
+               "arm_right_7_joint": 1.623}
+
+
+def test_the_scenarios_solver_keeps_joint_1_on_its_command_through_the_alignment() -> None:
+    sc = load_scenario(SCENARIO)
+    assert sc.control.physics_substeps == 1
+    iterations = sc.control.solver_iterations
+    peak, _, q2_end = joint1_motion(iterations, ALIGNMENT_COMMAND, ALIGNMENT_START, 0.8)
     assert q2_end > 0.1  # joint 2 went through 0
     # commanded: 0.37 of the limit; the monitor counts a violation above 1.01
     assert peak < 0.85, peak
-    peak_100hz, _ = joint1_peak_ratio(1)
-    assert peak_100hz > 1.01, peak_100hz  # one step per tick: joint 1 runs away
+    peak_default, _, _ = joint1_motion(None, ALIGNMENT_COMMAND, ALIGNMENT_START, 0.8)
+    assert peak_default > 1.01, peak_default  # 60 iterations: joint 1 runs away
+    stall = {"arm_right_1_joint": 0.071}
+    _, travel, _ = joint1_motion(iterations, stall, STALL_START, 0.3)
+    assert travel == pytest.approx(0.0213, rel=0.1), travel
+    _, travel_default, _ = joint1_motion(None, stall, STALL_START, 0.3)
+    # 60 iterations: it does not follow (in the episode it stalled; here it drifts back)
+    assert abs(travel_default - 0.0213) > 0.01, travel_default
