@@ -30,11 +30,7 @@ world:
     span_m: 1.0
     centre_offset_m: 0.0
     min_spacing_m: 0.17
-    # project's choice: 0.18-0.30 m in front of the trunk line (the supporting tool hangs 0.2 m
-    # under the bunch, where the trunks are: at 0.12-0.24 m, on main, its forearm struck a trunk
-    # carrying the bunch to the crate, seed 0: 506 ticks, 275 N, then a joint-velocity spike
-    # of arm_left_1 1.6 times its limit as it slid free)
-    lateral_offset_m: [-0.30, -0.18]
+    lateral_offset_m: [-0.24, -0.12]
     drop_m: [0.18, 0.26]
     peduncle_length_m: [0.035, 0.055]
     length_m: [0.15, 0.22]
@@ -52,10 +48,9 @@ world:
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
-  # project's choice: 0.96 m from the trunk line keeps the cut points 0.66-0.78 m ahead of the
-  # base origin as on main (0.90 m with bunches 0.12-0.24 m before the trunk line), inside both
-  # Jaco arms' reach, while the head camera still sees the bunches
-  placement: {distance_from_row_m: 0.96, along_row_m: 0.0}
+  # project's choice: 0.90 m from the trunk line puts the cut points 0.35-0.5 m ahead of the
+  # shoulders, inside the Jaco arm's reach, while the head camera still sees the bunches
+  placement: {distance_from_row_m: 0.90, along_row_m: 0.0}
 camera:
   width: 640
   height: 480
