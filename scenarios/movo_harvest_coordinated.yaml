@@ -67,16 +67,6 @@ camera:
 control:
   rate_hz: 100.0
   physics_substeps: 1
-  # project's choice: 500 solver iterations. Every joint-velocity violation of the MOVO runs on
-  # main and on this branch (single arm seeds 2, 6, 8, 9; coordinated seed 0) came with the
-  # moving arm's joint 2 within 0.08 rad of 0, where joints 1 and 3 are coaxial: there the
-  # default 60 iterations leave the motor rows unconverged and a joint runs away from its command
-  # (seed 6's recorded commands replayed open loop: joint 1 at 1.17 x its limit; 0.67 with 300
-  # iterations, 0.58 at 300 Hz); near it (joint 2 at 0.15 rad) joint 1 stalls against a
-  # 0.07 rad/s command, which left two grasps 8-9 mm short (seeds 4, 9: in 0.3 s it moves
-  # -0.001 rad of the commanded 0.021; 0.018 with 300 iterations, 0.021 with 500; -0.001 at
-  # 300 Hz)
-  solver_iterations: 500
   intermediate_gain: 5.0
   controller: clik
   # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags
@@ -109,13 +99,6 @@ harvest:
              left_park_offset: [0.0, 0.30, 0.0]}
   release_height_m: 0.04
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
-  # project's choice: capsules round the upper arms (the links' cylinders are 3.6-3.8 cm in
-  # radius): the seed's points miss an elbow or upper arm folded across the chest onto the other
-  # shoulder, or a hand folded back onto its own shoulder (single arm seeds 1 and 3 on main: the
-  # right elbow and upper arm in contact with the left upper arm, arm_left_2_link, while every
-  # seed pair kept its minimum; seed 8: the right fingers on arm_right_1/2_link in a joint-space
-  # move from the crate)
-  safety: {upper_arm_radius_m: 0.04}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
   limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}
