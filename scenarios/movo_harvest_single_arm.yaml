@@ -13,19 +13,27 @@ seed: 0
 world:
   # project's choice for the MOVO's reach (its shoulders are 0.75-1.22 m high, the Jaco arm
   # reaches 0.88 m): a lower pergola at 1.55-1.65 m (above the head, 1.53 m at the highest lift;
-  # the canes and wires are solid), a 1.2 m wide canopy (its edge 0.3 m ahead of the base) and
+  # the canes and wires are solid), a 1.2 m wide canopy and
   # the bunches 0.18-0.26 m below it, so the cut points are 1.25-1.45 m high, 0.2-0.4 m above
-  # the right shoulder at the ready lift
+  # the right shoulder at the ready lift (the canopy's edge 0.46 m ahead of the base)
   row: {length_m: 4.0, canopy_height_m: [1.55, 1.65], canopy_width_m: 1.2, post_spacing_m: 2.5,
         vine_spacing_m: 1.0}
   bunches:
     # project's choice: 4-5 bunches per section (the seed's MOVO experiments harvest one; a
     # shorter section keeps the numpy CLIK's episodes short)
     count: [4, 5]
-    span_m: 1.3
-    # the section is centred 0.15 m to the robot's right, in front of the harvesting right arm
+    # project's choice: the section is 0.8 m long, centred 0.15 m to the robot's right, in front
+    # of the harvesting right arm (0.25 m left to 0.55 m right of the base). On main 1.3 m from
+    # 0.5 m left, where the right elbow folded across the chest onto the left upper arm; at 1.1 m
+    # (0.35 m left to 0.75 m right) the grasps 0.70-0.74 m right of the base stopped 1.3-1.8 cm
+    # short with the lift at its upper set (seeds 4, 6, 7, 9) and one 0.34 m left of it, with
+    # both upper-arm pairs active, 0.41 m short (seed 9)
+    span_m: 0.8
     centre_offset_m: 0.15
     min_spacing_m: 0.17
+    # 0.12-0.24 m in front of the trunk line, as the farming robots' (tried 0.10-0.20 m: a cut
+    # point 0.107 m before it put a finger on a post, seed 1: 5 cm posts, fingers 2 cm past the
+    # TCP)
     lateral_offset_m: [-0.24, -0.12]
     drop_m: [0.18, 0.26]
     peduncle_length_m: [0.035, 0.055]
@@ -43,9 +51,13 @@ world:
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
-  # project's choice: 0.90 m from the trunk line puts the cut points 0.35-0.5 m ahead of the
-  # shoulders, inside the Jaco arm's reach, while the head camera still sees the bunches
-  placement: {distance_from_row_m: 0.90, along_row_m: 0.0}
+  # project's choice: 1.06 m from the trunk line puts the cut points 0.82-0.94 m ahead of the
+  # base origin (0.54-0.66 m ahead of the shoulders): at 0.66-0.78 m (0.90 m from the row, on
+  # main) the pre-grasp 0.12 m nearer folds the arm in front of the head, and 8 of 18 bunches of
+  # seeds 0-3 had no collision-free IK (residual 5-10 cm); a grid of collision-aware plans
+  # (heights 1.15-1.52 m, 0.35 m left to 0.75 m right of the base) reached every point 0.80-0.98
+  # m ahead but one (0.78 m ahead, 0.2 m right, 1.25-1.35 m high: 4-5 cm short)
+  placement: {distance_from_row_m: 1.06, along_row_m: 0.0}
 camera:
   width: 640
   height: 480
@@ -62,6 +74,16 @@ camera:
 control:
   rate_hz: 100.0
   physics_substeps: 1
+  # project's choice: 500 solver iterations. Every joint-velocity violation of the MOVO runs on
+  # main and on this branch (single arm seeds 2, 6, 8, 9; coordinated seed 0) came with the
+  # moving arm's joint 2 within 0.08 rad of 0, where joints 1 and 3 are coaxial: there the
+  # default 60 iterations leave the motor rows unconverged and a joint runs away from its command
+  # (seed 6's recorded commands replayed open loop: joint 1 at 1.17 x its limit; 0.67 with 300
+  # iterations, 0.58 at 300 Hz); near it (joint 2 at 0.15 rad) joint 1 stalls against a
+  # 0.07 rad/s command, which left two grasps 8-9 mm short (seeds 4, 9: in 0.3 s it moves
+  # -0.001 rad of the commanded 0.021; 0.018 with 300 iterations, 0.021 with 500; -0.001 at
+  # 300 Hz)
+  solver_iterations: 500
   intermediate_gain: 5.0
   controller: clik
   # the wall and self-collision sets are held 3 cm above their minima: the simulated arm lags
@@ -92,6 +114,13 @@ harvest:
   prerelease_height_m: 0.12
   release_height_m: 0.04
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
+  # project's choice: capsules round the upper arms (the links' cylinders are 3.6-3.8 cm in
+  # radius): the seed's points miss an elbow or upper arm folded across the chest onto the other
+  # shoulder, or a hand folded back onto its own shoulder (single arm seeds 1 and 3 on main: the
+  # right elbow and upper arm in contact with the left upper arm, arm_left_2_link, while every
+  # seed pair kept its minimum; seed 8: the right fingers on arm_right_1/2_link in a joint-space
+  # move from the crate)
+  safety: {upper_arm_radius_m: 0.04}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
   limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}
