@@ -62,6 +62,10 @@ class StationConfig(StrictModel):
     blind_step_m: float = Field(1.2, gt=0.1, le=5.0,
                                 description="Advance when the look-ahead saw nothing [m].")
     scan_views: int = Field(3, ge=1, le=9, description="Views of a station's scan [-].")
+    go_back: bool = Field(
+        True, description="A candidate first seen behind the station's window, out of the "
+        "arm's reach from there, is harvested from a stop the robot drives back to (then it "
+        "goes on where it was going); false: such candidates are left (unreachable).")
     max_stations: int = Field(30, ge=1, le=200, description="Most stops of one row [-].")
 
 

@@ -15,7 +15,9 @@ between them, a person guard that freezes the base and torso near a worker.
 - :class:`RowPolicy`: station after station: scan (the station's views), candidates in the
   station's window are harvested by the :class:`~harvest_sim.harvest.policy.HarvestPolicy`, the
   ones ahead are kept for later stations; a look ahead then picks the next stop so that the first
-  detection not yet harvested sits at the near end of the next window; the drive
+  detection not yet harvested sits at the near end of the next window (a candidate first seen
+  behind the window and out of the arm's reach from there sends the robot back to a stop that
+  covers it, once, before it goes on); the drive
   (:mod:`harvest_sim.harvest.drive`) takes the base there with the arms in the transport (ready)
   posture. It ends at the end of the row, when the crate is full (bunches, or kg estimated from
   the wrist load before each release), on the episode time limit, or on a worker timeout.
@@ -268,6 +270,11 @@ class RowPolicy:
         self.ended: str | None = None
         self.end_reason: str | None = None
         self.pending: list[Candidate] = []
+        #: candidates first seen behind a station's window and out of reach from there
+        self.behind: list[Candidate] = []
+        self._went_back: set[int] = set()
+        #: where the row goes on after a drive back: (x,) with x None at the row's end
+        self._resume: tuple[float | None] | None = None
         self.released_kg_estimate = 0.0
         #: releases and kg before the current crate (crate exchanges)
         self.released_before, self.kg_before = 0, 0.0
@@ -424,9 +431,47 @@ class RowPolicy:
         s.robot.exchange_crate()
         self.released_before, self.kg_before = self.hp.releases, self.released_kg_estimate
 
+    def _collect_behind(self, st: Station) -> None:
+        """With ``stations.go_back``: the station's candidates behind its window that the
+        planner found out of reach from here wait for a stop behind (once each)."""
+        if not self.row.stations.go_back:
+            return
+        by_index = {c.index: c for c in self.hp.candidates}
+        for i in st.candidates:
+            c = by_index[i]
+            if c.outcome == "unreachable" and c.index not in self._went_back and \
+                    self._in_window(c, st.base[0]) == "behind":
+                c.outcome, c.reason = "pending", None
+                self.behind.append(c)
+
     def _next_stop(self, x0: float) -> float | None:
-        """The next station's base x from the pending candidates and a look ahead (None: the
-        row is done)."""
+        """The next station's base x (None: the row is done): behind, for candidates out of
+        reach behind the last window (then on where the row was going); else ahead, from the
+        pending candidates and a look ahead."""
+        if self.behind:
+            lo, hi = self.row.stations.window_m
+            if self._resume is None:
+                self._resume = (self._stop_ahead(x0),)
+            due, self.behind = self.behind, []
+            self._went_back.update(c.index for c in due)
+            self.pending += due
+            # the nearest of them in the middle of the window behind
+            x_back = max(float(c.estimate[0]) for c in due) - 0.5 * (lo + hi)
+            log.info("driving back to x = %.2f m for %d candidates behind", x_back, len(due))
+            return max(x_back, float(self.path[0][0]))
+        if self._resume is not None:
+            (x_next,), self._resume = self._resume, None
+            lo = self.row.stations.window_m[0]
+            ahead = [float(c.estimate[0]) for c in self.pending]
+            if ahead:  # seen from the stop behind, before where the row was going
+                first = min(ahead) - lo - self.row.stations.margin_m
+                x_next = first if x_next is None else min(x_next, first)
+            return None if x_next is None else max(x_next, x0 + 0.1)
+        return self._stop_ahead(x0)
+
+    def _stop_ahead(self, x0: float) -> float | None:
+        """The next station ahead from the pending candidates and a look ahead (None: the row
+        is done)."""
         s, hp = self.s, self.hp
         st = self.row.stations
         lo, hi = st.window_m
@@ -518,9 +563,11 @@ class RowPolicy:
         self._drive_tick(0.0, 0.0, "drive")
 
     def _pursue(self, x_goal: float) -> None:
-        """Pure pursuit along the route to the stop at ``x_goal``."""
+        """Pure pursuit along the route to the stop at ``x_goal`` (back along it, turned round,
+        when the stop is behind)."""
         s, d = self.s, self.row.drive
-        pp = PurePursuit(self.path, d.lookahead_m, self.v_max, d.accel_mps2, self.w_max)
+        route = self.path if x_goal >= float(self.base_pose()[0]) else self.path[::-1]
+        pp = PurePursuit(route, d.lookahead_m, self.v_max, d.accel_mps2, self.w_max)
         y_goal = float(np.interp(x_goal, [p[0] for p in self.path], [p[1] for p in self.path]))
         s_stop = pp.project(np.array([x_goal, y_goal]))
         self._turn_to(pp.heading_at(pp.project(self.base_pose()[:2])))
@@ -577,6 +624,7 @@ class RowPolicy:
                 self._harvest_station(st)
             except Abandon as exc:  # a worker timeout outside a candidate (the scan)
                 st.ended, st.reason = exc.outcome, exc.reason
+            self._collect_behind(st)
             if s.robot.guard.timeouts and st.ended == "done" and any(
                     hp.candidates[i].outcome == "worker_timeout" for i in st.candidates
                     if i < len(hp.candidates)):
@@ -603,7 +651,7 @@ class RowPolicy:
             except Abandon as exc:
                 self._end(exc.outcome, exc.reason)
                 break
-        for c in self.pending:
+        for c in self.pending + self.behind:
             if c.outcome == "pending":
                 c.outcome, c.reason = "not_attempted", f"the row ended ({self.ended})"
         try:

@@ -17,7 +17,8 @@ from harvest_sim.cli import main
 from harvest_sim.config.row import PersonSafetyConfig
 from harvest_sim.exceptions import ScenarioError
 from harvest_sim.harvest.drive import PurePursuit, turn_rate
-from harvest_sim.harvest.row_policy import FREE, FREEZE, STOP, PersonGuard
+from harvest_sim.harvest.policy import Candidate
+from harvest_sim.harvest.row_policy import FREE, FREEZE, STOP, PersonGuard, RowPolicy, Station
 from harvest_sim.scenario import load_scenario
 
 
@@ -99,6 +100,42 @@ def test_pure_pursuit_brings_a_unicycle_to_the_stop() -> None:
     assert abs(x - 3.0) < 0.02 and abs(y + 1.5) < 0.01 and abs(yaw) < 0.05
     assert pp.v < 0.1  # the speed profile brakes to the goal
     assert abs(turn_rate(1.0, 0.0, 0.5, 0.8, dt)) == pytest.approx(0.008)  # ramps up
+
+
+def test_a_candidate_out_of_reach_behind_the_window_sends_the_robot_back_once() -> None:
+    """The stop logic alone (no world): an unreachable candidate behind the station's window is
+    harvested from a stop behind (the nearest at the window's middle), then the row goes on
+    where it was going, or to a pending candidate seen on the way if that is nearer; the same
+    candidate never sends it back twice; candidates in the window or that failed otherwise
+    stay as they are."""
+    row = load_scenario("harvest_row").harvest.row
+    lo, hi = row.stations.window_m
+    policy = RowPolicy.__new__(RowPolicy)
+    policy.row, policy.path = row, [(0.0, -1.55), (10.3, -1.55)]
+    policy.pending, policy.behind, policy._went_back, policy._resume = [], [], set(), None
+    ahead = []
+    policy._stop_ahead = lambda x0: ahead.append(x0) or x0 + 1.2
+
+    def cand(i, x, outcome):
+        return Candidate(i, np.array([x, -0.2, 1.5]), 0.9, 0.2, outcome=outcome)
+
+    behind = [cand(0, 2.2, "unreachable"), cand(1, 1.9, "unreachable")]
+    others = [cand(2, 3.3, "unreachable"), cand(3, 2.0, "grasp_missed")]   # in the window; missed
+    policy.hp = type("HP", (), {"candidates": behind + others})()
+    st = Station(4, (3.6, -0.95, 1.57), 100.0, candidates=[0, 1, 2, 3])
+    policy._collect_behind(st)
+    assert policy.behind == behind and all(c.outcome == "pending" for c in behind)
+    assert others[0].outcome == "unreachable" and others[1].outcome == "grasp_missed"
+    assert policy._next_stop(3.6) == pytest.approx(2.2 - 0.5 * (lo + hi))
+    assert ahead == [3.6] and policy.pending == behind       # where the row was going: 4.8
+    # at the stop behind one of them fails again: it is not collected a second time
+    behind[1].outcome = "unreachable"
+    policy._collect_behind(Station(5, (2.05, -0.95, 1.57), 120.0, candidates=[0, 1]))
+    assert policy.behind == []
+    policy.pending = [cand(4, 4.0, "pending")]                # seen from the stop behind
+    assert policy._next_stop(2.05) == pytest.approx(4.0 - lo - row.stations.margin_m)
+    assert policy._next_stop(3.6) == pytest.approx(4.8)        # no candidate behind: ahead
+    assert ahead == [3.6, 3.6]
 
 
 def test_person_guard_freezes_stops_and_resumes_with_hysteresis() -> None:
