@@ -70,10 +70,14 @@ class HarvestControllerConfig(StrictModel):
         "[rad/s², m/s²] (0.1 rad/s per 100 Hz tick, several times what the segments need).")
     joint_limit_margin: float = Field(
         0.03, ge=0.0, le=0.2,
-        description="The HQP keeps every torso and arm joint this far inside its URDF limits "
-        "[rad or m] (project's choice: the cut bunch's weight backdrives the farming robot's "
+        description="The HQP keeps every revolute torso and arm joint this far inside its URDF "
+        "limits [rad] (project's choice: the cut bunch's weight backdrives the farming robot's "
         "3 N·m forearm roll, arm_*_5_joint, up to 0.02 rad from q_d: at 0.01 harvest_row seed "
         "211 read 0.010 rad past the limit for 34 ticks after a cut).")
+    prismatic_limit_margin_m: float = Field(
+        0.01, ge=0.0, le=0.2,
+        description="The same for prismatic joints (the torso lift) [m]: less than the IK's "
+        "lift margin (ik.lift_margin_m), so the lift reaches every posture the IK plans.")
     use_swivel: bool = Field(True, description="The swivel level (lowest task priority, seed §2.3).")
     solver_failure_ticks: int = Field(
         20, ge=1, le=10_000,

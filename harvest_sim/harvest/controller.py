@@ -147,7 +147,8 @@ class HarvestController:
         self.joint_idx = np.array([model.q_index(n) for n in self.joints])
         self.accel_idx = np.array([model.zeta_index(n) for n in self.joints])
         levels = [
-            Level([JointPositionLimits(gain=gains.joint_limit, margin=ctl.joint_limit_margin),
+            Level([JointPositionLimits(gain=gains.joint_limit, joints=self.joints,
+                                       margin=self._limit_margins(model, ctl)),
                    JointVelocityLimits(scale=ctl.velocity_limit_scale),
                    DofSwitch(locked=("base",)), *self.extra_limit_tasks()], name="limits"),
             Level([wall, self_col], name="safety"),
@@ -180,6 +181,12 @@ class HarvestController:
         self.steps = 0
         #: level name -> steps sent to the robot whose ζ skipped that level (it failed)
         self.level_failures = dict.fromkeys(self.hqp.level_names, 0)
+
+    def _limit_margins(self, model, ctl) -> np.ndarray:
+        """The joint-limit margin of each of ``self.joints`` [rad or m]: revolute joints
+        ``joint_limit_margin``, prismatic ones (the lift) ``prismatic_limit_margin_m``."""
+        return np.array([ctl.prismatic_limit_margin_m if model.urdf.joint(n).type == "prismatic"
+                         else ctl.joint_limit_margin for n in self.joints])
 
     def extra_limit_tasks(self) -> list:
         """Tasks added to the top (limits) level; none here (a subclass's hook: the row's base

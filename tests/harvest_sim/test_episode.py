@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -421,5 +422,32 @@ def test_refined_plan_starts_from_the_postures_of_the_first_plan(tmp_path: Path,
         idx = episode.controller.joint_idx
         for a, b in zip(first.postures, refined.postures):
             assert np.max(np.abs(a[idx] - b[idx])) < 0.05
+    finally:
+        p.disconnect(client)
+
+
+def test_the_hqp_keeps_revolute_joints_and_the_lift_inside_their_margins(tmp_path: Path) -> None:
+    """Commanded in joint space past a limit (the forearm roll above it, the lift below it), the
+    simulated robot stops ``joint_limit_margin`` inside a revolute joint's limit and
+    ``prismatic_limit_margin_m`` inside the lift's: the cut bunch's weight backdrives the 3 N·m
+    forearm roll by up to 0.02 rad, which at the old 0.01 rad crossed the URDF limit."""
+    import pybullet as p
+
+    client = p.connect(p.DIRECT)
+    try:
+        episode = HarvestEpisode(load_scenario(_scenario(tmp_path)), 0, client)
+        m, cfg = episode.model, episode.cfg.controller
+        assert cfg.joint_limit_margin == pytest.approx(0.03)
+        roll, lift = m.q_index("arm_right_5_joint"), m.q_index("torso_lift_joint")
+        goal = np.asarray(episode.ready_q, float).copy()
+        goal[roll], goal[lift] = m.q_upper[roll] + 0.2, m.q_lower[lift] - 0.05
+        with contextlib.suppress(Abandon):   # the goal lies outside the limits
+            episode.skills.move_joints(goal, "test", timeout_s=4.0, speed_fraction=1.0)
+        episode.skills.hold(0.5)
+        q_d, q = np.asarray(episode.runner.q_d), np.asarray(episode.robot.joint_state())
+        assert q_d[roll] == pytest.approx(m.q_upper[roll] - cfg.joint_limit_margin, abs=2e-3)
+        assert q_d[lift] == pytest.approx(m.q_lower[lift] + cfg.prismatic_limit_margin_m,
+                                          abs=2e-3)
+        assert q[roll] < m.q_upper[roll] - 0.02 and q[lift] > m.q_lower[lift]
     finally:
         p.disconnect(client)
