@@ -138,16 +138,8 @@ def forearm_capsule(model, side: str, radius: float) -> SegmentPoint:
 
     The seed's points sit on the joints and at mid 6–8, so a forearm passing beside the other
     arm's wrist or tool between them is seen only through those points."""
-    link, child = f"arm_{side}_4_link", f"arm_{side}_5_link"
-    for frame in (link, child):
-        if frame not in model.frame_names:
-            raise TaskDefinitionError(f"forearm capsule: robot {model.name!r} has no frame "
-                                      f"{frame!r}; allowed: an arm with arm_<side>_4/5 links")
-    q = model.home_q()
     # joint 5 turns about its own origin, so its origin is fixed in the link-4 frame
-    end = (np.linalg.inv(model.frame_pose(link, q)) @ model.frame_pose(child, q))[:3, 3]
-    return SegmentPoint(link, (0.0, 0.0, 0.0), tuple(float(v) for v in end), float(radius),
-                        f"forearm_{side}")
+    return _link_capsule(model, side, 4, 5, radius, "forearm")
 
 
 def forearm_pairs(model, radius: float) -> list[tuple]:
@@ -168,15 +160,24 @@ def upper_arm_capsule(model, side: str, radius: float) -> SegmentPoint:
     frame. The seed's points of an arm start at its elbow, and the partner mid-points 3–4 and 4–6
     sit at the shoulder and half way along the upper arm: an elbow or forearm folded across the
     chest onto the other shoulder's half of the upper arm is seen by none of them."""
-    link, child = f"arm_{side}_2_link", f"arm_{side}_4_link"
+    return _link_capsule(model, side, 2, 4, radius, "upper_arm")
+
+
+def _link_capsule(model, side: str, first: int, last: int, radius: float,
+                  label: str) -> SegmentPoint:
+    """A capsule of ``radius`` [m] from the ``arm_<side>_<first>`` link's origin to the
+    ``arm_<side>_<last>`` joint, in the first link's coordinates (the joints between turn about
+    this axis, so its end is fixed there), measured at the home pose."""
+    link, child = f"arm_{side}_{first}_link", f"arm_{side}_{last}_link"
     for frame in (link, child):
         if frame not in model.frame_names:
-            raise TaskDefinitionError(f"upper-arm capsule: robot {model.name!r} has no frame "
-                                      f"{frame!r}; allowed: an arm with arm_<side>_2/4 links")
+            raise TaskDefinitionError(
+                f"{label.replace('_', '-')} capsule: robot {model.name!r} has no frame "
+                f"{frame!r}; allowed: an arm with arm_<side>_{first}/{last} links")
     q = model.home_q()
     end = (np.linalg.inv(model.frame_pose(link, q)) @ model.frame_pose(child, q))[:3, 3]
     return SegmentPoint(link, (0.0, 0.0, 0.0), tuple(float(v) for v in end), float(radius),
-                        f"upper_arm_{side}")
+                        f"{label}_{side}")
 
 
 def upper_arm_pairs(model, radius: float) -> list[tuple]:
