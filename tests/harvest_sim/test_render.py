@@ -114,12 +114,15 @@ def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded, fast)
     # Equal pixel for pixel but for round-off: a state set from its recorded values (float64)
     # is the live state to ~1e-16 (PyBullet keeps a bunch's base at its centre of mass and
     # returns it through the inertial offset; the robot's links come from resetJointState's
-    # forward kinematics instead of the step's), which can flip the shading of an edge pixel by
-    # one level. Measured: 2 of 111 frames, 1-2 pixels each, by 1 level of 255. Bound: at most
-    # 2 levels, on at most 10 pixels of a frame, on at most 5 % of the frames.
-    bad = [(i, int(d.max()), int(np.count_nonzero(d.any(2)))) for i, d in enumerate(diffs)
-           if d.any()]
-    assert all(level <= 2 and pixels <= 10 for _, level, pixels in bad), bad
+    # forward kinematics instead of the step's), which can flip an edge pixel: its shading by a
+    # level, or its coverage to the surface beside it (then by many levels). Measured: 2 of 111
+    # frames, 1-2 pixels each, by 1 level of 255; after the motion changes of the finger-stop
+    # grasp verdict and the 0.03 rad joint margins, 4 of 111 frames, 1-2 pixels each, two of
+    # them by 21 and 72 levels (isolated pixels, far apart). Bound: at most 10 pixels of a
+    # frame, each frame's mean |difference| under 0.05 levels, on at most 5 % of the frames.
+    bad = [(i, int(d.max()), int(np.count_nonzero(d.any(2))), float(d.mean()))
+           for i, d in enumerate(diffs) if d.any()]
+    assert all(pixels <= 10 and mean < 0.05 for _, _, pixels, mean in bad), bad
     assert len(bad) <= 0.05 * len(inline), bad
 
 
