@@ -277,12 +277,16 @@ class HarvestEpisode:
         """Run the policy, let released bunches settle, score; returns the results."""
         wall0, cpu0 = time.perf_counter(), time.process_time()
         try:
-            self.policy.run()
-            self._settle()
+            self._act()
         finally:
             self.wall_time_s = time.perf_counter() - wall0
             self.cpu_time_s = time.process_time() - cpu0
         return self.results()
+
+    def _act(self) -> None:
+        """The timed part of :meth:`run`: the policy, then the settling world."""
+        self.policy.run()
+        self._settle()
 
     def _settle(self) -> None:
         """Hold still until every bunch has stayed slower than ``settle_speed_mps`` for

@@ -11,7 +11,6 @@ a :class:`~harvest_sim.harvest.row_policy.GuardedRobot`, with the
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -191,16 +190,10 @@ class RowEpisode(HarvestEpisode):
         self.worker.update(self.runner.t, moving)
 
     # ---- the episode ------------------------------------------------------------------------
-    def run(self) -> dict[str, Any]:
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        try:
-            self.row_policy.run()
-            self.guarded.passive = True  # the robot holds while the world settles
-            self._settle()
-        finally:
-            self.wall_time_s = time.perf_counter() - wall0
-            self.cpu_time_s = time.process_time() - cpu0
-        return self.results()
+    def _act(self) -> None:
+        self.row_policy.run()
+        self.guarded.passive = True  # the robot holds while the world settles
+        self._settle()
 
     def results(self) -> dict[str, Any]:
         # the candidates' times were read on the skills' clock (it waits while the robot stops

@@ -223,6 +223,12 @@ class _PadContacts:
     touched: bool = False
 
 
+def _gap(hand: Hand, finger_q) -> float:
+    """Pad gap [m] of ``hand`` with its finger joints at ``finger_q`` [m] (a finger past its
+    closed stop counts as closed: see :meth:`Grasping.gap`)."""
+    return float(hand.closed_gap_m + sum(max(float(v), 0.0) for v in finger_q))
+
+
 def _segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
     """Smallest distance between segments p0-p1 and q0-q1 [m] (clamped closest points)."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
@@ -326,8 +332,7 @@ class Grasping:
         past the joint limit, which the solver holds softly (measured with the closed loop's
         60 solver iterations), and a real finger rests on its stop."""
         hand = self._hand(side)
-        q = self.robot.read_q(hand.finger_joints)
-        return float(hand.closed_gap_m + sum(max(float(v), 0.0) for v in q))
+        return _gap(hand, self.robot.read_q(hand.finger_joints))
 
     def _robot_contacts(self) -> list:
         """The robot's contact points with other bodies from the last physics step (one query;
@@ -390,11 +395,12 @@ class Grasping:
         points = self._robot_contacts()
         pads = self._pad_contacts(hand, points)
         load = self._hold_force(side) + self._contact_force_on_hand(hand, points)
-        return GripperState(gap_m=self.gap(side), touch=bool(pads[0].touched or pads[1].touched),
+        fingers = self.robot.read_q(hand.finger_joints)   # one encoder read: gap and positions
+        return GripperState(gap_m=_gap(hand, fingers),
+                            touch=bool(pads[0].touched or pads[1].touched),
                             touch_force_n=float(pads[0].total_n + pads[1].total_n),
                             wrist_load_n=float(np.linalg.norm(load)),
-                            finger_positions_m=tuple(
-                                float(q) for q in self.robot.read_q(hand.finger_joints)))
+                            finger_positions_m=tuple(float(q) for q in fingers))
 
     def held_bunch(self, side: str) -> int | None:
         """Index of the bunch the hand of ``side`` holds (evaluator and tests only)."""
