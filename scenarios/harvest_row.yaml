@@ -66,7 +66,10 @@ harvest:
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
-  limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4}
+  # the grasp approach at 0.12 m/s: a pad that meets the stem at cruise speed kicks the 3 N m
+  # forearm roll past its speed limit (limits.approach_speed_mps; project's choice)
+  limits: {v_max_position: 0.6, a_max_position: 1.2, v_max_angle: 1.2, a_max_angle: 2.4,
+           approach_speed_mps: 0.12}
   gripper: {open_m: 0.03, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)

@@ -90,6 +90,16 @@ class TrajectoryLimits(StrictModel):
         "move to its park pose while the other releases [-] (the approach, cut, carry and "
         "release keep the scenario's speeds; project's choice).",
     )
+    approach_speed_mps: float | None = Field(
+        None, gt=0.0, le=2.0,
+        description="Cruise speed of the tool on the grasp approach, the last segment from the "
+        "pre-grasp to the stem with the fingers open [m/s]; null: the cruise speed "
+        "v_max_position. A pad that meets the stem strikes a near-immovable body (a stem pushed "
+        "near its hanging point), and the impact backdrives the 3 N m forearm roll: row seed "
+        "301 struck at 0.34 m/s and that joint ran at 1.58x its speed limit for a tick; the "
+        "same strike capped at 0.20 / 0.18 / 0.15 / 0.12 m/s gave 0.80 / 1.15 / 0.37 / 0.16x "
+        "(project's choice where set).",
+    )
 
 
 class ThresholdConfig(StrictModel):

@@ -199,15 +199,19 @@ class Skills:
 
     # ---- Cartesian motions ------------------------------------------------------------------
     def _trajectory(self, start: np.ndarray, goal: Pose, angle_scale: float = 1.0,
-                    carrying: bool = False, transit: bool = False):
+                    carrying: bool = False, transit: bool = False, approach: bool = False):
         """Ruckig segment from ``start`` to ``goal`` at the scenario's limits: accelerations
-        scaled while ``carrying``, cruise speeds scaled in an empty-hand ``transit``."""
+        scaled while ``carrying``, cruise speeds scaled in an empty-hand ``transit``, the
+        linear cruise speed capped by ``limits.approach_speed_mps`` on a grasp ``approach``."""
         lim = self.cfg.limits
         goal_t = np.eye(4)
         goal_t[:3, :3], goal_t[:3, 3] = goal.rotation, goal.position
         accel = lim.carry_acceleration_factor if carrying else 1.0
         speed = lim.transit_speed_factor if transit else 1.0
-        return CartesianTrajectory(start, goal_t, speed * lim.v_max_position,
+        v_max = speed * lim.v_max_position
+        if approach and lim.approach_speed_mps is not None:
+            v_max = min(v_max, lim.approach_speed_mps)
+        return CartesianTrajectory(start, goal_t, v_max,
                                    accel * lim.a_max_position,
                                    speed * angle_scale * lim.v_max_angle,
                                    accel * angle_scale * lim.a_max_angle)
@@ -219,14 +223,15 @@ class Skills:
         transit = wp.name == "pre_grasp" and not self.carrying
         if wp.right is not None:
             trajs["right"] = self._trajectory(self.u.poses["right"], wp.right,
-                                              carrying=self.carrying, transit=transit)
+                                              carrying=self.carrying, transit=transit,
+                                              approach=wp.name == "grasp")
         if wp.left is not None:
             # the supporting tool carries nothing while it takes up its place or leaves
             free = wp.name in ("pre_grasp", "release")
             scale = self.cfg.motion.support_angle_limit_factor if free else 1.0
             trajs["left"] = self._trajectory(self.u.poses["left"], wp.left, scale,
                                              carrying=self.carrying and not free,
-                                             transit=free)
+                                             transit=free, approach=wp.name == "grasp")
         follow = None if reference is None else self._reference_blend(np.asarray(reference))
         return Segment(trajs, follow, max((tr.duration for tr in trajs.values()), default=0.0))
 

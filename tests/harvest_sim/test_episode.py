@@ -389,6 +389,36 @@ def test_empty_hand_transits_are_faster_by_their_factor(tmp_path: Path) -> None:
         p.disconnect(client)
 
 
+def test_the_grasp_approach_keeps_its_speed_cap(tmp_path: Path) -> None:
+    """``limits.approach_speed_mps`` caps the tool's speed on the grasp approach only: the
+    targets of a grasp segment never move faster than the cap, and a transport of the same
+    length keeps the cruise speed."""
+    import pybullet as p
+
+    client, episode, wp, _ = _episode_with_waypoint(tmp_path, "single_arm", 0.8)
+    skills = episode.skills
+    try:
+        cap = 0.12
+        skills.cfg = episode.cfg.model_copy(update={"limits": episode.cfg.limits.model_copy(
+            update={"approach_speed_mps": cap})})
+        lim = skills.cfg.limits
+        length = np.linalg.norm(wp.right.position - skills.u.poses["right"][:3, 3])
+        approach = skills.segment(dataclasses.replace(wp, name="grasp"), None)
+        transport = skills.segment(wp, None)
+        assert approach.duration == pytest.approx(length / cap + cap / lim.a_max_position,
+                                                  rel=1e-3)
+        assert transport.duration == pytest.approx(
+            length / lim.v_max_position + lim.v_max_position / lim.a_max_position, rel=1e-3)
+        traj = approach.trajs["right"]
+        times = np.arange(0.0, approach.duration, skills.dt)
+        points = np.array([traj.sample(t)[0] for t in times])
+        speeds = np.linalg.norm(np.diff(points, axis=0), axis=1) / skills.dt
+        assert speeds.max() <= cap * 1.001
+        assert speeds.max() > 0.95 * cap
+    finally:
+        p.disconnect(client)
+
+
 def test_refined_plan_starts_from_the_postures_of_the_first_plan(tmp_path: Path,
                                                                  monkeypatch) -> None:
     """After the look-again the cut point moves by millimetres: every waypoint of the new plan
