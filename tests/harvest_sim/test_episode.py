@@ -363,18 +363,25 @@ def test_a_move_led_by_one_tool_leaves_the_other_going_on(tmp_path: Path) -> Non
         p.disconnect(client)
 
 
+def _skills_with_limits(tmp_path: Path, **limits):
+    """(client, episode, skills, waypoint 0.8 m away) of a single-arm episode whose skills use
+    the scenario's trajectory limits updated with ``limits``."""
+    client, episode, wp, _ = _episode_with_waypoint(tmp_path, "single_arm", 0.8)
+    skills = episode.skills
+    skills.cfg = episode.cfg.model_copy(update={"limits": episode.cfg.limits.model_copy(
+        update=limits)})
+    return client, episode, skills, wp
+
+
 def test_empty_hand_transits_are_faster_by_their_factor(tmp_path: Path) -> None:
     """``limits.transit_speed_factor`` scales the cruise speeds of the move to the pre-grasp
     only: a long move at cruise speed is that much shorter as a pre-grasp than as a transport
     (the hand carries a bunch there) or a grasp approach."""
     import pybullet as p
 
-    client, episode, wp, _ = _episode_with_waypoint(tmp_path, "single_arm", 0.8)
-    skills = episode.skills
+    factor = 1.5
+    client, episode, skills, wp = _skills_with_limits(tmp_path, transit_speed_factor=factor)
     try:
-        factor = 1.5
-        skills.cfg = episode.cfg.model_copy(update={"limits": episode.cfg.limits.model_copy(
-            update={"transit_speed_factor": factor})})
         transport = skills.segment(wp, None).duration
         approach = skills.segment(dataclasses.replace(wp, name="grasp"), None).duration
         pre_grasp = skills.segment(dataclasses.replace(wp, name="pre_grasp"), None).duration
@@ -395,12 +402,9 @@ def test_the_grasp_approach_keeps_its_speed_cap(tmp_path: Path) -> None:
     length keeps the cruise speed."""
     import pybullet as p
 
-    client, episode, wp, _ = _episode_with_waypoint(tmp_path, "single_arm", 0.8)
-    skills = episode.skills
+    cap = 0.12
+    client, episode, skills, wp = _skills_with_limits(tmp_path, approach_speed_mps=cap)
     try:
-        cap = 0.12
-        skills.cfg = episode.cfg.model_copy(update={"limits": episode.cfg.limits.model_copy(
-            update={"approach_speed_mps": cap})})
         lim = skills.cfg.limits
         length = np.linalg.norm(wp.right.position - skills.u.poses["right"][:3, 3])
         approach = skills.segment(dataclasses.replace(wp, name="grasp"), None)
