@@ -221,17 +221,18 @@ class Skills:
         posture and swivel targets towards ``reference`` (an IK posture at ``wp``)."""
         trajs = {}
         transit = wp.name == "pre_grasp" and not self.carrying
+        approach = wp.name == "grasp"
         if wp.right is not None:
             trajs["right"] = self._trajectory(self.u.poses["right"], wp.right,
                                               carrying=self.carrying, transit=transit,
-                                              approach=wp.name == "grasp")
+                                              approach=approach)
         if wp.left is not None:
             # the supporting tool carries nothing while it takes up its place or leaves
             free = wp.name in ("pre_grasp", "release")
             scale = self.cfg.motion.support_angle_limit_factor if free else 1.0
             trajs["left"] = self._trajectory(self.u.poses["left"], wp.left, scale,
                                              carrying=self.carrying and not free,
-                                             transit=free, approach=wp.name == "grasp")
+                                             transit=free, approach=approach)
         follow = None if reference is None else self._reference_blend(np.asarray(reference))
         return Segment(trajs, follow, max((tr.duration for tr in trajs.values()), default=0.0))
 
