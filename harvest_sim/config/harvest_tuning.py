@@ -112,6 +112,20 @@ class HarvestIkConfig(StrictModel):
     lift_margin_m: float = Field(
         0.02, ge=0.0, le=0.2,
         description="Distance the reference postures keep from the torso lift's limits [m].")
+    lift_held_alternative: bool = Field(
+        True,
+        description="Each crate-side posture (transport, pre-release, release) is also solved "
+        "with the torso lift held where the previous waypoint's posture has it, and that one is "
+        "used when it is nearer in joint time: the lift is the slowest joint (0.07 m/s on the "
+        "farming robot), and the IK otherwise often moved it 0.1-0.17 m on the way to the crate "
+        "(a 2-2.6 s joint-space transport; single-arm seed 0, its rightmost bunch).")
+    approach_max_joint_time_s: float | None = Field(
+        0.5, gt=0.0, le=10.0,
+        description="When the grasp posture is farther than this in joint time from the "
+        "pre-grasp posture [s], the pre-grasp is solved again with the torso lift where the "
+        "grasp has it, and used when the approach is then shorter (project's choice: a 0.12 m "
+        "approach takes about 0.5 s; near the arm's reach the grasp posture raised the lift "
+        "0.12 m, 1.7 s at its 0.07 m/s, single-arm seeds 0, 1 and 6); null: never.")
     cache_max_joint_time_s: float = Field(
         1.5, gt=0.0, le=60.0,
         description="A cached box-side posture is reused only this close in joint time to the "
@@ -129,6 +143,11 @@ class HarvestMotionConfig(StrictModel):
     recovery_speed_fraction: float = Field(
         0.8, gt=0.0, le=1.0,
         description="A joint-space recovery moves at up to this fraction of the speed limits.")
+    joint_space_from_here: bool = Field(
+        True,
+        description="A transit the controller's rollout does not reach is made in joint space "
+        "to the nearer (in joint time) of its planned IK posture and one solved from where the "
+        "arm is (as after a real stall); false: always the planned one.")
     recovery_timeout_s: float = Field(
         2.0, gt=0.0, le=60.0,
         description="A joint-space recovery gives up this long after its motion ends [s].")

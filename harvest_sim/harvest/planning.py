@@ -101,20 +101,41 @@ class HarvestPlanning:
                                  else self.ik_cfg.approach_clearance_m]
 
     def solve(self, wp: Waypoint, seed_q: np.ndarray, q_preferred: np.ndarray, box_side: bool,
-              free_left: bool, **options: Any) -> IkResult:
+              free_left: bool, held: tuple[str, ...] = (), **options: Any) -> IkResult:
         """Collision-aware IK of the torso and the active arms for ``wp``'s tool poses;
-        ``free_left``: the left tool's orientation is free."""
+        ``free_left``: the left tool's orientation is free; ``held``: joints kept at their
+        ``seed_q`` values."""
         targets = {}
         for side, pose in (("right", wp.right), ("left", wp.left)):
             if pose is not None:
                 t = np.eye(4)
                 t[:3, :3], t[:3, 3] = pose.rotation, pose.position
                 targets[self.ctl.tcp[side]] = t
-        return solve_ik(self.model, targets, seed_q, self.ik_joints, q_preferred=q_preferred,
-                        limit_margin=self._margins,
+        keep = [i for i, n in enumerate(self.ik_joints) if n not in held]
+        return solve_ik(self.model, targets, seed_q, [self.ik_joints[i] for i in keep],
+                        q_preferred=q_preferred, limit_margin=self._margins[keep],
                         position_only=[self.ctl.tcp["left"]] if free_left and wp.left is not None
                         else [], constraints=self.constraints(box_side),
-                        joint_scales=self._scales, **options)
+                        joint_scales=self._scales[keep], **options)
+
+    def lift_held(self, wp: Waypoint, q_prev: np.ndarray, q_found: np.ndarray,
+                  free_left: bool) -> np.ndarray:
+        """``q_found``, or a posture for ``wp`` with the torso lift where ``q_prev`` has it when
+        that one is nearer ``q_prev`` in joint time (``ik.lift_held_alternative``).
+
+        The lift is the slowest joint (the farming robot's 0.07 m/s): a crate-side posture that
+        the IK reaches by moving it 0.1-0.17 m makes the transit wait for it (2-2.6 s), while
+        the arm alone reaches the same pose with the lift where it is."""
+        lift = self.ctl.profile.lift
+        if not self.ik_cfg.lift_held_alternative or lift is None or lift not in self.ik_joints:
+            return q_found
+        res = self.solve(wp, q_prev, q_prev, True, free_left=free_left, held=(lift,),
+                         restarts=self.ik_cfg.restarts,
+                         rng=np.random.default_rng([self.seed, 11]))
+        if res.converged and self.ctl.joint_time(q_prev, res.q) < \
+                self.ctl.joint_time(q_prev, q_found):
+            return res.q
+        return q_found
 
     def random_starts(self, q: np.ndarray) -> list[np.ndarray]:
         rng = np.random.default_rng([self.seed, 7])
@@ -176,8 +197,11 @@ class HarvestPlanning:
                   first: IkResult | None = None,
                   hints: dict[str, tuple[float, np.ndarray]] | None = None) -> Plan:
         """An IK posture for every waypoint, each seeded from the previous one (see the module
-        docstring); crate-side waypoints try the episode's turn first, then the others."""
+        docstring); crate-side waypoints try the episode's turn first, then the others. A
+        refined plan (``hints``: the first plan's postures) keeps the first plan's choices of
+        the lift (:meth:`lift_held`, :meth:`_approach_lift`) and starts from them."""
         q = np.asarray(q_now, float).copy()
+        slow_choices = hints is None
         out_wps: list[Waypoint] = []
         refs: list[np.ndarray] = []
         if cache.release_yaw is None and any(w.name == "pre_release" for w in wps):
@@ -197,6 +221,8 @@ class HarvestPlanning:
                 off, ref = cached
                 yaw_offset = off
                 out_wps.append(turn_waypoint(wp, off) if off else wp)
+                if slow_choices:
+                    ref = self.lift_held(out_wps[-1], q, ref, free_left=True)
                 refs.append(ref)
                 solved[wp.name] = (off, ref)
                 q = ref
@@ -236,6 +262,9 @@ class HarvestPlanning:
                                   f"m, clearance margin {best.min_constraint_margin:.3f} m)",
                                   vine_side=not box_side)
             cand, res, off = found
+            if box_side and slow_choices:
+                res = dataclasses.replace(res, q=self.lift_held(
+                    cand, q, res.q, free_left=rel_rot is None or not cand.coordinated))
             if box_side:
                 yaw_offset = off
                 cache.release_yaw = off
@@ -251,7 +280,36 @@ class HarvestPlanning:
             refs.append(res.q)
             solved[wp.name] = (off, res.q)
             q = res.q
+        if slow_choices:
+            self._approach_lift(out_wps, refs, solved)
         return Plan(out_wps, refs, deg, solved)
+
+    def _approach_lift(self, wps: list[Waypoint], refs: list[np.ndarray],
+                       solved: dict[str, tuple[float, np.ndarray]]) -> None:
+        """The pre-grasp posture re-solved with the torso lift where the grasp posture has it,
+        when the approach between them would move the slow joints for longer than
+        ``ik.approach_max_joint_time_s`` (in place on ``refs`` and ``solved``).
+
+        Near the arm's reach the grasp posture, solved from the pre-grasp one, raises the lift
+        by up to 0.12 m to go the last 0.12 m; the 0.5 s approach then waits 1.7 s for the lift
+        (the tool 6 cm behind its segment). With the lift already there at the pre-grasp, it
+        moves during the transit and the look again instead, and the approach is the arm's."""
+        lift, limit = self.ctl.profile.lift, self.ik_cfg.approach_max_joint_time_s
+        names = [w.name for w in wps]
+        if limit is None or lift is None or lift not in self.ik_joints \
+                or names[:2] != ["pre_grasp", "grasp"]:
+            return
+        pre, grasp = refs[0], refs[1]
+        before = self.ctl.joint_time(pre, grasp)
+        if before <= limit:
+            return
+        # the left tool keeps the orientation its pre-grasp was planned with (dual: the
+        # relative pose held from there on was taken from it)
+        res = self.solve(wps[0], grasp, grasp, False, free_left=False, held=(lift,),
+                         restarts=self.ik_cfg.restarts, rng=np.random.default_rng([self.seed, 13]))
+        if res.converged and self.ctl.joint_time(res.q, grasp) < before:
+            refs[0] = res.q
+            solved["pre_grasp"] = (solved["pre_grasp"][0], res.q)
 
     def choose_release_yaw(self, wps: list[Waypoint]) -> float:
         """The tool's turn over the crate [rad]: among ``ik.release_yaw_offsets_deg`` whose

@@ -339,9 +339,16 @@ class Skills:
         rollout = self.roll_out(wp, ref) if self.regulator is None else None
         if rollout is not None and not rollout.arrives:
             self.stalls_predicted += 1
-            log.info("%s: the controller's rollout stalls; joint-space motion to its IK posture "
-                     "%.1f s away", wp.name, self.ctl.joint_time(self.robot.q_d, ref))
-            self.move_joints(ref, f"{wp.name}_joint_space", motion.recovery_timeout_s,
+            q_now = np.asarray(self.robot.q_d, float)
+            # the arm may have left the planned branch on the way here (the HQP moves the
+            # redundant joints as its tasks need): a posture solved from where it is can be
+            # seconds nearer (single-arm seed 13: 3.0 s to the planned release posture)
+            goal = self.planning.recovery_posture(wp, ref, q_now) \
+                if motion.joint_space_from_here else ref
+            log.info("%s: the controller's rollout stalls; joint-space motion to an IK posture "
+                     "%.1f s away (the planned one: %.1f s)", wp.name,
+                     self.ctl.joint_time(q_now, goal), self.ctl.joint_time(q_now, ref))
+            self.move_joints(goal, f"{wp.name}_joint_space", motion.recovery_timeout_s,
                              motion.recovery_speed_fraction, trapezoid=True, watch=watch)
             return
         self._rollout = rollout

@@ -1,0 +1,176 @@
+"""Planning around the slowest joint (the torso lift, 0.07 m/s on the farming robot).
+
+A bunch near the right arm's reach (single-arm seed 0, its rightmost bunch): without these
+choices the grasp posture raised the lift 0.12 m over the 0.12 m approach (1.7 s of lift motion
+in a 0.5 s segment) and the crate-side postures lowered it 0.17 m again (a 2.6 s joint-space
+transport). The tests check the postures the planner returns, not times on a clock.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from control.spatial import matrix_to_quat, quat_error
+from harvest_sim.harvest.episode import HarvestEpisode
+from harvest_sim.harvest.planning import BOX_SIDE, PlanCache
+from harvest_sim.scenario import load_scenario
+
+# the single-arm scenario's geometry (robot placement, crate), one bunch, small images
+_SCENARIO = """schema: harvest-sim/scenario/1
+name: slow_joint
+robot: farming_robot
+world:
+  row: {canopy_height_m: [1.70, 1.80]}
+  box: {size_m: [0.30, 0.40, 0.16], offset_m: [0.62, -0.17]}
+  bunches: {count: [1, 1], span_m: 0.2, centre_offset_m: 0.15, lateral_offset_m: [-0.2, -0.16],
+            drop_m: [0.20, 0.32]}
+  leaves: {canopy_density_per_m2: 5.0, near_bunch: [0, 0]}
+  placement: {distance_from_row_m: 0.95, along_row_m: 0.0}
+camera: {width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
+         scan: {views: 1, span_m: 0.0, target_height_m: 1.40}}
+harvest:
+  mode: single_arm
+  prerelease_height_m: 0.12
+"""
+#: the scan's estimate of single-arm seed 0's rightmost bunch (world) [m] and its length [m]
+FAR_CUT_POINT = np.array([0.758, -0.2018, 1.5071])
+FAR_LENGTH_M = 0.195
+#: the torso lift where that candidate started (the crate-side motions before it had lowered
+#: it to near its lower limit) [m]
+START_LIFT_M = 0.011
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    import pybullet as p
+
+    path = Path(tmp_path_factory.mktemp("slow")) / "slow_joint.yaml"
+    path.write_text(_SCENARIO)
+    client = p.connect(p.DIRECT)
+    try:
+        yield HarvestEpisode(load_scenario(path), 0, client, record=False)
+    finally:
+        p.disconnect(client)
+
+
+def _plan(episode, **ik):
+    planning = episode.planning
+    saved = planning.ik_cfg
+    planning.ik_cfg = saved.model_copy(update=ik)
+    try:
+        q = np.asarray(episode.ready_q, float).copy()
+        q[episode.model.q_index(episode.profile.lift)] = START_LIFT_M
+        return planning.plan(FAR_CUT_POINT, episode.crate(0), FAR_LENGTH_M, q, PlanCache())
+    finally:
+        planning.ik_cfg = saved
+
+
+def _reaches(episode, wp, q) -> bool:
+    pose = episode.model.frame_pose(episode.controller.tcp["right"], q)
+    e_p = np.linalg.norm(pose[:3, 3] - wp.right.position)
+    e_o = np.linalg.norm(quat_error(wp.right.quat, matrix_to_quat(pose[:3, :3])))
+    return bool(e_p < 2e-3 and e_o < 2e-3)
+
+
+def _lift(episode, q) -> float:
+    return float(q[episode.model.q_index(episode.profile.lift)])
+
+
+def test_near_the_reach_the_approach_is_the_arms_not_the_lifts(episode) -> None:
+    jt = episode.controller.joint_time
+    limit = episode.planning.ik_cfg.approach_max_joint_time_s
+    assert limit == pytest.approx(0.5)
+    old = _plan(episode, approach_max_joint_time_s=None, lift_held_alternative=False)
+    # the case exists: solved from the pre-grasp posture, the grasp one raises the lift
+    assert jt(old.postures[0], old.postures[1]) > limit
+    assert _lift(episode, old.postures[1]) - _lift(episode, old.postures[0]) > 0.05
+    new = _plan(episode)
+    pre, grasp = new.postures[0], new.postures[1]
+    assert _lift(episode, pre) == pytest.approx(_lift(episode, grasp), abs=1e-9)
+    assert jt(pre, grasp) < jt(old.postures[0], old.postures[1])
+    # the same tool poses, with the IK's clearances
+    assert [w.name for w in new.waypoints] == [w.name for w in old.waypoints]
+    assert _reaches(episode, new.waypoints[0], pre)
+    assert float(np.min(episode.planning.constraints(False)(pre)[0])) >= -1e-3
+    assert new.solutions["pre_grasp"][1] is pre
+
+
+def test_crate_side_postures_keep_the_lift_where_the_arm_reaches(episode) -> None:
+    jt = episode.controller.joint_time
+
+    def crate_side(plan):
+        names = [w.name for w in plan.waypoints]
+        k = names.index("post_grasp")
+        chain = plan.postures[k:]
+        return (sum(jt(a, b) for a, b in zip(chain, chain[1:])),
+                sum(abs(_lift(episode, b) - _lift(episode, a)) for a, b in zip(chain, chain[1:])),
+                [(w, q) for w, q in zip(plan.waypoints, plan.postures) if w.name in BOX_SIDE])
+
+    t_old, lift_old, _ = crate_side(_plan(episode, lift_held_alternative=False))
+    t_new, lift_new, postures = crate_side(_plan(episode))
+    assert t_new < t_old
+    assert lift_new < lift_old
+    assert lift_old > 0.05   # the case exists: the IK alone moves the lift on the crate side
+    constraints = episode.planning.constraints(True)
+    for wp, q in postures:
+        assert _reaches(episode, wp, q), wp.name
+        assert float(np.min(constraints(q)[0])) >= -1e-3, wp.name
+
+
+def test_lift_held_keeps_the_lift_and_is_used_only_when_nearer(episode) -> None:
+    planning, jt = episode.planning, episode.controller.joint_time
+    plan = _plan(episode, lift_held_alternative=False)
+    names = [w.name for w in plan.waypoints]
+    k = names.index("transport")
+    prev, found, wp = plan.postures[k - 1], plan.postures[k], plan.waypoints[k]
+    held = planning.lift_held(wp, prev, found, free_left=True)
+    if held is not found:
+        assert _lift(episode, held) == pytest.approx(_lift(episode, prev), abs=1e-9)
+        assert jt(prev, held) < jt(prev, found)
+        assert _reaches(episode, wp, held)
+    # a posture already nearer than any lift-held one is kept
+    assert planning.lift_held(wp, found, found, free_left=True) is found
+    saved = planning.ik_cfg
+    planning.ik_cfg = saved.model_copy(update={"lift_held_alternative": False})
+    try:
+        assert planning.lift_held(wp, prev, found, free_left=True) is found
+    finally:
+        planning.ik_cfg = saved
+
+
+def test_a_predicted_stall_goes_in_joint_space_to_the_nearer_posture(episode, monkeypatch) -> None:
+    """When the controller's rollout does not reach a transit waypoint, the joint-space motion
+    goes to a posture solved from where the arm is when that is nearer than the planned one (the
+    arm may have left the planned branch on the way there)."""
+    from harvest_sim.harvest.skills import Rollout
+    from harvest_sim.planner import Pose, Waypoint
+
+    skills, planning, jt = episode.skills, episode.planning, episode.controller.joint_time
+    q_now = np.asarray(episode.robot.q_d, float).copy()
+    tool = episode.model.frame_pose(episode.controller.tcp["right"], q_now)
+    wp = Waypoint("transport", Pose.from_matrix(tool[:3, :3], tool[:3, 3] + [0.0, 0.0, -0.03]),
+                  None, False, 0.02, 0.05)
+    # the planned posture: the same tool pose with the torso turned 0.6 rad (1.2 s at the
+    # torso yaw's 0.5 rad/s), the arm on another branch
+    yaw = episode.model.q_index("torso_yaw_joint")
+    start = q_now.copy()
+    start[yaw] += 0.6
+    res = planning.solve(wp, start, start, True, free_left=True, held=("torso_yaw_joint",))
+    assert res.converged
+    far = res.q
+    assert jt(q_now, far) > 1.0
+    goals = []
+    monkeypatch.setattr(skills, "roll_out", lambda wp, ref: Rollout(arrives=False))
+    monkeypatch.setattr(skills, "move_joints", lambda goal, *args, **kwargs: goals.append(goal))
+    skills.move_or_recover(wp, far)
+    (goal,) = goals
+    assert jt(q_now, goal) < jt(q_now, far)
+    assert _reaches(episode, wp, goal)
+    motion = skills.cfg.motion
+    monkeypatch.setattr(skills, "cfg", skills.cfg.model_copy(update={
+        "motion": motion.model_copy(update={"joint_space_from_here": False})}))
+    skills.move_or_recover(wp, far)
+    assert goals[-1] is far
