@@ -148,6 +148,14 @@ class HarvestMotionConfig(StrictModel):
         description="A transit the controller's rollout does not reach is made in joint space "
         "to the nearer (in joint time) of its planned IK posture and one solved from where the "
         "arm is (as after a real stall); false: always the planned one.")
+    predict_regulated_stalls: bool = Field(
+        True,
+        description="Dual arm: a transit while the supporting tool follows its wrist load is "
+        "also rolled out (without that regulator, which moves the support by centimetres: "
+        "harvest.dual_arm.support_travel_m) and made in joint space from the start when the "
+        "rollout stalls; false: it is only ever finished in joint space after a real stall, "
+        "which costs its segment and transit_stall_s first (dual-arm seeds 13 and 17: 2-2.5 s "
+        "of a stalled Cartesian transport before a 2.7-3.4 s joint-space recovery).")
     recovery_timeout_s: float = Field(
         2.0, gt=0.0, le=60.0,
         description="A joint-space recovery gives up this long after its motion ends [s].")

@@ -291,13 +291,15 @@ class Skills:
                 raise Abandon("timeout", f"{wp.name} not reached within {deadline:.1f} s "
                               f"(|e_P| = {e_p:.3f} m, |e_O| = {e_o:.3f})")
 
-    def roll_out(self, wp: Waypoint, reference: np.ndarray) -> Rollout:
+    def roll_out(self, wp: Waypoint, reference: np.ndarray,
+                 lead: tuple[str, ...] | None = None) -> Rollout:
         """The controller's steps over the segment to ``wp``, before the robot moves.
 
         The controller integrates its own state q_d and never reads the measured q, so stepping
         it on a copy of the input with the targets :meth:`move` will set is exactly the motion
         the robot is about to command (bit for bit; the segment then replays the steps). It stops
-        when the tools arrive after the segment's end, or ``motion.transit_stall_s`` after it."""
+        when the tools arrive after the segment's end, or ``motion.transit_stall_s`` after it.
+        ``lead``: as in :meth:`move`, the tools whose arrival counts (default: all)."""
         self.finish_background()
         seg = self.segment(wp, reference)
         m, dt, k0 = self.model, self.dt, self.robot.k
@@ -306,13 +308,15 @@ class Skills:
         u.coordinated = wp.coordinated
         end = u.copy()
         seg.apply(end, seg.duration)
-        goals = [end.poses[s] for s in seg.trajs]
-        frames = [self.ctl.tcp[s] for s in seg.trajs]
+        ends = [s for s in seg.trajs if lead is None or s in lead]
+        goals = [end.poses[s] for s in ends]
+        frames = [self.ctl.tcp[s] for s in ends]
+        arrival = max((seg.trajs[s].duration for s in ends), default=seg.duration)
         out = Rollout()
         n_steps = int(math.ceil((seg.duration + self.cfg.motion.transit_stall_s) / dt))
         for k in range(n_steps + 1):
             tau = (k0 + k) * dt - k0 * dt  # as move() computes it from the runner's clock
-            if tau >= seg.duration and all(wp.within(*pose_errors(goal, pose))
+            if tau >= arrival and all(wp.within(*pose_errors(goal, pose))
                                            for goal, pose in zip(goals, m.frame_poses(frames, q))):
                 out.arrives = True
                 break
@@ -336,7 +340,10 @@ class Skills:
             self.move(wp, ref, watch=watch, lead=lead)
             return
         motion = self.cfg.motion
-        rollout = self.roll_out(wp, ref) if self.regulator is None else None
+        # with a regulator (the dual arm's support following its wrist load) the rollout cannot
+        # be replayed, but without it it still says whether the harvesting tool gets there
+        rollout = self.roll_out(wp, ref, lead) \
+            if self.regulator is None or motion.predict_regulated_stalls else None
         if rollout is not None and not rollout.arrives:
             self.stalls_predicted += 1
             q_now = np.asarray(self.robot.q_d, float)
@@ -351,7 +358,7 @@ class Skills:
             self.move_joints(goal, f"{wp.name}_joint_space", motion.recovery_timeout_s,
                              motion.recovery_speed_fraction, trapezoid=True, watch=watch)
             return
-        self._rollout = rollout
+        self._rollout = rollout if self.regulator is None else None
         try:
             self.move(wp, ref, timeout_s=motion.transit_stall_s, watch=watch, lead=lead)
             return

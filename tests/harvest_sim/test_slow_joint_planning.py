@@ -1,9 +1,11 @@
-"""Planning around the slowest joint (the torso lift, 0.07 m/s on the farming robot).
+"""What keeps a harvest cycle short: planning around the slowest joint, and the stall fallbacks.
 
 A bunch near the right arm's reach (single-arm seed 0, its rightmost bunch): without these
-choices the grasp posture raised the lift 0.12 m over the 0.12 m approach (1.7 s of lift motion
-in a 0.5 s segment) and the crate-side postures lowered it 0.17 m again (a 2.6 s joint-space
-transport). The tests check the postures the planner returns, not times on a clock.
+choices the grasp posture raised the torso lift (0.07 m/s) 0.12 m over the 0.12 m approach (1.7 s
+of lift motion in a 0.5 s segment) and the crate-side postures lowered it 0.17 m again (a 2.6 s
+joint-space transport). A transit the controller's rollout does not reach goes in joint space to
+the nearer of two postures; with the dual arm's support regulator it is still rolled out. The
+tests check postures and decisions, not times on a clock.
 """
 
 from __future__ import annotations
@@ -163,7 +165,7 @@ def test_a_predicted_stall_goes_in_joint_space_to_the_nearer_posture(episode, mo
     far = res.q
     assert jt(q_now, far) > 1.0
     goals = []
-    monkeypatch.setattr(skills, "roll_out", lambda wp, ref: Rollout(arrives=False))
+    monkeypatch.setattr(skills, "roll_out", lambda wp, ref, lead=None: Rollout(arrives=False))
     monkeypatch.setattr(skills, "move_joints", lambda goal, *args, **kwargs: goals.append(goal))
     skills.move_or_recover(wp, far)
     (goal,) = goals
@@ -174,3 +176,49 @@ def test_a_predicted_stall_goes_in_joint_space_to_the_nearer_posture(episode, mo
         "motion": motion.model_copy(update={"joint_space_from_here": False})}))
     skills.move_or_recover(wp, far)
     assert goals[-1] is far
+
+
+def test_a_rollout_counts_the_arrival_of_the_leading_tool_only(episode) -> None:
+    """A release ends when the harvesting tool is there (the other goes on to its park pose):
+    the rollout that predicts a stall asks the same of the tools it rolls out."""
+    from harvest_sim.planner import Pose, Waypoint
+
+    skills = episode.skills
+    q_now = np.asarray(episode.robot.q_d, float).copy()
+    right, left = episode.model.frame_poses([episode.controller.tcp[s] for s in ("right", "left")],
+                                            q_now)
+    # single arm: the left arm is locked, so its tool never reaches a target 5 cm away
+    wp = Waypoint("release", Pose.from_matrix(right[:3, :3], right[:3, 3] + [0.0, 0.0, -0.03]),
+                  Pose.from_matrix(left[:3, :3], left[:3, 3] + [0.0, 0.05, 0.0]), False, 0.01,
+                  0.03, action="release")
+    assert not skills.roll_out(wp, q_now).arrives
+    assert skills.roll_out(wp, q_now, lead=("right",)).arrives
+
+
+def test_a_regulated_transit_is_rolled_out_and_a_predicted_stall_goes_in_joint_space(
+        episode, monkeypatch) -> None:
+    """Dual arm, carrying: the support follows its wrist load (a regulator), so the rollout is
+    not replayed, but a stall it predicts still sends the transit into joint space at once
+    instead of after the stalled segment and ``motion.transit_stall_s``."""
+    from harvest_sim.harvest.skills import Rollout
+    from harvest_sim.planner import Pose, Waypoint
+
+    skills = episode.skills
+    q_now = np.asarray(episode.robot.q_d, float).copy()
+    tool = episode.model.frame_pose(episode.controller.tcp["right"], q_now)
+    wp = Waypoint("transport", Pose.from_matrix(tool[:3, :3], tool[:3, 3] + [0.0, 0.0, -0.03]),
+                  None, False, 0.02, 0.05)
+    calls: list[str] = []
+    monkeypatch.setattr(skills, "regulator", lambda u: None)
+    monkeypatch.setattr(skills, "roll_out",
+                        lambda wp, ref, lead=None: calls.append("roll_out") or Rollout(arrives=False))
+    monkeypatch.setattr(skills, "move_joints", lambda goal, phase, *a, **k: calls.append(phase))
+    monkeypatch.setattr(skills, "move", lambda *a, **k: calls.append("move"))
+    skills.move_or_recover(wp, q_now)
+    assert calls == ["roll_out", "transport_joint_space"]
+    calls.clear()
+    motion = skills.cfg.motion
+    monkeypatch.setattr(skills, "cfg", skills.cfg.model_copy(update={
+        "motion": motion.model_copy(update={"predict_regulated_stalls": False})}))
+    skills.move_or_recover(wp, q_now)
+    assert calls == ["move"]
