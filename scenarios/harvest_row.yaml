@@ -82,6 +82,11 @@ harvest:
   # tried once more (a first estimate 3-4 cm off misses; a later view sees the stem within 2 mm)
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: -0.15,
              new_estimate_retries: 1}
+  # the row keeps the planning its unseen seeds 400-419 were judged on (620/634 in the crate, no
+  # safety violation): the lift-held crate postures, the re-solved pre-grasp and the joint-space
+  # goal solved from where the arm is (the sections' cycle-time fixes) are off here
+  ik: {lift_held_alternative: false, approach_max_joint_time_s: null}
+  motion: {joint_space_from_here: false, predict_regulated_stalls: false}
   row:
     end_x_m: 10.3
     rescan: true
