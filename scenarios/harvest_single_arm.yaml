@@ -80,5 +80,9 @@ harvest:
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03}
+  # a descent into the crate that the controller's rollout does not finish lets the bunch go from
+  # the pre-release pose, 12 cm above the rim over the opening (project's choice; single-arm seed
+  # 13: 11.7 s -> 8.1 s for the bunch whose descent needed a 3.6 s joint-space detour)
+  motion: {release_from_above_on_stall: true}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}

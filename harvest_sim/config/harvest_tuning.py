@@ -156,6 +156,13 @@ class HarvestMotionConfig(StrictModel):
         "rollout stalls; false: it is only ever finished in joint space after a real stall, "
         "which costs its segment and transit_stall_s first (dual-arm seeds 13 and 17: 2-2.5 s "
         "of a stalled Cartesian transport before a 2.7-3.4 s joint-space recovery).")
+    release_from_above_on_stall: bool = Field(
+        False,
+        description="When the controller's rollout of the descent into the crate (the release "
+        "waypoint) stalls, the bunch is let go from the pre-release pose, prerelease_height_m "
+        "above the rim over the opening's centre, instead of after a joint-space motion to the "
+        "release posture (which can be a reconfiguration of the whole arm: 3.6 s on single-arm "
+        "seed 13); false: the joint-space motion.")
     recovery_timeout_s: float = Field(
         2.0, gt=0.0, le=60.0,
         description="A joint-space recovery gives up this long after its motion ends [s].")

@@ -328,6 +328,7 @@ class HarvestEpisode:
             "real_time_factor_cpu": sim_t / self.cpu_time_s if self.cpu_time_s else None,
             "joint_space_transits": {"predicted": skills.stalls_predicted,
                                      "after_stall": skills.stall_recoveries},
+            "releases_from_above": skills.releases_from_above,
             "head_views_limited": skills.head_views_limited,
         })
         ctl = self.controller

@@ -104,6 +104,8 @@ class Skills:
         self.phase_time: dict[str, float] = {}
         self.solver_failures_in_row = 0
         self.stalls_predicted = 0
+        #: releases let go from the pre-release pose because the descent's rollout stalled
+        self.releases_from_above = 0
         self.stall_recoveries = 0
         self.head_views_limited = 0
         self.views: list[dict] = []
@@ -345,6 +347,15 @@ class Skills:
         # be replayed, but without it it still says whether the harvesting tool gets there
         rollout = self.roll_out(wp, ref, lead) \
             if self.regulator is None or motion.predict_regulated_stalls else None
+        if rollout is not None and not rollout.arrives and wp.action == "release" \
+                and motion.release_from_above_on_stall:
+            # the hand is over the crate at its pre-release pose: the bunch is let go from
+            # there instead of after a joint-space detour (single-arm seed 13: a 3.6 s
+            # reconfiguration of the arm for the last 8 cm of the descent)
+            self.releases_from_above += 1
+            log.info("%s: the controller's rollout stalls; the bunch is let go from where the "
+                     "hand is", wp.name)
+            return
         if rollout is not None and not rollout.arrives:
             self.stalls_predicted += 1
             q_now = np.asarray(self.robot.q_d, float)

@@ -222,3 +222,35 @@ def test_a_regulated_transit_is_rolled_out_and_a_predicted_stall_goes_in_joint_s
         "motion": motion.model_copy(update={"predict_regulated_stalls": False})}))
     skills.move_or_recover(wp, q_now)
     assert calls == ["move"]
+
+
+def test_a_stalled_descent_lets_the_bunch_go_from_above(episode, monkeypatch) -> None:
+    """When the rollout of the descent into the crate stalls, the hand stays at its pre-release
+    pose (``motion.release_from_above_on_stall``): no joint-space detour, no Cartesian segment;
+    switched off, the joint-space motion runs; a stalled transport is never let go."""
+    from harvest_sim.harvest.skills import Rollout
+    from harvest_sim.planner import Pose, Waypoint
+
+    skills = episode.skills
+    q_now = np.asarray(episode.robot.q_d, float).copy()
+    tool = episode.model.frame_pose(episode.controller.tcp["right"], q_now)
+    below = Pose.from_matrix(tool[:3, :3], tool[:3, 3] + [0.0, 0.0, -0.08])
+    release = Waypoint("release", below, None, False, 0.01, 0.03, action="release")
+    transport = Waypoint("transport", below, None, False, 0.02, 0.05)
+    calls: list[str] = []
+    monkeypatch.setattr(skills, "roll_out", lambda wp, ref, lead=None: Rollout(arrives=False))
+    monkeypatch.setattr(skills, "move_joints", lambda goal, phase, *a, **k: calls.append(phase))
+    monkeypatch.setattr(skills, "move", lambda *a, **k: calls.append("move"))
+
+    def run(wp: Waypoint, on: bool) -> list[str]:
+        calls.clear()
+        motion = skills.cfg.motion.model_copy(update={"release_from_above_on_stall": on})
+        monkeypatch.setattr(skills, "cfg", skills.cfg.model_copy(update={"motion": motion}))
+        before = skills.releases_from_above
+        skills.move_or_recover(wp, q_now)
+        assert skills.releases_from_above == before + (calls == [])
+        return list(calls)
+
+    assert run(release, True) == []
+    assert run(release, False) == ["release_joint_space"]
+    assert run(transport, True) == ["transport_joint_space"]
