@@ -92,10 +92,8 @@ def recorded(tmp_path_factory) -> tuple[Path, list[np.ndarray]]:
     return tmp, video["v"].frames
 
 
-@pytest.mark.parametrize("fast", [True, False])
-def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded, fast) -> None:
-    """Every frame of the inline video drawn again from the recording (with and without the
-    ground filled in after the render, harvest_sim.fast_render)."""
+def _inline_vs_recorded(recorded, fast: bool) -> list[np.ndarray]:
+    """|inline frame - the frame rendered again from the recording| of every frame."""
     run_dir, inline = recorded
     replay = Replay(run_dir / REPLAY_FILE)
     assert len(replay) == len(inline) > 5
@@ -108,9 +106,16 @@ def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded, fast)
         for i, frame in enumerate(inline):
             again = renderer.render(i)
             assert again.shape == frame.shape
-            diffs.append(np.abs(again.astype(int) - frame.astype(int)))
+            diffs.append(np.abs(again.astype(int) - frame.astype(int)).max(axis=2))
     finally:
         renderer.close()
+    return diffs
+
+
+def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded) -> None:
+    """Every frame of the inline video drawn again from the recording with the world's own
+    bodies (``fast=False``)."""
+    diffs = _inline_vs_recorded(recorded, fast=False)
     # Equal pixel for pixel but for round-off: a state set from its recorded values (float64)
     # is the live state to ~1e-16 (PyBullet keeps a bunch's base at its centre of mass and
     # returns it through the inertial offset; the robot's links come from resetJointState's
@@ -118,12 +123,33 @@ def test_recorded_frames_equal_the_inline_frames_pixel_for_pixel(recorded, fast)
     # level, or its coverage to the surface beside it (then by many levels). Measured: 2 of 111
     # frames, 1-2 pixels each, by 1 level of 255; after the motion changes of the finger-stop
     # grasp verdict and the 0.03 rad joint margins, 4 of 111 frames, 1-2 pixels each, two of
-    # them by 21 and 72 levels (isolated pixels, far apart). Bound: at most 10 pixels of a
-    # frame, each frame's mean |difference| under 0.05 levels, on at most 5 % of the frames.
-    bad = [(i, int(d.max()), int(np.count_nonzero(d.any(2))), float(d.mean()))
+    # them by 21 and 72 levels (isolated pixels, far apart); since, 1 of 111 frames, 2 pixels.
+    # Bound: at most 10 pixels of a frame, each frame's mean |difference| under 0.05 levels,
+    # on at most 5 % of the frames.
+    bad = [(i, int(d.max()), int(np.count_nonzero(d)), float(d.mean()))
            for i, d in enumerate(diffs) if d.any()]
     assert all(pixels <= 10 and mean < 0.05 for _, _, pixels, mean in bad), bad
-    assert len(bad) <= 0.05 * len(inline), bad
+    assert len(bad) <= 0.05 * len(diffs), bad
+
+
+def test_fast_frames_match_the_inline_frames_within_a_level(recorded) -> None:
+    """The render workers' frames (``fast=True``: the ground filled in, the trellis split into
+    short triangles, harvest_sim.fast_render) against the inline video's, every frame."""
+    diffs = _inline_vs_recorded(recorded, fast=True)
+    h, w = diffs[0].shape
+    # The split trellis keeps the surface, its texture and its normals' directions at the
+    # vertices, but TinyRenderer normalizes each vertex normal before interpolating, so inside
+    # a split triangle the shading moves by round-off: pixels of the vine by 1 level of 255.
+    # Its new edges can also flip a pixel's coverage (a sub-triangle too thin for
+    # TinyRenderer's degenerate test), by many levels. Measured at this 320x180: up to 155
+    # pixels (0.27 %) of a frame by 1 level; 32 of 111 frames with 1-3 pixels by more (at most
+    # 72 levels, the round-off of the test above included); each frame's mean |difference| at
+    # most 0.005 levels. Bound: at most 0.5 % of a frame's pixels differ, at most 6 of them by
+    # more than a level, each frame's mean |difference| under 0.02 levels.
+    for i, d in enumerate(diffs):
+        assert np.count_nonzero(d) <= 0.005 * h * w, (i, np.count_nonzero(d))
+        assert np.count_nonzero(d > 1) <= 6, (i, np.count_nonzero(d > 1))
+        assert d.mean() < 0.02, (i, float(d.mean()))
 
 
 def test_render_from_other_cameras_with_workers(recorded, tmp_path) -> None:
@@ -187,7 +213,7 @@ def test_split_long_edges_keeps_the_surface_and_leaves_no_long_edge() -> None:
 
     mesh = trimesh.creation.cylinder(radius=0.01, segment=[[0, 0, 0], [3.0, 0, 0]], sections=6)
     uvs = np.tile([0.25, 0.75], (len(mesh.vertices), 1))
-    v, f, uv = split_long_edges(mesh.vertices, mesh.faces, uvs, 0.4)
+    v, f, uv, _ = split_long_edges(mesh.vertices, mesh.faces, uvs, 0.4)
     edges = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
     assert edges.max() <= 0.4 and len(f) > len(mesh.faces)
     split = trimesh.Trimesh(v, f, process=False)
