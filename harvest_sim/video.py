@@ -43,6 +43,15 @@ _TEXT_RGB = (255, 255, 255)
 _BANNER_RGB = (20, 24, 28)
 #: Direction towards the overview camera's light (project's choice).
 OVERVIEW_LIGHT = [0.4, -0.6, 1.0]
+#: libx264 preset of every video (project's choice, measured on 120 frames of the default
+#: scenario at 960×540 and quality 7 (CRF 15): ffmpeg's CPU per frame 27 ms with x264's
+#: default "medium", 20 "faster", 13 "veryfast"; the file sizes within 0.5 %; the decoded
+#: frames' PSNR against the raw ones 35.8, 35.6 and 35.3 dB, mean |Δ| 1.98, 2.07 and 2.13
+#: levels of 255). The encoder shares the cores with the render workers.
+ENCODER_PRESET = "veryfast"
+#: libx264's presets, fastest first.
+X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow",
+                "slower", "veryslow", "placebo")
 
 
 #: caption or status lines, or a function that makes them (called when a frame is due)
@@ -67,16 +76,19 @@ class VideoWriter:
         width, height: frame size [px]; rounded down to even numbers (yuv420p).
         fps: frames per second of the file [1/s].
         quality: imageio-ffmpeg quality 1–10 (10 best).
+        preset: libx264 preset (speed against compression at the same quality).
 
     Frames must be ``(height, width, 3)`` uint8 RGB; other sizes are resized, which costs time.
     """
 
     def __init__(self, path: str | Path, width: int, height: int, fps: float = 30.0,
-                 quality: int = 7) -> None:
+                 quality: int = 7, preset: str = ENCODER_PRESET) -> None:
         import imageio_ffmpeg  # imported here: only runs that ask for a video need ffmpeg
 
         if fps <= 0:
             raise VideoError(f"video fps {fps!r} must be positive; allowed: fps > 0")
+        if preset not in X264_PRESETS:
+            raise VideoError(f"video preset {preset!r}; allowed: {', '.join(X264_PRESETS)}")
         self.path = Path(path)
         self.width, self.height = _even_size(width, height)
         self.fps = float(fps)
@@ -86,7 +98,7 @@ class VideoWriter:
         self._gen: Any = imageio_ffmpeg.write_frames(
             str(self._tmp), (self.width, self.height), fps=self.fps, quality=quality,
             codec="libx264", macro_block_size=_MACRO_BLOCK, ffmpeg_log_level="error",
-            output_params=["-movflags", "+faststart"],
+            output_params=["-movflags", "+faststart", "-preset", str(preset)],
         )
         try:
             self._gen.send(None)  # start ffmpeg

@@ -121,3 +121,25 @@ def test_episode_video_takes_frames_at_the_simulated_rate(tmp_path: Path) -> Non
         assert img.std() > 5, "the rendered overview is not blank"
     finally:
         p.disconnect(client)
+
+
+@pytest.mark.parametrize("preset, subme", [(None, 2), ("veryfast", 2), ("medium", 7)])
+def test_writer_preset_reaches_the_encoder(tmp_path: Path, preset: str | None,
+                                           subme: int) -> None:
+    """Every frame is in the file, encoded with the preset's settings (x264 writes its
+    options into the stream: "veryfast", the default, searches sub-pixel motion at level 2,
+    "medium" at 7)."""
+    path = tmp_path / f"{preset}.mp4"
+    rng = np.random.default_rng(0)
+    kwargs = {} if preset is None else {"preset": preset}
+    with VideoWriter(path, 96, 64, fps=30, **kwargs) as writer:
+        for _ in range(12):
+            writer.write(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8))
+    assert _count_frames(path) == (12, (96, 64))
+    assert f" subme={subme} ".encode() in path.read_bytes()
+
+
+def test_writer_refuses_an_unknown_preset(tmp_path: Path) -> None:
+    with pytest.raises(VideoError, match="preset 'nonsense'; allowed: ultrafast, "):
+        VideoWriter(tmp_path / "bad.mp4", 64, 48, preset="nonsense")
+    assert not any(tmp_path.iterdir())
