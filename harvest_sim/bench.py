@@ -562,13 +562,13 @@ def run_bench(quick: bool = False, out: Path | None = None,
         if "render" in sections:
             from harvest_sim import bench_render
 
-            results += _section(bench_render.NAMES[:3],
+            results += _section(bench_render.FRAME_NAMES,
                                 lambda: bench_render.bench_frames(settings.frames))
-            results += (_section(bench_render.NAMES[3:],
+            results += (_section(bench_render.VIDEO_NAMES,
                                  lambda: bench_render.bench_video(workdir))
                         if settings.episodes else
                         [skipped_entry(n, "--quick: the README's first command takes minutes", vs)
-                         for n, vs in bench_render.NAMES[3:]])
+                         for n, vs in bench_render.VIDEO_NAMES])
     payload = {
         "schema": BENCH_SCHEMA,
         "quick": bool(quick),

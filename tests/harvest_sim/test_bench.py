@@ -22,8 +22,10 @@ EXPECTED = {
     ("episode_realtime_factor", None),
     ("episode_realtime_factor_video", None), ("sweep_1_worker", None),
     ("sweep_2_workers", "sweep_1_worker"), ("sweep_parallel_efficiency", None),
-    ("overview_frame", None), ("overview_frame_fast", "overview_frame"),
-    ("overview_frame_fast_pixels_differ", None), ("video_inline", None),
+    ("overview_frame", None), ("overview_frame_ground_fill", None),
+    ("overview_frame_fast", "overview_frame"), ("overview_frame_fast", "overview_frame_ground_fill"),
+    ("overview_frame_fast_pixels_differ", None), ("encode_frame_x264_medium", None),
+    ("encode_frame", "encode_frame_x264_medium"), ("video_inline", None),
     ("video_render_1_worker", "video_inline"), ("video_render_2_workers", "video_inline"),
     ("render_head_camera", None), ("video_frames_mean_abs_diff", None),
 }
