@@ -60,7 +60,7 @@ class RenderSpec:
     replay: str
     camera: str = "overview"
     size: tuple[int, int] | None = None
-    fast: bool = True   # harvest_sim.fast_render for overview frames (same pixels, faster)
+    fast: bool = True   # harvest_sim.fast_render for overview frames (faster; round-off)
 
 
 @dataclass
@@ -351,10 +351,11 @@ def render_video(run_dir: str | Path, out: str | Path | None = None, camera: str
     ``fps`` [1/s]: frames per second of the file (default: the recording's); the video plays at
     the recording's speed, recorded frames are held or skipped. ``workers``: local processes
     (0: this process); ``scheduler``: a Dask scheduler address instead; ``fast``: overview
-    frames through harvest_sim.fast_render (the same pixels, faster). Raises ScenarioError for
-    bad input; an interrupted render (KeyboardInterrupt) leaves no partial file. The workers are
-    spawned: a script that calls this with ``workers > 0`` needs the
-    ``if __name__ == "__main__":`` guard (multiprocessing's rule for the spawn start method).
+    frames through harvest_sim.fast_render (faster; the vine's pixels move by round-off, see
+    there). Raises ScenarioError for bad input; an interrupted render (KeyboardInterrupt)
+    leaves no partial file. The workers are spawned: a script that calls this with
+    ``workers > 0`` needs the ``if __name__ == "__main__":`` guard (multiprocessing's rule for
+    the spawn start method).
     """
     from harvest_sim.video import VideoWriter, _even_size
 
