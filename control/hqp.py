@@ -110,7 +110,7 @@ from control.dls import (
 )
 from control.exceptions import ControlError, TaskDefinitionError
 from control.kinematics import _FastFunction
-from control.native import compile_function
+from control.native import STEP_COMPILE_FLAGS, compile_function, native_step_enabled
 from control.solution import HqpResult
 from control.tasks.base import Bounds, BuildContext, Equality, Inequality, Task
 
@@ -306,7 +306,11 @@ class HqpController:
         native: compile the problem function (kinematics and every task: most of the step's
             arithmetic) and :meth:`task_value_and_jacobian`'s functions to native code, cached on
             disk (:mod:`control.native`; ~5 s once per machine and hierarchy, then ~5× faster
-            per call, same results). Without a C compiler they stay interpreted.
+            per call, same results). Without a C compiler they stay interpreted. With DAQP the
+            whole step graph is compiled too (~3 s more, ~15-20 % faster per step, the same
+            output bit for bit; a step whose C code stops or whose level fails is taken again
+            by the interpreted graph, :attr:`native_step_declined`; ``$HARVEST_SIM_NATIVE_STEP=0``
+            switches it off).
 
     Parameters are named ``"<task>.<field>"`` (see :attr:`param_names`); ``step`` and
     :meth:`set_params` accept a dict of them or keywords ``<task>__<field>=value``. Values persist
@@ -375,6 +379,7 @@ class HqpController:
         self._quaternion_params = frozenset(
             name for name in self.ctx.params.names
             if name.rsplit(".", 1)[-1].endswith("quaternion"))
+        problem = self._problem
         if self.native:
             self._problem = compile_function(self._problem)
         # the damping callbacks of every step graph built (primary and fallback): Python objects
@@ -382,10 +387,19 @@ class HqpController:
         self._damping_funs: list = []
         with _quiet_stdout():  # qpOASES prints its licence banner when a solver is made
             self._build_step()
+        #: the primary step runs as compiled C (:meth:`_compile_step`)
+        self.native_step = False
+        #: steps the compiled C answered but the interpreted graph took (:meth:`_native_step_declined`)
+        self.native_step_declined = 0
+        if self.native and self._problem is not problem:
+            self._compile_step()
         self._p = self.ctx.params.defaults()
         self._q_buf = np.zeros(self.nq)
         self._out_buf = np.zeros(self._n_out)
         self._buf, self._eval = self._bind(self._step_fun, self._out_buf)
+        if self.native_step:  # the same step interpreted, for the steps the C code cannot take
+            self._interp_buf, self._interp_eval = self._bind(self._step_interpreted,
+                                                             self._out_buf)
         self._level_solvers: dict[int, ca.Function] = {}
         # compiled task values (and Jacobians) by task name(s), built on first use
         self._value_funs: dict[str, ca.Function] = {}
@@ -409,6 +423,19 @@ class HqpController:
             with _quiet_stdout():  # first call sets qpOASES up (banner again)
                 self._fallback_eval()
             self.solver, self._opts, self._step_fun = primary
+
+    def _compile_step(self) -> None:
+        """The primary step graph as native code (``native`` with DAQP, no damping callback,
+        ``$HARVEST_SIM_NATIVE_STEP`` not ``0``); otherwise it stays interpreted."""
+        if self.solver != "daqp" or self._damping_funs or not native_step_enabled():
+            log.debug("HQP step stays interpreted (solver %s, %d damping callbacks)",
+                      self.solver, len(self._damping_funs))
+            return
+        step = compile_function(self._step_fun, flags=STEP_COMPILE_FLAGS, link=(self._problem,),
+                                daqp=True)
+        self.native_step = step is not self._step_fun
+        self._step_interpreted = self._step_fun
+        self._step_fun = step
 
     def _bind(self, fun: ca.Function, out: np.ndarray):
         buf, evaluate = fun.buffer()
@@ -858,6 +885,10 @@ class HqpController:
                 _evaluate(self._eval)
         else:
             _evaluate(self._eval)
+            if self.native_step and self._native_step_declined():
+                self.native_step_declined += 1
+                self._out_buf[:] = np.nan
+                _evaluate(self._interp_eval)
         elapsed = time.perf_counter() - t0
         result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
         if result.ok or self._fallback_eval is None:
@@ -877,6 +908,22 @@ class HqpController:
         log.warning("HQP %s", status)
         return HqpResult(result.zeta, result.level_slack_norms, result.active_rows, status, False,
                          elapsed, self.level_names, result.failed_level)
+
+    def _native_step_declined(self) -> bool:
+        """True when the compiled step's answer is not used and the interpreted step is taken
+        instead, so that every step returns what the interpreted graph returns:
+
+        * the C code stopped (non-zero return: a level's DAQP set-up failed, e.g. a Hessian
+          DAQP cannot factor; the plugin instead reports that level failed and goes on);
+        * some level failed (rare: the failure path is left to the graph the failure
+          handling was measured on);
+        * a parameter is NaN (the plugin refuses NaN bounds by raising; the C code has no such
+          check)."""
+        n, nl = self.nzeta, len(self._plans)
+        if self._buf.ret() != 0:
+            return True
+        oks = self._out_buf[n + nl : n + 2 * nl]
+        return not bool((oks > 0.5).all()) or math.isnan(self._p.sum())
 
     def _unpack(self, out: np.ndarray, elapsed: float, warn: bool = True) -> HqpResult:
         n, nl = self.nzeta, len(self._plans)

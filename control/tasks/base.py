@@ -200,9 +200,23 @@ class ParameterRegistry:
             ) from None
 
     def pack(self, values: dict, out: np.ndarray) -> None:
-        """Write ``values`` (name → scalar/array) into the packed vector ``out`` in place."""
+        """Write ``values`` (name → scalar/array) into the packed vector ``out`` in place.
+
+        Called every control tick with some forty entries: a Python float or a float array of
+        the right size is written without the generic conversion (the same values either way).
+        """
+        params = self._params
         for name, value in values.items():
-            p = self._lookup(name)
+            p = params.get(name)
+            if p is None:
+                p = self._lookup(name)  # raises, naming the near ones
+            kind = type(value)
+            if kind is float and p.size == 1:
+                out[p.offset] = value
+                continue
+            if kind is np.ndarray and value.dtype == np.float64 and value.size == p.size > 1:
+                out[p.offset : p.offset + p.size] = value.reshape(-1)
+                continue
             arr = np.asarray(value, dtype=float).reshape(-1)
             if arr.size == 1 and p.size > 1:
                 arr = np.full(p.size, float(arr[0]))
