@@ -15,14 +15,16 @@ Entries:
   points, on the matrices of the same step; its time is the solve only), on the seed's FR safety
   hierarchy (§3.1.2.1: limits > wall > self-collision > sinusoid, the hierarchy of
   ``tools/bench_hqp.py``) along a run where q_d integrates the HQP output; ``hqp_step_native``
-  (the same step with its problem function compiled to C, ``HqpController(native=True)``) vs
-  ``hqp_step``; plus ``hqp_growth``: the step's cost against the number of self-collision rows
-  and of levels;
+  (the same step with its problem function compiled to C) vs ``hqp_step``, and
+  ``hqp_step_native_step`` (the whole step compiled, ``HqpController(native=True)``) vs both;
+  plus ``hqp_growth``: the step's cost against the number of self-collision rows and of levels;
 * ``kinematics_both_tools`` (``RobotModel.frame_jacobians`` for both TCPs, one call) vs
   ``pybullet_calculate_jacobian`` (two ``calculateJacobian`` calls for the same frames);
 * ``detect_frame`` vs ``render_frame`` (the head camera of the default scenario, 640×480), and
   ``render_frame_field`` (the same view with ``world.appearance: field``) vs ``render_frame``;
-* ``episode_realtime_factor`` of the default scenario without and with video;
+* ``episode_realtime_factor`` of the default scenario without and with video, and
+  ``hqp_step_harvest_native`` vs ``hqp_step_harvest_interpreted``: that episode's HQP step,
+  compiled and interpreted, on states captured from the episode;
 * ``sweep_2_workers`` vs ``sweep_1_worker`` on the same seeds, and their parallel efficiency;
 * section ``render`` (harvest_sim/bench_render.py): the overview frame before/after
   harvest_sim.fast_render, and the README's first command with the inline video vs recorded
@@ -31,6 +33,7 @@ Entries:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -233,30 +236,47 @@ def _hqp_run(model: Any, levels: list, steps: int, baselines: bool) -> dict[str,
 
 
 def _hqp_native_run(model: Any, levels: list, steps: int) -> dict[str, Any]:
-    """``hqp_step`` and the same controller with its problem function compiled to C
-    (``HqpController(native=True)``; compiled once, then cached), stepped alternately at the
-    same q_d along one run; also the largest difference of their ζ."""
+    """``hqp_step``, the same controller with its problem function compiled to C
+    (``HqpController(native=True)`` with ``$HARVEST_SIM_NATIVE_STEP=0``) and with its whole step
+    compiled (``native=True``; compiled once, then cached), stepped round-robin at the same q_d
+    along one run; also the largest difference of their ζ and whether the compiled step's
+    output equalled the interpreted one bit for bit at every step."""
+    from control import native as native_mod
     from control.hqp import HqpController
 
     plain = HqpController(model, levels, dt=CONTROL_DT_S)
+    saved = os.environ.get(native_mod.NATIVE_STEP_ENV)
+    os.environ[native_mod.NATIVE_STEP_ENV] = "0"
+    try:
+        problem_only = HqpController(model, levels, dt=CONTROL_DT_S, native=True)
+    finally:
+        if saved is None:
+            os.environ.pop(native_mod.NATIVE_STEP_ENV, None)
+        else:
+            os.environ[native_mod.NATIVE_STEP_ENV] = saved
+    t0 = time.perf_counter()
     native = HqpController(model, levels, dt=CONTROL_DT_S, native=True)
+    build_s = time.perf_counter() - t0
+    ctrls = {"hqp_step": plain, "hqp_step_native": problem_only, "hqp_step_native_step": native}
     q = model.home_q()
-    plain.step(q)
-    native.step(q)
-    times = {"hqp_step": np.empty(steps), "hqp_step_native": np.empty(steps)}
-    dz, clock = 0.0, time.perf_counter
+    for ctrl in ctrls.values():
+        ctrl.step(q)
+    times = {k: np.empty(steps) for k in ctrls}
+    keys, dz, identical, clock = list(ctrls), 0.0, True, time.perf_counter
     for i in range(steps):
-        order = (("hqp_step", plain), ("hqp_step_native", native))
         results = {}
-        for key, ctrl in (order if i % 2 == 0 else order[::-1]):
+        for key in keys[i % len(keys):] + keys[: i % len(keys)]:
+            ctrl = ctrls[key]
             ctrl.set_params({"sinusoid.time": CONTROL_DT_S * i})
             t0 = clock()
             results[key] = ctrl.step(q)
             times[key][i] = clock() - t0
-        dz = max(dz, float(np.abs(results["hqp_step_native"].zeta
-                                  - results["hqp_step"].zeta).max()))
+        for key in ("hqp_step_native", "hqp_step_native_step"):
+            dz = max(dz, float(np.abs(results[key].zeta - results["hqp_step"].zeta).max()))
+        identical = identical and bool(np.array_equal(problem_only._out_buf, native._out_buf))
         q = model.integrate(q, results["hqp_step"].zeta, CONTROL_DT_S)
-    return {**times, "dz": dz}
+    return {**times, "dz": dz, "identical": identical, "native_step": native.native_step,
+            "declined": native.native_step_declined, "build_s": build_s}
 
 
 def bench_hqp(settings: BenchSettings) -> tuple[list[dict], dict]:
@@ -289,13 +309,32 @@ def bench_hqp(settings: BenchSettings) -> tuple[list[dict], dict]:
     ]
     native = _hqp_native_run(model, levels, settings.hqp_steps)
     entries += [
-        time_entry("hqp_step", native["hqp_step"], note=f"{desc}; stepped alternately with "
-                   "hqp_step_native"),
+        time_entry("hqp_step", native["hqp_step"], note=f"{desc}; stepped round-robin with "
+                   "hqp_step_native and hqp_step_native_step"),
         time_entry("hqp_step_native", native["hqp_step_native"], "hqp_step", native["hqp_step"],
                    note=f"{desc}; the problem function compiled to C (HqpController(native="
-                        f"True), control.native); max |zeta - zeta_hqp_step| = "
-                        f"{native['dz']:.1e}"),
+                        f"True) with HARVEST_SIM_NATIVE_STEP=0, control.native); max |zeta - "
+                        f"zeta_hqp_step| = {native['dz']:.1e}"),
     ]
+    step_note = (f"{desc}; the whole step compiled to C with the casadi wheel's DAQP "
+                 f"(HqpController(native=True)): output bit-identical to hqp_step_native at "
+                 f"every step: {native['identical']}; steps re-taken interpreted: "
+                 f"{native['declined']}; controller build incl. compile or cache load "
+                 f"{native['build_s']:.1f} s")
+    entries.append(time_entry("hqp_step_native", native["hqp_step_native"],
+                              note=f"{desc}; stepped round-robin with hqp_step_native_step"))
+    if native["native_step"]:
+        entries += [
+            time_entry("hqp_step_native_step", native["hqp_step_native_step"], "hqp_step_native",
+                       native["hqp_step_native"], note=step_note),
+            time_entry("hqp_step_native_step", native["hqp_step_native_step"], "hqp_step",
+                       native["hqp_step"], note=step_note),
+        ]
+    else:
+        reason = ("the step stayed interpreted (no C compiler, no DAQP in the casadi wheel, or "
+                  "HARVEST_SIM_NATIVE_STEP=0)")
+        entries += [skipped_entry("hqp_step_native_step", reason, vs=vs)
+                    for vs in ("hqp_step_native", "hqp_step")]
     growth: dict[str, list] = {"self_collision_rows": [], "levels": []}
     all_pairs = list(levels[2].tasks[0].pairs)
     for rows in settings.growth_rows:
@@ -431,13 +470,17 @@ def bench_episodes(settings: BenchSettings, workdir: Path, seed: int = 0) -> lis
     names = ("episode_realtime_factor", "episode_realtime_factor_video")
     if not settings.episodes:
         return [skipped_entry(n, "--quick: a harvesting episode takes about a minute")
-                for n in names]
+                for n in names] + [skipped_entry("hqp_step_harvest_native", "--quick: the states "
+                                                 "come from a harvesting episode",
+                                                 vs="hqp_step_harvest_interpreted")]
     from harvest_sim.api import run_episode
     from harvest_sim.scenario import DEFAULT_SCENARIO
 
     out = []
     for name, video in zip(names, (False, True)):
-        _, report = run_episode(DEFAULT_SCENARIO, seed, workdir / name, video=video)
+        capture = _HqpStates() if not video else contextlib.nullcontext()
+        with capture:
+            _, report = run_episode(DEFAULT_SCENARIO, seed, workdir / name, video=video)
         summ = report.get("summary") or {}
         rtf = summ.get("real_time_factor")
         render_s = (report.get("video_render") or {}).get("wall_time_s")
@@ -455,7 +498,77 @@ def bench_episodes(settings: BenchSettings, workdir: Path, seed: int = 0) -> lis
                                        if render_s is not None else "")))
         if not video:
             out += stage_entries(report)
+            out += capture.entries(f"{DEFAULT_SCENARIO} seed {seed}")
     return out
+
+
+class _HqpStates:
+    """While active, keeps every ``EVERY``-th (q_d, parameters) of the HQP controllers whose step
+    is compiled (:attr:`control.hqp.HqpController.native_step`); :meth:`entries` then times the
+    episode's controller on them, its compiled step against the same graph interpreted."""
+
+    EVERY = 5  # project's choice: ~1,500 states of a harvesting episode
+
+    def __init__(self) -> None:
+        self.states: list[tuple[np.ndarray, np.ndarray]] = []
+        self.ctrl: Any = None
+
+    def __enter__(self) -> _HqpStates:
+        from control.hqp import HqpController
+
+        self._cls, self._orig, count = HqpController, HqpController._step, [0]
+        states = self
+
+        def step(ctrl, q_d, params=None, **kwargs):
+            result = states._orig(ctrl, q_d, params, **kwargs)
+            count[0] += 1
+            if ctrl.native_step and count[0] % states.EVERY == 0:
+                if ctrl is not states.ctrl:
+                    states.ctrl, states.states = ctrl, []
+                states.states.append((np.array(q_d, float), ctrl.param_vector))
+            return result
+
+        HqpController._step = step
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._cls._step = self._orig
+
+    def entries(self, what: str) -> list[dict]:
+        names = ("hqp_step_harvest_interpreted", "hqp_step_harvest_native")
+        ctrl = self.ctrl
+        if ctrl is None or not self.states:
+            return [skipped_entry(names[1], "the episode's HQP step was not compiled (no C "
+                                  "compiler, or HARVEST_SIM_NATIVE_STEP=0)", vs=names[0])]
+        runs = {}
+        for key, fun in zip(names, (ctrl._step_interpreted, ctrl._step_fun)):
+            out = np.zeros(ctrl._n_out)
+            buf, evaluate = ctrl._bind(fun, out)
+            runs[key] = (buf, evaluate, out, np.empty(len(self.states)))
+        differ, declined, clock = 0, 0, time.perf_counter
+        n, nl = ctrl.nzeta, len(ctrl.level_names)
+        for i, (q, p) in enumerate(self.states):
+            ctrl._q_buf[:] = q
+            ctrl._p[:] = p
+            for key in (names if i % 2 == 0 else names[::-1]):
+                _, evaluate, out, times = runs[key]
+                out[:] = np.nan
+                t0 = clock()
+                evaluate()
+                times[i] = clock() - t0
+            buf, _, out, _ = runs[names[1]]
+            # the states whose compiled answer the controller does not use (it re-takes them
+            # interpreted: HqpController._native_step_declined)
+            if buf.ret() != 0 or not bool((out[n + nl: n + 2 * nl] > 0.5).all()):
+                declined += 1
+            elif not np.array_equal(runs[names[0]][2], out, equal_nan=True):
+                differ += 1
+        note = (f"the controller of {what} on {len(self.states)} of its states (every "
+                f"{self.EVERY}th step), the compiled call alone; states whose output differs "
+                f"from the interpreted one's: {differ}; states the controller re-takes "
+                f"interpreted (a level failed, or the C code stopped): {declined}")
+        return [time_entry(names[0], runs[names[0]][3], note=note),
+                time_entry(names[1], runs[names[1]][3], names[0], runs[names[0]][3], note=note)]
 
 
 def stage_entries(report: dict) -> list[dict]:
@@ -542,7 +655,10 @@ def run_bench(quick: bool = False, out: Path | None = None,
                                  ("hqp_step", "hqp_step_per_level_calls"),
                                  ("hqp_step", "daqp_hierarchical"),
                                  ("hqp_step", "daqp_hierarchical_incl_matrices"),
-                                 ("hqp_step", None), ("hqp_step_native", "hqp_step")], hqp)
+                                 ("hqp_step", None), ("hqp_step_native", "hqp_step"),
+                                 ("hqp_step_native", None),
+                                 ("hqp_step_native_step", "hqp_step_native"),
+                                 ("hqp_step_native_step", "hqp_step")], hqp)
         if "kinematics" in sections:
             results += _section([("pybullet_calculate_jacobian", None),
                                  ("kinematics_both_tools", "pybullet_calculate_jacobian")],
@@ -553,7 +669,8 @@ def run_bench(quick: bool = False, out: Path | None = None,
                                 lambda: bench_perception(settings))
         if "episode" in sections:
             results += _section([("episode_realtime_factor", None),
-                                 ("episode_realtime_factor_video", None)],
+                                 ("episode_realtime_factor_video", None),
+                                 ("hqp_step_harvest_native", "hqp_step_harvest_interpreted")],
                                 lambda: bench_episodes(settings, workdir))
         if "sweep" in sections:
             results += _section([("sweep_1_worker", None), ("sweep_2_workers", "sweep_1_worker"),

@@ -16,7 +16,10 @@ EXPECTED = {
     ("hqp_step_per_level_calls", None), ("daqp_hierarchical", None),
     ("daqp_hierarchical_incl_matrices", None), ("hqp_step", "hqp_step_per_level_calls"),
     ("hqp_step", "daqp_hierarchical"), ("hqp_step", "daqp_hierarchical_incl_matrices"),
-    ("hqp_step", None), ("hqp_step_native", "hqp_step"), ("pybullet_calculate_jacobian", None),
+    ("hqp_step", None), ("hqp_step_native", "hqp_step"), ("hqp_step_native", None),
+    ("hqp_step_native_step", "hqp_step_native"), ("hqp_step_native_step", "hqp_step"),
+    ("hqp_step_harvest_native", "hqp_step_harvest_interpreted"),
+    ("pybullet_calculate_jacobian", None),
     ("kinematics_both_tools", "pybullet_calculate_jacobian"), ("render_frame", None),
     ("detect_frame", "render_frame"), ("render_frame_field", "render_frame"),
     ("episode_realtime_factor", None),
@@ -70,7 +73,8 @@ def test_missing_module_is_skipped_with_the_reason(monkeypatch):
     monkeypatch.setitem(sys.modules, "daqp", None)
     payload = bench.run_bench(quick=True, sections=["hqp"])
     assert {(e["name"], e["vs"]) for e in payload["results"]} == \
-        {k for k in EXPECTED if k[0].startswith(("hqp", "daqp"))}
+        {k for k in EXPECTED if k[0].startswith(("hqp", "daqp"))
+         and not k[0].startswith("hqp_step_harvest")}  # (from the episode section)
     for entry in payload["results"]:
         assert entry["skipped"] and "daqp" in entry["reason"]
 
