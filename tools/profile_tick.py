@@ -171,6 +171,11 @@ def profile_harvest(args: argparse.Namespace) -> None:
     print(f"world + controller build: {build:.2f} s (not in the episode's wall time)")
     print(f"report real_time_factor: {summ['real_time_factor']:.2f}; CPU-time real-time factor "
           f"{summ['sim_time_s'] / cpu:.2f} (sim {summ['sim_time_s']:.2f} s in {cpu:.2f} s CPU)")
+    hqp = getattr(episode.controller, "hqp", None)
+    if hqp is not None:
+        print(f"HQP step compiled to C: {getattr(hqp, 'native_step', False)} (steps re-taken "
+              f"interpreted: {getattr(hqp, 'native_step_declined', 0)}; "
+              "HARVEST_SIM_NATIVE_STEP=0 switches it off)")
     print(f"max measured |q̇|/q̇_max {results['safety']['max_velocity_ratio']:.5f}")
     print(_tracking(runner))
     safety = results["safety"]
