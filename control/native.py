@@ -116,7 +116,8 @@ def compile_function(fun: ca.Function, directory: Path | None = None, *,
                     str(exc).splitlines()[0] if str(exc) else exc)
         return fun
     name = f"{fun.name()}_{key.hexdigest()[:20]}"
-    directory = cache_dir() if directory is None else Path(directory)
+    # absolute: a library that links against this one records its path
+    directory = (cache_dir() if directory is None else Path(directory)).absolute()
     library = directory / f"{name}.so"
     try:
         if not library.exists():

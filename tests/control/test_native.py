@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import shutil
 import subprocess
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -189,3 +190,36 @@ def test_a_step_with_a_callback_is_not_compiled(monkeypatch):
     ctrl = HqpController(model, levels, native=True, damping={levels[-1].name: Damping()})
     assert calls == [False]  # the problem only
     assert not ctrl.native_step and ctrl.step(model.home_q()).ok
+
+
+@needs_cc
+def test_a_function_calling_a_compiled_one_links_against_its_library(tmp_path, monkeypatch,
+                                                                      caplog):
+    """An MX graph calling a compiled Function (the HQP step calls the problem function) is
+    compiled against that Function's library, recorded by absolute path (a relative cache
+    directory still loads from elsewhere); a callee that is not compiled keeps the graph
+    interpreted, with a warning."""
+    monkeypatch.chdir(tmp_path)
+    inner = native.compile_function(_small_function(), Path("cache"))  # relative on purpose
+    x, p = ca.MX.sym("x", 3), ca.MX.sym("p", 2)
+    value, jac = inner(x, p)
+    outer = ca.Function("outer", [x, p], [2.0 * value, ca.mtimes(jac.T, value)])
+    compiled = native.compile_function(outer, Path("cache"), link=(inner,))
+    assert compiled is not outer
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    library = native._LIBRARIES[compiled.name()]
+    assert library.is_absolute()
+    loaded = ca.external(compiled.name(), str(library))
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        xv, pv = rng.normal(size=3), rng.normal(size=2)
+        for a, b in zip(outer(xv, pv), loaded(xv, pv)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    plain = _small_function()
+    value, _ = plain(x, p)
+    with caplog.at_level(logging.WARNING, logger="control.native"):
+        out = native.compile_function(ca.Function("outer2", [x, p], [value]), Path("cache"),
+                                      link=(plain,))
+    assert out.name() == "outer2" and "not compiled" in caplog.text
