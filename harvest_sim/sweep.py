@@ -947,13 +947,28 @@ def _row_totals(records: dict[int, dict]) -> dict[str, Any]:
 
 def write_outputs(out_dir: Path, records: dict[int, dict], summary: dict,
                   plots: bool = True) -> dict[str, Path]:
-    """episodes.csv and the plots; returns their paths by name."""
+    """episodes.csv and the plots; returns their paths by name. Episodes of the Set-Based CLIK
+    add ``summary["set_based_activity"]`` and ``plots/set_based_active.png``
+    (:mod:`harvest_sim.set_activity`, the seed's Fig. 11 over the sweep)."""
     files = {"episodes_csv": write_csv(out_dir / "episodes.csv", records)}
     if plots and records:
         try:
             files.update(write_plots(out_dir / "plots", records, summary))
         except Exception as exc:  # plots are a convenience; the numbers are already written
             log.warning("sweep plots failed: %s: %s", type(exc).__name__, exc)
+    if records:
+        from harvest_sim.set_activity import sweep_set_based
+
+        try:
+            stats, path = sweep_set_based(out_dir, list(records), summary.get("scenario", ""),
+                                          figure=plots)
+        except Exception as exc:  # as the plots: the episodes' numbers are already written
+            log.warning("sweep set-based activity failed: %s: %s", type(exc).__name__, exc)
+            stats, path = None, None
+        if stats is not None:
+            summary["set_based_activity"] = stats
+        if path is not None:
+            files["set_based_active_png"] = path
     return files
 
 
