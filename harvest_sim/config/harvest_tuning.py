@@ -156,6 +156,13 @@ class HarvestMotionConfig(StrictModel):
         "rollout stalls; false: it is only ever finished in joint space after a real stall, "
         "which costs its segment and transit_stall_s first (dual-arm seeds 13 and 17: 2-2.5 s "
         "of a stalled Cartesian transport before a 2.7-3.4 s joint-space recovery).")
+    joint_path_clearance_m: float | None = Field(
+        None, ge=0.0, le=0.3,
+        description="Joint-space moves planned on the robot's model (harvest_sim/harvest/"
+        "joint_paths.py): the straight joint line is checked against the controller's wall and "
+        "self-collision distances with this clearance above their minima [m]; one that passes "
+        "below the minima themselves is made with the arms in sequence when that keeps them "
+        "better. None: every joint-space move is one straight line.")
     recovery_timeout_s: float = Field(
         2.0, gt=0.0, le=60.0,
         description="A joint-space recovery gives up this long after its motion ends [s].")

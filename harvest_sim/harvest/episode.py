@@ -338,6 +338,8 @@ class HarvestEpisode:
                       "hqp_level_failures": dict(ctl.level_failures),
                       "tick_wall_ms": self._tick_wall_ms(),
                       "kind": getattr(ctl, "kind", "hqp")}
+        if self.cfg.motion.joint_path_clearance_m is not None:  # planned joint-space moves
+            controller["joint_paths"] = list(skills.joint_paths)
         if hasattr(ctl, "activity"):  # CLIK: steps on which each set-based task was active
             controller["set_based_active_steps"] = dict(sorted(ctl.activity.items()))
         safety = safety_summary(self.runner.recorder.arrays(), self.runner.monitor,

@@ -23,6 +23,7 @@ from control.solution import HqpResult
 from control.spatial import matrix_to_quat, quat_error, wrap_angle
 from control.trajectory import CartesianTrajectory
 from harvest_sim.harvest.controller import SIDES, ControlInput
+from harvest_sim.harvest.joint_paths import plan_joint_path
 from harvest_sim.planner import Pose, Waypoint
 from harvest_sim.sensing import GripperState
 from harvest_sim.sim.runner import ControlStep, TickContext
@@ -107,6 +108,8 @@ class Skills:
         self.stall_recoveries = 0
         self.head_views_limited = 0
         self.views: list[dict] = []
+        #: the joint-space moves planned on the model (``motion.joint_path_clearance_m``)
+        self.joint_paths: list[dict] = []
         self._rollout: Rollout | None = None
         #: (segment, start time [s], sides): the rest of a segment whose move returned before
         #: these tools arrived (``move(..., lead=...)``); every tick samples it until it ends
@@ -384,7 +387,35 @@ class Skills:
         """Torso and arms to ``q_goal`` in joint space (feed-forward + gain in the operational
         level), then Cartesian holding there. Every joint follows one time scaling: a quintic,
         or with ``trapezoid`` the shortest trapezoid with acceleration ≤ joint_accel_per_s ×
-        each speed limit; ``speed_fraction``: the peak speed as a fraction of each limit."""
+        each speed limit; ``speed_fraction``: the peak speed as a fraction of each limit.
+
+        With ``motion.joint_path_clearance_m`` set, the move is planned on the robot's model
+        first (:mod:`harvest_sim.harvest.joint_paths`): a straight line that passes inside the
+        safety clearance is replaced by the arms in sequence; each leg is one such move."""
+        clearance = self.cfg.motion.joint_path_clearance_m
+        if clearance is None:
+            self._move_joints_leg(q_goal, phase, timeout_s, speed_fraction, trapezoid, watch)
+            return
+        self.finish_background()
+        margins = self.ctl.safety_margins(clearance)
+        start = np.asarray(self.robot.q_d, float).copy()
+        groups = {g: [self.model.q_index(n) for n in self.model.groups.get(g, [])]
+                  for g in ("torso", "arm_left", "arm_right")}
+        # a line that stays above the minima themselves is left to the safety level
+        path = plan_joint_path(margins, start, np.asarray(q_goal, float), groups,
+                               tolerance_m=clearance)
+        self.joint_paths.append({"t": self.t, "phase": phase, "order": path.order,
+                                 "deficit_m": path.deficit})
+        if path.order != "both" or path.deficit > 0.0:
+            log.info("%s: joint path %s (%.3f m inside the %.2f m clearance)", phase,
+                     path.order, path.deficit, clearance)
+        for leg in path.postures:
+            self._move_joints_leg(leg, phase, timeout_s, speed_fraction, trapezoid, watch)
+
+    def _move_joints_leg(self, q_goal: np.ndarray, phase: str, timeout_s: float,
+                         speed_fraction: float, trapezoid: bool,
+                         watch: Callable[[], str | None] | None) -> None:
+        """One straight joint-space move (:meth:`move_joints`)."""
         self.finish_background()
         self.phase = phase
         idx = self.ctl.joint_idx
