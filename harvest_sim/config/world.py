@@ -73,16 +73,6 @@ class RowConfig(StrictModel):
     post_radius_m: float = Field(0.05, gt=0.005, le=0.2, description="Post radius [m].")
     vine_spacing_m: float = Field(1.0, gt=0.2, le=5.0, description="Distance between trunks [m].")
     trunk_radius_m: float = Field(0.03, gt=0.005, le=0.1, description="Vine trunk radius [m].")
-    post_offset_m: float | None = Field(
-        None, ge=-10.0, le=10.0,
-        description="Along-row offset (world x) of one post from the robot's along-row position "
-        "[m], the others every post_spacing_m (where the robot stops relative to the trellis: "
-        "project's choice per scenario); None: a random phase from the episode seed.")
-    trunk_offset_m: float | None = Field(
-        None, ge=-10.0, le=10.0,
-        description="Along-row offset (world x) of one trunk from the robot's along-row "
-        "position [m], the others every vine_spacing_m; None: a random phase from the episode "
-        "seed.")
     wires_across: int = Field(
         3, ge=1, le=9, description="Number of wires along the row, spread across the canopy width."
     )

@@ -61,15 +61,8 @@ def sample_layout(cfg: WorldConfig, rng: np.random.Generator, centre_x: float) -
     x_min, x_max = centre_x - 0.5 * row.length_m, centre_x + 0.5 * row.length_m
     height = float(rng.uniform(*row.canopy_height_m))
     phase = float(rng.uniform(0.0, row.post_spacing_m))
-    trunk_phase = float(rng.uniform(0.0, row.vine_spacing_m))
-    # a scenario may fix where a post or a trunk stands relative to the robot (the draws above
-    # are made all the same, so every later random choice of the episode stays as it was)
-    robot_x = cfg.placement.along_row_m
-    if row.post_offset_m is not None:
-        phase = float((robot_x + row.post_offset_m - x_min) % row.post_spacing_m)
-    if row.trunk_offset_m is not None:
-        trunk_phase = float((robot_x + row.trunk_offset_m - x_min) % row.vine_spacing_m)
     post_x = np.arange(x_min + phase, x_max, row.post_spacing_m)
+    trunk_phase = float(rng.uniform(0.0, row.vine_spacing_m))
     trunk_x = np.arange(x_min + trunk_phase, x_max, row.vine_spacing_m)
     return RowLayout(x_min, x_max, height, post_x, trunk_x)
 
