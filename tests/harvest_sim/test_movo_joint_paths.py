@@ -1,0 +1,188 @@
+"""Issue 16: two-arm joint-space moves of the MOVO planned on its model
+(harvest_sim/harvest/joint_paths.py, ``harvest.motion.joint_path_clearance_m``).
+
+The postures are the controller's state at the start and the end of the pre-release joint-space
+move of ``movo_harvest_coordinated`` seed 0 (its earlier world): on the straight joint line the
+supporting forearm passes 7 cm inside a 5 cm clearance against the right upper arm. Also: the
+MOVO scenarios' ready and rescan postures lie outside the CLIK's activation bands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from control.kinematics import RobotModel
+from control.resources import robot_urdf
+from harvest_sim.harvest.clik_controller import build_harvest_controller
+from harvest_sim.harvest.joint_paths import leg_deficit, plan_joint_path
+from harvest_sim.harvest.skills import quintic
+from harvest_sim.robot_profile import RobotProfile
+from harvest_sim.scenario import load_scenario
+from harvest_sim.sim.robot import LOOP_SOLVER, SimRobot, SolverSettings
+from harvest_sim.sim.runner import ControlStep, PairSpec, Runner, SafetySpec, WallSpec
+
+ROOT = Path(__file__).resolve().parents[2]
+#: the deck top in the MOVO's base frame [m] (the crate calibration of the episodes)
+DECK_IN_BASE_M = 0.415
+#: the planning clearance tried (motion.joint_path_clearance_m; the IK's clearance) [m]
+CLEARANCE_M = 0.05
+START = {"torso_lift_joint": 0.08, "arm_left_1_joint": -0.078, "arm_left_2_joint": -0.258,
+         "arm_left_3_joint": -1.252, "arm_left_4_joint": -1.773, "arm_left_5_joint": 1.364,
+         "arm_left_6_joint": -2.373, "arm_left_7_joint": 1.635, "arm_right_1_joint": 0.831,
+         "arm_right_2_joint": -0.9, "arm_right_3_joint": -1.822, "arm_right_4_joint": -2.004,
+         "arm_right_5_joint": -0.878, "arm_right_6_joint": -1.995, "arm_right_7_joint": 0.596}
+GOAL = {"torso_lift_joint": 0.287, "arm_left_1_joint": -0.82, "arm_left_2_joint": -1.387,
+        "arm_left_3_joint": -0.654, "arm_left_4_joint": -1.694, "arm_left_5_joint": -1.903,
+        "arm_left_6_joint": -2.173, "arm_left_7_joint": 2.721, "arm_right_1_joint": 0.866,
+        "arm_right_2_joint": -0.41, "arm_right_3_joint": -0.402, "arm_right_4_joint": -1.304,
+        "arm_right_5_joint": 2.95, "arm_right_6_joint": -2.205, "arm_right_7_joint": -2.766}
+
+
+@pytest.fixture(scope="module")
+def coordinated():
+    sc = load_scenario(ROOT / "scenarios" / "movo_harvest_coordinated.yaml")
+    model = RobotModel.load("movo")
+    profile = RobotProfile.load(model)
+    ctl = build_harvest_controller(model, profile, sc.harvest, sc.control, DECK_IN_BASE_M,
+                                   sc.world.box.size_m[2])
+    groups = {g: [model.q_index(n) for n in model.groups.get(g, [])]
+              for g in ("torso", "arm_left", "arm_right")}
+    return sc, model, profile, ctl, groups
+
+
+def posture(model, joints: dict) -> np.ndarray:
+    q = model.home_q()
+    for name, value in joints.items():
+        q[model.q_index(name)] = value
+    return q
+
+
+def test_every_shipped_harvest_keeps_one_straight_line_per_joint_move() -> None:
+    # the default (none of them plans its joint moves: movo_harvest_coordinated measured it
+    # slower with no tick nearer the minima, see its scenario file)
+    for name in ("harvest_single_arm", "harvest_dual_arm", "harvest_row",
+                 "movo_harvest_coordinated", "movo_harvest_single_arm"):
+        assert load_scenario(ROOT / "scenarios" / f"{name}.yaml").harvest.motion \
+            .joint_path_clearance_m is None
+
+
+def test_sequenced_arms_keep_the_clearance_the_straight_line_breaks(coordinated) -> None:
+    sc, model, _, ctl, groups = coordinated
+    clearance = CLEARANCE_M
+    margins = ctl.safety_margins(clearance)
+    start, goal = posture(model, START), posture(model, GOAL)
+    allowed = np.zeros(len(np.asarray(margins(start)[0]).ravel()))
+    assert leg_deficit(margins, start, goal, allowed, samples=64) > 0.05
+    # the straight line passes below the minima themselves (deeper than the clearance)
+    path = plan_joint_path(margins, start, goal, groups, tolerance_m=clearance)
+    assert path.order in ("left_first", "right_first") and len(path.postures) == 2
+    assert np.array_equal(path.postures[-1], goal)
+    # densely along the planned legs: every wall and self-collision distance above its minimum
+    at_minimum = ctl.safety_margins(0.0)
+    q = start
+    for leg in path.postures:
+        for s in np.linspace(0.0, 1.0, 65):
+            assert float(np.min(at_minimum(q + s * (leg - q))[0])) > 0.0
+        q = leg
+    # a line tolerated that deep stays straight; one that keeps the clearance too
+    assert plan_joint_path(margins, start, goal, groups, tolerance_m=1.0).order == "both"
+    ready = posture(model, sc.harvest.ready_pose)
+    near = ready.copy()
+    near[groups["arm_right"][0]] += 0.1
+    assert plan_joint_path(margins, ready, near, groups).order == "both"
+
+
+def run_joint_path(sc, model, profile, ctl, q0: np.ndarray, legs: list[np.ndarray]):
+    """The CLIK harvest controller on the simulated MOVO through ``legs`` (joint-space moves as
+    the skills make them: a quintic at half the speed limits each); the runner's measured safety
+    distances and the joint error at the end."""
+    g = ctl.geometry
+    spec = SafetySpec(
+        walls=(WallSpec("deck_wall", profile.base_frame, tuple(g.wall_plane[0]), (0.0, 0.0, 1.0),
+                        {pt.label: pt for pt in g.wall_points}, g.wall_d_min),),
+        pairs=tuple(PairSpec(f"{a.label}|{b.label}", a, b, float(d))
+                    for (a, b), d in zip(g.pairs, g.pair_d_min)))
+    u = ctl.holding_input(q0)
+    idx = ctl.joint_idx
+
+    def controller(q_d, ctx) -> ControlStep:
+        res = ctl.step(q_d, u)
+        ctl.count(res)
+        ctl.next_input(u, res)
+        return ControlStep(np.asarray(res.zeta), bool(res.ok), str(res.status),
+                           float(res.solve_time_s), list(res.level_slack_norms))
+
+    client = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=client)
+        plant = SimRobot(robot_urdf("movo"), client)
+        solver = SolverSettings(iterations=int(sc.control.solver_iterations),
+                                residual_threshold=LOOP_SOLVER.residual_threshold)
+        runner = Runner(plant, model, sc.control, controller, safety=spec, solver=solver)
+        runner.reset(q0)
+        start = q0[idx].copy()
+        for leg in legs:
+            delta = leg[idx] - start
+            duration = max(0.5, 1.875 * float(np.max(np.abs(delta) / model.qdot_max[idx])) / 0.5)
+            for k in range(int(round((duration + 1.0) / runner.dt))):
+                pos, slope = quintic(k * runner.dt / duration)
+                u.joint_target, u.joint_velocity = start + pos * delta, slope / duration * delta
+                runner.tick()
+            start = leg[idx].copy()
+        data = runner.recorder.arrays()
+    finally:
+        p.disconnect(physicsClientId=client)
+    error = float(np.max(np.abs(data["q"][-1][idx] - legs[-1][idx])))
+    return data, runner.monitor, error
+
+
+def test_the_planned_two_arm_move_keeps_the_minima_on_the_simulated_robot(coordinated) -> None:
+    sc, model, profile, ctl, groups = coordinated
+    margins = ctl.safety_margins(CLEARANCE_M)
+    start, goal = posture(model, START), posture(model, GOAL)
+    path = plan_joint_path(margins, start, goal, groups, tolerance_m=CLEARANCE_M)
+    data, monitor, error = run_joint_path(sc, model, profile, ctl, start, path.postures)
+    pair_gap = data["self_collision_distance"] - monitor.pair_d_min
+    wall_gap = data["wall_distance"] - monitor.wall_d_min
+    assert float(np.min(pair_gap)) > 0.0, monitor.pair_names[int(np.argmin(np.min(pair_gap, 0)))]
+    assert float(np.min(wall_gap)) > 0.0
+    assert int(np.sum(data["self_contacts"] > 0)) == 0
+    assert error < 0.02  # at the goal, within the skills' ready tolerance [rad, m]
+
+
+def hold_band_m(sc) -> float:
+    """How far above its checked minimum a wall or self-collision distance must be for the
+    CLIK's set-based task to stay inactive [m]: the controller's margin, the safety threshold
+    (where an active task holds it) and the activation band."""
+    cc = sc.control.clik
+    return (sc.harvest.safety.controller_margin_m + cc.wall_safety_margin_m
+            + cc.wall_activation_margin_m)
+
+
+@pytest.mark.parametrize("name", ["movo_harvest_coordinated", "movo_harvest_single_arm"])
+def test_the_ready_and_rescan_postures_are_outside_the_clik_activation_band(name) -> None:
+    """A ready pose inside a set-based task's band is one the CLIK does not hold: the task pushes
+    the arm off it and every ready move runs to its timeout (measured at lift 0.30 m: the right
+    elbow 0.02 m above its wall minimum, ready moves of 13-23 s)."""
+    sc = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
+    model = RobotModel.load("movo")
+    ctl = build_harvest_controller(model, RobotProfile.load(model), sc.harvest, sc.control,
+                                   DECK_IN_BASE_M, sc.world.box.size_m[2])
+    at_minimum = ctl.safety_margins(0.0)
+    ready = posture(model, sc.harvest.ready_pose)
+    band = hold_band_m(sc)
+    assert float(np.min(at_minimum(ready)[0])) > band
+    rescan = ready.copy()
+    lift = model.q_index("torso_lift_joint")
+    rescan[lift] += sc.harvest.recovery.rescan_lift_m
+    assert float(np.min(at_minimum(rescan)[0])) > band
+    # and the lift itself stays below its own activation band
+    cc = sc.control.clik
+    assert rescan[lift] < model.q_upper[lift] - cc.lift_safety_margin_m - cc.lift_activation_margin_m
+    # the old ready lift fails the same check (the test can fail)
+    old = ready.copy()
+    old[lift] = 0.30
+    assert float(np.min(at_minimum(old)[0])) < band
