@@ -188,7 +188,9 @@ def active_tasks(path: Path, t: np.ndarray, active: np.ndarray, names: Sequence[
     ax.set_xlim(t[0], t[-1])
     ax.set_xlabel("t [s]")
     ax.grid(True, axis="x", alpha=0.3)
-    ax.set_title(title, fontsize=11)
+    # centred on the figure, not on the axes: long task labels push the axes right and an
+    # axes title ran off the image
+    fig.suptitle(title, fontsize=11)
     return _save(fig, path)
 
 
