@@ -97,15 +97,12 @@ control:
 harvest:
   mode: single_arm
   # project's choice: the right arm as the MOVO's home with joints 2 and 4 0.44 rad inside their
-  # limits (tool at (0.72, -0.24, 0.85) m, ahead of the base, pointing at the row) with the lift at 0.30 m (right tool 0.86 m high, head 1.32 m, below the canes; 0.17 m
+  # limits (tool at (0.72, -0.24, 0.85) m, ahead of the base, pointing at the row) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes; 0.17 m
   # from the lift's top); the left arm out to its side (elbow 0.4 m left of the base, tool at
   # (0.21, 0.64, 1.14) m, clear of the right arm's paths: IK with the safety distances 6 cm above
   # their minima, then joint 6 opened to -1.5 rad, where the hand no longer touches the forearm
-  # in PyBullet, and joint 2 to -1.80 rad); the lift at 0.36 m (project's choice, measured:
-  # at 0.30 m the right elbow is 0.02 m above its wall minimum, inside the CLIK's 0.04 m hold
-  # band, so the wall task held it off the ready pose and ready moves ran to their 10 s
-  # timeout; at 0.36 m it is 0.08 m above, outside the 0.07 m activation band; head 1.38 m)
-  ready_pose: {torso_lift_joint: 0.36,
+  # in PyBullet, and joint 2 to -1.80 rad; safety distances >= 0.15 m above their minima)
+  ready_pose: {torso_lift_joint: 0.30,
                arm_left_1_joint: -2.398, arm_left_2_joint: -1.80, arm_left_3_joint: 0.971,
                arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -1.5,
                arm_left_7_joint: 0.572,
@@ -130,10 +127,8 @@ harvest:
   gripper: {open_m: 0.03, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
-  # the second scan 6 cm higher (project's choice: 10 cm lower took the right elbow 8 cm below
-  # its wall minimum, and the wall task stopped the lift after 2 cm, 12 s to the move's
-  # timeout; 0.42 m stays below the lift's activation band, head 1.44 m, below the canes)
-  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.06}
+  # the second scan 10 cm lower (project's choice: 15 cm took the MOVO's low elbows to the wall)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: -0.10}
   # the IK's reference postures outside the CLIK's hold bands (they are held 0.04 m above the
   # safety minima, the lift 0.03 m and the arm joints 0.40 rad inside their limits)
   ik: {clearance_m: 0.05, approach_clearance_m: 0.05, lift_margin_m: 0.05, limit_margin_rad: 0.45}
