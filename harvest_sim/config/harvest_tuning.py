@@ -163,6 +163,13 @@ class HarvestMotionConfig(StrictModel):
         "above the rim over the opening's centre, instead of after a joint-space motion to the "
         "release posture (which can be a reconfiguration of the whole arm: 3.6 s on single-arm "
         "seed 13); false: the joint-space motion.")
+    joint_path_clearance_m: float | None = Field(
+        None, ge=0.0, le=0.3,
+        description="Joint-space moves planned on the robot's model (harvest_sim/harvest/"
+        "joint_paths.py): the straight joint line is checked against the controller's wall and "
+        "self-collision distances with this clearance above their minima [m]; one that passes "
+        "below the minima themselves is made with the arms in sequence when that keeps them "
+        "better. None: every joint-space move is one straight line.")
     recovery_timeout_s: float = Field(
         2.0, gt=0.0, le=60.0,
         description="A joint-space recovery gives up this long after its motion ends [s].")
