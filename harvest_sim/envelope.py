@@ -43,7 +43,6 @@ failed envelope still writes ``envelope.json`` with ``status`` and what is ``mis
 from __future__ import annotations
 
 import copy
-import io
 import logging
 import math
 import sys
@@ -57,7 +56,7 @@ import numpy as np
 import yaml
 
 from harvest_sim.exceptions import ScenarioError
-from harvest_sim.report import atomic_write_bytes, write_json
+from harvest_sim.report import atomic_write_bytes, write_figure_png, write_json
 from harvest_sim.sweep import (
     SWEEP_SCHEMA,
     EpisodeFn,
@@ -680,11 +679,7 @@ def write_plot(path: Path, env: dict[str, Any]) -> Path:
     for j in range(len(axes), grid.shape[1]):
         grid[1, j].set_axis_off()
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(Path(path), buf.getvalue())
-    return Path(path)
+    return write_figure_png(fig, path, dpi=100)
 
 
 def format_table(env: dict[str, Any]) -> str:

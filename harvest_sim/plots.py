@@ -17,7 +17,7 @@ matplotlib.use("Agg")  # headless: never open a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from harvest_sim.report import atomic_write_bytes  # noqa: E402
+from harvest_sim.report import write_figure_png  # noqa: E402
 
 LIMIT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.2}
 SAFETY_STYLE = {"color": "tab:orange", "linestyle": ":", "linewidth": 1.2}
@@ -47,18 +47,12 @@ def _finish_grid(fig, axes, n: int, rows: int, cols: int, title: str, path: Path
 
 
 def _save(fig, path: Path, grid: tuple[int, int] | None = None) -> Path:
-    import io
-
     path = Path(path)
     if grid is None:
         fig.tight_layout()
     else:
         _layout(fig, *grid)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return write_figure_png(fig, path, dpi=DPI)
 
 
 def _grid(n: int, max_cols: int = 4) -> tuple[int, int]:

@@ -88,6 +88,19 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
+def write_figure_png(fig: Any, path: Path, dpi: int) -> Path:
+    """Atomically write a laid-out matplotlib figure to ``path`` as PNG and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(Path(path), buf.getvalue())
+    return Path(path)
+
+
 def write_json(path: Path, payload: dict[str, Any]) -> None:
     """Atomically write a JSON document (numpy values converted, NaN as null)."""
     text = json.dumps(to_jsonable(payload), indent=2, allow_nan=False) + "\n"

@@ -18,7 +18,6 @@ lo|hi``, ``wall:<point>``, ``self:<pair>``) into the three kinds of task and dra
 
 from __future__ import annotations
 
-import io
 import logging
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from harvest_sim.report import atomic_write_bytes
+from harvest_sim.report import write_figure_png
 
 log = logging.getLogger(__name__)
 
@@ -138,11 +137,7 @@ def write_sweep_figure(path: Path, episodes: Mapping[int, Mapping[str, np.ndarra
                    "(green), where a task of that kind is active", fontsize=9)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(Path(path), buf.getvalue())
-    return Path(path)
+    return write_figure_png(fig, path, dpi=110)
 
 
 def sweep_set_based(out_dir: Path, seeds, scenario: str, figure: bool = True

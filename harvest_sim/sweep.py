@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 
 from harvest_sim.exceptions import HarvestSimError, ScenarioError
-from harvest_sim.report import REPORT_SCHEMA, atomic_write_bytes, write_json
+from harvest_sim.report import REPORT_SCHEMA, atomic_write_bytes, write_figure_png, write_json
 
 log = logging.getLogger(__name__)
 
@@ -999,11 +999,7 @@ def write_plots(plot_dir: Path, records: dict[int, dict], summary: dict) -> dict
     def save(fig: Any, name: str) -> Path:
         path = Path(plot_dir) / name
         fig.tight_layout()
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        plt.close(fig)
-        atomic_write_bytes(path, buf.getvalue())
-        return path
+        return write_figure_png(fig, path, dpi=110)
 
     rows = [row for rec in records.values() for row in bunch_rows(rec["report"])]
     out = {}
