@@ -144,9 +144,7 @@ class Skills:
             res = self.ctl.step(q_d, self.u)
         self.ctl.count(res)
         self.ctl.next_input(self.u, res)
-        return ControlStep(zeta=np.asarray(res.zeta), ok=bool(res.ok), status=str(res.status),
-                           solve_time_s=float(res.solve_time_s),
-                           level_slack_norms=list(res.level_slack_norms))
+        return ControlStep.of(res)
 
     def _replayed(self, q_d: np.ndarray) -> HqpResult | None:
         rollout = self._rollout

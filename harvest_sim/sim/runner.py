@@ -98,6 +98,14 @@ class ControlStep:
     level_slack_norms: Sequence[float] = ()
     active: Sequence[str] | None = None
 
+    @classmethod
+    def of(cls, result: Any, active: Sequence[str] | None = None) -> ControlStep:
+        """The step of a controller's result (control.solution.HqpResult or the CLIK's: ``zeta``,
+        ``ok``, ``status``, ``solve_time_s``, ``level_slack_norms``)."""
+        return cls(zeta=np.asarray(result.zeta), ok=bool(result.ok), status=str(result.status),
+                   solve_time_s=float(result.solve_time_s),
+                   level_slack_norms=list(result.level_slack_norms), active=active)
+
 
 Controller = Callable[[np.ndarray, "TickContext"], ControlStep]
 """``controller(q_d, ctx) -> ControlStep``: one high-level step from the controller's state q_d."""

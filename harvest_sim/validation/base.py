@@ -303,8 +303,7 @@ class ValidationCase:
             for task, rows in res.active_rows.items():
                 self.activity[task] = self.activity.get(task, 0) + 1
                 ctx.runner.recorder.series(f"active_rows:{task}", ["count"], [len(rows)])
-            return ControlStep(res.zeta, res.ok, res.status, res.solve_time_s,
-                               list(res.level_slack_norms))
+            return ControlStep.of(res)
 
         return controller
 

@@ -147,8 +147,7 @@ class MovoTrayCase(CoordinatedCase):
                         active[len(self.limit_names) + w[int(r) % n_points]] = 1.0
             ctx.runner.recorder.series("set_active", self.set_names, active)
             names = [n for n, a in zip(self.set_names, active) if a]
-            return ControlStep(res.zeta, res.ok, res.status, res.solve_time_s,
-                               list(res.level_slack_norms), active=names)
+            return ControlStep.of(res, active=names)
 
         return controller
 

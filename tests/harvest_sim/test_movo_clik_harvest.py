@@ -108,8 +108,7 @@ def test_clik_harvest_controller_reaches_towards_a_target_with_the_joint_limit_h
             res = ctl.step(q_d, u)
             ctl.count(res)
             ctl.next_input(u, res)
-            return ControlStep(np.asarray(res.zeta), bool(res.ok), str(res.status),
-                               float(res.solve_time_s), list(res.level_slack_norms))
+            return ControlStep.of(res)
 
         runner = Runner(plant, model, sc.control, controller)
         runner.reset(q0)

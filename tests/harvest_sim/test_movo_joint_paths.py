@@ -112,8 +112,7 @@ def run_joint_path(sc, model, profile, ctl, q0: np.ndarray, legs: list[np.ndarra
         res = ctl.step(q_d, u)
         ctl.count(res)
         ctl.next_input(u, res)
-        return ControlStep(np.asarray(res.zeta), bool(res.ok), str(res.status),
-                           float(res.solve_time_s), list(res.level_slack_norms))
+        return ControlStep.of(res)
 
     client = p.connect(p.DIRECT)
     try:

@@ -105,8 +105,7 @@ def drive_to_crossed(upper_arm_radius_m: float | None) -> tuple[float, float]:
             res = ctl.step(q_d, u)
             ctl.next_input(u, res)
             gaps.append(min(plant.closest_distance(a, b) for a, b in TOUCHING))
-            return ControlStep(np.asarray(res.zeta), bool(res.ok), str(res.status),
-                               float(res.solve_time_s), list(res.level_slack_norms))
+            return ControlStep.of(res)
 
         from harvest_sim.sim.runner import PairSpec, SafetySpec
 
