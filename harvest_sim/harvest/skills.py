@@ -348,8 +348,8 @@ class Skills:
         # be replayed, but without it it still says whether the harvesting tool gets there
         rollout = self.roll_out(wp, ref, lead) \
             if self.regulator is None or motion.predict_regulated_stalls else None
-        if rollout is not None and not rollout.arrives and wp.action == "release" \
-                and motion.release_from_above_on_stall:
+        stalls = rollout is not None and not rollout.arrives
+        if stalls and wp.action == "release" and motion.release_from_above_on_stall:
             # the hand is over the crate at its pre-release pose: the bunch is let go from
             # there instead of after a joint-space detour (single-arm seed 13: a 3.6 s
             # reconfiguration of the arm for the last 8 cm of the descent)
@@ -357,7 +357,7 @@ class Skills:
             log.info("%s: the controller's rollout stalls; the bunch is let go from where the "
                      "hand is", wp.name)
             return
-        if rollout is not None and not rollout.arrives:
+        if stalls:
             self.stalls_predicted += 1
             q_now = np.asarray(self.robot.q_d, float)
             # the arm may have left the planned branch on the way here (the HQP moves the
