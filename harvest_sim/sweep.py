@@ -892,8 +892,35 @@ def summarize(records: dict[int, dict], seeds: Sequence[int], *, wall_time_s: fl
         "episode_wall_time_s": distribution(walls),
         "episodes_per_hour": ran / wall_time_s * 3600.0 if ran and wall_time_s > 0 else None,
         "per_seed": per_seed,
+        "controller": _controller_totals(records.values()),
         **_row_totals(records),
     }
+
+
+def _controller_totals(records: Iterable[dict]) -> dict[str, Any]:
+    """The HQP's step quality pooled over the episodes (issue 16, item 4): steps whose ζ skipped a
+    level (a level's QP failed and the step kept the levels above it), by level, their share of
+    all steps sent to the robot, and the largest change of ζ between two ticks."""
+    steps, by_level = 0, {}
+    step_abs, step_norm = [], []
+    for rec in records:
+        ctl = rec["report"].get("controller")
+        if not isinstance(ctl, dict):
+            continue
+        steps += int(ctl.get("hqp_steps") or 0)
+        for level, n in (ctl.get("hqp_level_failures") or {}).items():
+            by_level[level] = by_level.get(level, 0) + int(n)
+        step_abs.append(ctl.get("zeta_step_max_abs"))
+        step_norm.append(ctl.get("zeta_step_max_norm"))
+    failed = sum(by_level.values())
+    return {"hqp_steps": steps, "level_failure_steps": failed,
+            "level_failure_share": failed / steps if steps else None,
+            "level_failures": by_level,
+            "zeta_step_max_abs": distribution(step_abs),
+            "zeta_step_max_norm": distribution(step_norm),
+            "note": "level_failure_share: steps with a failed HQP level / steps sent to the "
+                    "robot; zeta_step_max_*: per episode, the largest |Δζ| between two ticks "
+                    "(max over joints [rad/s or m/s] and the norm)"}
 
 
 def _row_totals(records: dict[int, dict]) -> dict[str, Any]:
@@ -1081,12 +1108,23 @@ def format_table(summary: dict) -> str:
         ("safety violations", f"{summary['safety']['violations_total']} "
                               f"({summary['safety']['episodes_with_violations']} episodes)"),
         ("minimum margins", ", ".join(f"{k} {v:.3g}" for k, v in margins.items()) or "n/a"),
+        ("HQP level failures", _level_line(summary.get("controller") or {})),
         ("real-time factor", _rtf_line(summary)),
         ("wall time", f"{summary['wall_time_s']:.1f} s" +
          (f", {eph:.1f} episodes/hour" if eph else "")),
     ]
     width = max(len(k) for k, _ in lines)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in lines)
+
+
+def _level_line(ctl: dict) -> str:
+    """Steps with a failed HQP level (share of all steps) and the largest |Δζ| per tick."""
+    if not ctl.get("hqp_steps"):
+        return "n/a"
+    top = (ctl.get("zeta_step_max_abs") or {}).get("max")
+    return (f"{ctl['level_failure_steps']}/{ctl['hqp_steps']} steps "
+            f"({100.0 * ctl['level_failure_share']:.3f} %)"
+            + (f"; largest |Δζ| per tick {top:.3g}" if top is not None else ""))
 
 
 def _rtf_line(summary: dict) -> str:

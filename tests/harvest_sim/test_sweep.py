@@ -47,6 +47,10 @@ def fake_episode(scenario: str, seed: int, out_dir: Path) -> dict:
                          "min_wall_distance_m": 0.2 - 0.01 * seed,
                          "violations": {"joint_limits": seed % 2, "walls": 0},
                          "violations_count": seed % 2},
+              "controller": {"hqp_steps": 1000, "zeta_step_max_abs": 0.1 * (seed + 1),
+                             "zeta_step_max_norm": 0.2 * (seed + 1),
+                             "hqp_level_failures": {"operational": 0, "swivel": seed,
+                                                    "posture": 1}},
               "threads": os.environ.get("OMP_NUM_THREADS")}
     write_json(out_dir / "report.json", report)
     return report
@@ -196,6 +200,13 @@ def test_two_workers_equal_one_worker_and_summary_fields(tmp_path):
     assert summary["real_time_factor"]["median"] == pytest.approx(6.5)       # 5 + seed
     assert summary["real_time_factor_cpu"]["min"] == pytest.approx(6.0)      # 6 + seed
     assert "CPU: median 7.50 (6.00-9.00)" in sweep.format_table(summary)
+    # the HQP's failed levels pooled: swivel 0+1+2+3, posture 1 per episode, over 4,000 steps
+    ctl = summary["controller"]
+    assert ctl["hqp_steps"] == 4000 and ctl["level_failures"] == {
+        "operational": 0, "swivel": 6, "posture": 4}
+    assert ctl["level_failure_share"] == pytest.approx(10 / 4000)
+    assert ctl["zeta_step_max_abs"]["max"] == pytest.approx(0.4)
+    assert "10/4000 steps (0.250 %)" in sweep.format_table(summary)
 
     with open(tmp_path / "two" / "episodes.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
