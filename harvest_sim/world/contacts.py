@@ -87,6 +87,7 @@ class ContactMonitor:
         self._rest = {b.index: tuple(float(v) for v in self._position(b.body))
                       for b in self.bunches}
         self._peak_free = {b.index: 0.0 for b in self.bunches}
+        self._link_names: dict[int, str] = {}   # robot link index -> name, filled as met
         self.ticks = 0
 
     def _position(self, body: int) -> np.ndarray:
@@ -102,7 +103,7 @@ class ContactMonitor:
         vine_parts: dict[str, float] = {}
         bunch_links: dict[str, float] = {}
         bunch_ids: dict[str, float] = {}
-        names: dict[int, str] = {}
+        names = self._link_names
         for c in p.getContactPoints(bodyA=body, physicsClientId=self.client) or ():
             other, force = int(c[2]), float(c[9])
             if other == body:

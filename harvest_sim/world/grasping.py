@@ -18,6 +18,8 @@ episode calls it by hand side, "left" or "right", never by a bunch id):
 - ``update()``: once per control tick, after physics: makes, keeps and removes holds.
 - ``cut(side) -> bool``: the blade cuts the stems its edge crosses (True when one was cut).
 - ``gripper_state(side) -> GripperState``: what the hand senses.
+- ``version``: a counter bumped by ``update()`` and by every change of a grip or finger command
+  (:class:`harvest_sim.sim.robot_io.RobotIO` keeps a hand's reading until it or the tick changes).
 - ``held_bunch(side) -> int | None``: the bunch a hand holds (for the evaluator and tests only).
 - :class:`ContactMonitor`: contacts of the robot with the vine and with bunches it does not hold,
   with peak normal forces (``update()`` per tick, ``summary()``), and ``bunch_displacements()``.
@@ -280,6 +282,10 @@ class Grasping:
         self._slipped: dict[str, tuple[int, float]] = {}
         self.events: list[dict] = []
         self.ticks = 0
+        #: bumped by every change of what a hand senses other than a physics step (a hold made
+        #: or ended, the fingers commanded) and by every :meth:`update`: a reader that keeps
+        #: :meth:`gripper_state` between physics steps re-reads when it changed
+        self.version = 0
         apply_collision_table(self.client, robot, list(self.hands.values()), list(self.stems),
                               self.settings.cutting_sides)
 
@@ -297,12 +303,14 @@ class Grasping:
     def close(self, side: str, speed_mps: float | None = None) -> None:
         """Close the fingers of ``side`` (force-limited: they stop on what is between them)."""
         hand = self._hand(side)
+        self.version += 1
         self.robot.grip(side=side, speed=speed_mps)
         self._slipped.pop(hand.side, None)
 
     def open(self, side: str, opening_m: float | None = None) -> None:
         """Open the fingers of ``side`` (default: fully) and let go of what they hold."""
         hand = self._hand(side)
+        self.version += 1
         self.release(side)
         self._slipped.pop(side, None)
         if opening_m is None:
@@ -314,6 +322,7 @@ class Grasping:
         hold = self._holds.pop(side, None)
         if hold is None:
             return None
+        self.version += 1
         p.removeConstraint(hold.constraint, physicsClientId=self.client)
         body = self._stem_of(hold.bunch).body
         # a let-go bunch may sleep once at rest (Bullet's deactivation: 2 s below its speed
@@ -343,15 +352,24 @@ class Grasping:
 
     def _pad_contacts(self, hand: Hand, points: list) -> tuple[_PadContacts, _PadContacts]:
         s = self.settings
+        # the points on each pad, in their order (the force-weighted means below depend on it):
+        # a pad without any is not looked up (a link-state query with forward kinematics each)
+        on_pad: dict[int, list] = {pad.link: [] for pad in hand.pads}
+        for c in points:
+            mine = on_pad.get(c[3])
+            if mine is not None:
+                mine.append(c)
         out = []
         for pad in hand.pads:
-            _, rot = com_frame(self.client, self.robot.body_id, pad.link)
-            open_world = rot @ pad.open_axis
             pc = _PadContacts()
-            for c in points:
+            mine = on_pad[pad.link]
+            if mine:
+                _, rot = com_frame(self.client, self.robot.body_id, pad.link)
+                open_world = rot @ pad.open_axis
+            for c in mine:
                 # normal on B points from the object to the pad: along the opening direction
                 # for a contact on the inner face
-                if c[3] != pad.link or np.dot(c[7], open_world) < s.pad_normal_cos:
+                if np.dot(c[7], open_world) < s.pad_normal_cos:
                     continue
                 force = float(c[9])
                 key = (int(c[2]), int(c[4]))
@@ -380,27 +398,35 @@ class Grasping:
 
     def _contact_force_on_hand(self, hand: Hand, points: list | None = None) -> np.ndarray:
         """Sum of the contact forces of other bodies on the hand's links, world frame [N]."""
-        total = np.zeros(3)
+        links = hand.links
+        fx = fy = fz = 0.0
         for c in self._robot_contacts() if points is None else points:
-            if c[3] not in hand.links:
+            if c[3] not in links:
                 continue
-            # force on A: normal force along the normal on B (from B to A) plus friction
-            total += (c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11])
-                      + c[12] * np.asarray(c[13]))
-        return total
+            # force on A: normal force along the normal on B (from B to A) plus friction; per
+            # axis in floats, summed in the order of the vector sum (the same roundings)
+            fn, n, f1, d1, f2, d2 = c[9], c[7], c[10], c[11], c[12], c[13]
+            fx += fn * n[0] + f1 * d1[0] + f2 * d2[0]
+            fy += fn * n[1] + f1 * d1[1] + f2 * d2[1]
+            fz += fn * n[2] + f1 * d1[2] + f2 * d2[2]
+        return np.array((fx, fy, fz))
 
     def gripper_state(self, side: str) -> GripperState:
         """What the hand of ``side`` senses now (contacts of the last physics step)."""
         hand = self._hand(side)
-        points = self._robot_contacts()
+        links, body = hand.links, self.robot.body_id
+        # this hand's contacts only (one query; pads and wrist load filter them further)
+        points = [c for c in p.getContactPoints(bodyA=body, physicsClientId=self.client) or ()
+                  if c[3] in links and c[2] != body]
         pads = self._pad_contacts(hand, points)
         load = self._hold_force(side) + self._contact_force_on_hand(hand, points)
         fingers = self.robot.read_q(hand.finger_joints)   # one encoder read: gap and positions
         return GripperState(gap_m=_gap(hand, fingers),
                             touch=bool(pads[0].touched or pads[1].touched),
                             touch_force_n=float(pads[0].total_n + pads[1].total_n),
-                            wrist_load_n=float(np.linalg.norm(load)),
-                            finger_positions_m=tuple(float(q) for q in fingers))
+                            # |load| as numpy.linalg.norm computes it: sqrt(load . load)
+                            wrist_load_n=math.sqrt(load.dot(load)),
+                            finger_positions_m=tuple(map(float, fingers)))
 
     def held_bunch(self, side: str) -> int | None:
         """Index of the bunch the hand of ``side`` holds (evaluator and tests only)."""
@@ -437,6 +463,7 @@ class Grasping:
     def update(self) -> None:
         """Make, keep or remove the holds from this step's contacts (call after physics)."""
         self.ticks += 1
+        self.version += 1
         points = None
         for side, hand in self.hands.items():
             hold = self._holds.get(side)
@@ -513,6 +540,7 @@ class Grasping:
         on_palm = rot.T @ (point - pos)
         on_stem = srot.T @ (point - spos)
         cap = self.settings.grip_friction * 2.0 * self._finger_force(hand)
+        self.version += 1
         constraint = int(p.createConstraint(
             self.robot.body_id, hand.palm, stem.body, PEDUNCLE_LINK, p.JOINT_POINT2POINT,
             [0.0, 0.0, 0.0], parentFramePosition=on_palm.tolist(),
@@ -553,6 +581,7 @@ class Grasping:
     def cut(self, side: str) -> bool:
         """Cut every stem still on the vine that the blade's edge crosses; True if one was."""
         a, b = self.blade_edge(side)
+        self.version += 1
         cut_any = False
         for bunch in self.bunches:
             if bunch.hang_constraint is None:
