@@ -40,6 +40,11 @@ class RobotIO:
         self._after_physics = []
         #: ``f() -> range [m]`` of the nearest person (None: no person sensor)
         self._person_sensor = None
+        #: the hands' states read since the last physics step (side -> GripperState), valid for
+        #: ``_grippers_key``: (tick counter, the grasp model's version); see :meth:`gripper`
+        self._grippers: dict[str, GripperState] = {}
+        self._grippers_key: tuple[int, int] | None = None
+        self._in_tick = False
 
     def after_physics(self, fn) -> None:
         """Register a world-side update run after every tick's physics (sim only)."""
@@ -69,9 +74,15 @@ class RobotIO:
     def tick(self, phase: str) -> TickContext:
         """One control tick labelled ``phase``."""
         self._runner.phase = phase
-        ctx = self._runner.tick()
+        self._grippers.clear()
+        self._in_tick = True
+        try:
+            ctx = self._runner.tick()
+        finally:
+            self._in_tick = False
         for fn in self._after_physics:
             fn()
+        self._grippers.clear()   # the world-side updates may have made or ended a grip
         return ctx
 
     # ---- senses -----------------------------------------------------------------------------
@@ -80,8 +91,25 @@ class RobotIO:
         return self._runner.plant.read_q(self.model.q_names)
 
     def gripper(self, side: str) -> GripperState:
-        """Finger gap, touch and wrist load of one hand (simulated sensors)."""
-        return self._world.grasping.gripper_state(side)
+        """Finger gap, touch and wrist load of one hand (simulated sensors).
+
+        Read once per hand between two physics steps: the policy's watches and regulators read
+        the same hand several times a tick (the dual arm's transport: 3-5 reads of 2 hands), and
+        nothing they sense changes until the next step. A read is fresh after a tick (the tick
+        counter), after any change of a grip (the grasp model's version: a hold made, kept or
+        ended, fingers commanded) and inside a :meth:`tick` (physics steps there).
+        """
+        grasping = self._world.grasping
+        if self._in_tick:
+            return grasping.gripper_state(side)
+        key = (self._runner.k, grasping.version)
+        if key != self._grippers_key:
+            self._grippers.clear()
+            self._grippers_key = key
+        state = self._grippers.get(side)
+        if state is None:
+            state = self._grippers[side] = grasping.gripper_state(side)
+        return state
 
     def head_frame(self):
         """An RGB-D frame of the head camera (perception.RgbdFrame), or None when the view is
@@ -109,6 +137,7 @@ class RobotIO:
         fn = getattr(self, "_crate_exchange", None)
         if fn is None:
             raise SimulationError("no crate exchange on this robot")
+        self._grippers.clear()   # crates removed and put: contacts may change
         fn()
 
     def person_range(self) -> float:

@@ -19,9 +19,11 @@ import pytest
 from control import RobotModel
 from control.ik import solve_ik
 from harvest_sim.config.camera import CameraConfig
+from harvest_sim.robot_profile import RobotProfile
 from harvest_sim.scenario import load_scenario
 from harvest_sim.sensing import GripperState, SensingThresholds, is_holding, is_loaded
 from harvest_sim.sim.robot import LOOP_SOLVER, configure_solver
+from harvest_sim.sim.robot_io import RobotIO
 from harvest_sim.world import World
 from harvest_sim.world.grapes import PEDUNCLE_LINK
 from harvest_sim.world.grasping import GraspSettings, _segment_distance
@@ -546,3 +548,69 @@ def test_the_sensed_grasp_agrees_with_the_grip_across_the_fingers(scene: Scene,
     state = scene.state()
     held = scene.grasping.held_bunch("right") == TARGET
     assert is_holding(state, SENSE) is held, (state, held)
+
+
+class _SceneTicks:
+    """The runner as RobotIO uses it, over a Scene: ``tick()`` runs ``hook`` (the runner's
+    controller callback), one physics step with the loop's hold, ``hook`` again (the runner's
+    bookkeeping after physics), then counts the tick."""
+
+    def __init__(self, scene: Scene, model: RobotModel) -> None:
+        self.scene, self.model = scene, model
+        self.k, self.dt, self.phase = 0, DT, ""
+        self.hook = None
+
+    def tick(self) -> None:
+        self.hook()
+        self.scene._drive()
+        p.stepSimulation(physicsClientId=self.scene.client)
+        self.hook()
+        self.k += 1
+
+
+def test_robot_io_reads_a_hand_once_between_steps_and_never_stale(scene: Scene,
+                                                                  model: RobotModel) -> None:
+    """RobotIO.gripper keeps a hand's state between physics steps: closing on a stem (the pads
+    touch it, the grip is made), cutting and letting go, every read, also two inside one tick
+    on either side of its physics step, equals the grasp model's fresh reading; a second read
+    between two steps is the same reading."""
+    world = scene.world
+    runner = _SceneTicks(scene, model)
+    robot = RobotIO(world, runner, RobotProfile.load(model))
+    robot.after_physics(world.grasping.update)
+    robot.after_physics(world.contacts.update)
+    fresh = world.grasping.gripper_state
+    inside: list[bool] = []
+    runner.hook = lambda: inside.append(robot.gripper("right") == fresh("right"))
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    scene.step(5)
+    before = robot.gripper("right")
+    robot.close_fingers("right")
+    states = []
+    for _ in range(80):
+        robot.tick("grasp")
+        state = robot.gripper("right")
+        assert state == fresh("right") and robot.gripper("right") is state
+        assert robot.gripper("left") == fresh("left")
+        states.append(state)
+    assert not before.touch and states[-1].touch and is_holding(states[-1], SENSE)
+    assert world.grasping.held_bunch("right") == TARGET
+    assert states[0].gap_m > states[-1].gap_m + 0.02   # the reads followed the closing
+    robot.actuate_blade("right")
+    hook = runner.hook
+    for i in range(30):
+        if i % 10 == 9:   # a tick of the runner itself (the validation cases' loop)
+            runner.hook = lambda: None
+            runner.tick()
+            runner.hook = hook
+        else:
+            robot.tick("cut")
+        assert robot.gripper("right") == fresh("right")
+    loaded = robot.gripper("right")
+    assert is_loaded(loaded, SENSE)
+    # let go between two ticks: the grip's pull is gone at once (the pads' last contacts stay
+    # until the next step), and so it is from the reading
+    robot.open_fingers("right", 0.04)
+    let_go = robot.gripper("right")
+    assert let_go == fresh("right") and let_go.wrist_load_n != loaded.wrist_load_n
+    assert len(inside) == 2 * (110 - 3) and all(inside)
