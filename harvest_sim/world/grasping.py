@@ -84,7 +84,7 @@ from harvest_sim.exceptions import HarvestSimError
 from harvest_sim.sensing import GripperState
 from harvest_sim.world.contacts import ContactMonitor
 from harvest_sim.world.grapes import PEDUNCLE_LINK
-from harvest_sim.world.hands import SIDES, Hand, box_of, com_frame, find_hand, link_frame
+from harvest_sim.world.hands import SIDES, Hand, box_of, com_frame, com_rotation, find_hand, link_frame
 
 logger = logging.getLogger(__name__)
 
@@ -228,7 +228,10 @@ class _PadContacts:
 def _gap(hand: Hand, finger_q) -> float:
     """Pad gap [m] of ``hand`` with its finger joints at ``finger_q`` [m] (a finger past its
     closed stop counts as closed: see :meth:`Grasping.gap`)."""
-    return float(hand.closed_gap_m + sum(max(float(v), 0.0) for v in finger_q))
+    opening = 0   # summed as sum() does (from int 0), without its generator
+    for v in finger_q:
+        opening += max(float(v), 0.0)
+    return float(hand.closed_gap_m + opening)
 
 
 def _segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
@@ -386,6 +389,36 @@ class Grasping:
             out.append(pc)
         return out[0], out[1]
 
+    def _pad_touch(self, hand: Hand, points: list) -> tuple[bool, float]:
+        """(touched, sum of the normal forces [N]) of both pads' inner-face contacts among
+        ``points``, as :meth:`_pad_contacts` finds them (without its per-stem detail): what the
+        touch sensor reads. In floats; a normal within 1e-9 of the inner-face cone's edge is
+        tested as :meth:`_pad_contacts` tests it (numpy's dot), so the verdicts are its own."""
+        s = self.settings
+        cone, least = s.pad_normal_cos, s.touch_min_force_n
+        touched, totals = False, []
+        for pad in hand.pads:
+            total = 0.0
+            mine = [c for c in points if c[3] == pad.link]
+            if mine:
+                m = com_rotation(self.client, self.robot.body_id, pad.link)
+                a0, a1, a2 = pad.open_axis.tolist()
+                o0 = m[0] * a0 + m[1] * a1 + m[2] * a2
+                o1 = m[3] * a0 + m[4] * a1 + m[5] * a2
+                o2 = m[6] * a0 + m[7] * a1 + m[8] * a2
+                for c in mine:
+                    n = c[7]
+                    along = n[0] * o0 + n[1] * o1 + n[2] * o2
+                    if abs(along - cone) <= 1e-9:
+                        along = np.dot(n, np.asarray(m, dtype=float).reshape(3, 3) @ pad.open_axis)
+                    if along < cone:
+                        continue
+                    force = float(c[9])
+                    total += force
+                    touched = touched or force >= least
+            totals.append(total)
+        return touched, totals[0] + totals[1]
+
     def _hold_force(self, side: str) -> np.ndarray:
         """Force of the hold constraint on the palm, world frame [N] (zero without a hold)."""
         hold = self._holds.get(side)
@@ -418,12 +451,10 @@ class Grasping:
         # this hand's contacts only (one query; pads and wrist load filter them further)
         points = [c for c in p.getContactPoints(bodyA=body, physicsClientId=self.client) or ()
                   if c[3] in links and c[2] != body]
-        pads = self._pad_contacts(hand, points)
+        touch, touch_force = self._pad_touch(hand, points)
         load = self._hold_force(side) + self._contact_force_on_hand(hand, points)
         fingers = self.robot.read_q(hand.finger_joints)   # one encoder read: gap and positions
-        return GripperState(gap_m=_gap(hand, fingers),
-                            touch=bool(pads[0].touched or pads[1].touched),
-                            touch_force_n=float(pads[0].total_n + pads[1].total_n),
+        return GripperState(gap_m=_gap(hand, fingers), touch=touch, touch_force_n=touch_force,
                             # |load| as numpy.linalg.norm computes it: sqrt(load . load)
                             wrist_load_n=math.sqrt(load.dot(load)),
                             finger_positions_m=tuple(map(float, fingers)))

@@ -80,6 +80,13 @@ def com_frame(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray
     return _frame(client, body, link, 0, 1)
 
 
+def com_rotation(client: int, body: int, link: int) -> tuple[float, ...]:
+    """Rotation of a link's centre-of-mass frame in the world (link >= 0): the 3x3 matrix's nine
+    entries row by row, as PyBullet gives them (:func:`com_frame`'s rotation, in floats)."""
+    orn = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=client)[1]
+    return p.getMatrixFromQuaternion(orn)
+
+
 def link_frame(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
     """Position and rotation (3x3) of a link's URDF (or createMultiBody) link frame."""
     return _frame(client, body, link, 4, 5)

@@ -10,6 +10,7 @@ pergola; the fingers grip and open through ``world.grasping``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +28,7 @@ from harvest_sim.sim.robot_io import RobotIO
 from harvest_sim.world import World
 from harvest_sim.world.grapes import PEDUNCLE_LINK
 from harvest_sim.world.grasping import GraspSettings, _segment_distance
+from harvest_sim.world.hands import com_frame
 from harvest_sim.world.vineyard import CANE_RADIUS, SolidPiece, create_vine_collision
 
 SMALL_CAMERA = CameraConfig(width=160, height=120)
@@ -614,3 +616,49 @@ def test_robot_io_reads_a_hand_once_between_steps_and_never_stale(scene: Scene,
     let_go = robot.gripper("right")
     assert let_go == fresh("right") and let_go.wrist_load_n != loaded.wrist_load_n
     assert len(inside) == 2 * (110 - 3) and all(inside)
+
+
+def test_the_touch_sensor_reads_the_pad_contacts_the_grip_uses(scene: Scene) -> None:
+    """gripper_state's touch and touch force are those of the grip's pad contacts
+    (Grasping._pad_contacts) while closing on a stem and holding it, and for a contact whose
+    normal lies exactly on the inner-face cone's edge (pad_normal_cos), also where the sensor's
+    products in floats round differently from numpy's."""
+    grasping = scene.grasping
+    hand = grasping.hands["right"]
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    grasping.close("right")
+    both = 0
+    for _ in range(80):
+        scene.step(1)
+        points = grasping._robot_contacts()
+        a, b = grasping._pad_contacts(hand, points)
+        state = scene.state()
+        assert (state.touch, state.touch_force_n) == (a.touched or b.touched, a.total_n + b.total_n)
+        both += bool(a.force and b.force)
+    assert both > 10 and grasping.held_bunch("right") == TARGET
+    # the farming robot's pads open along a link axis, where products in floats and numpy's
+    # agree; along a skew axis (another robot's pads) they may round differently: the cone's
+    # edge between the two takes the exact fallback
+    points = grasping._robot_contacts()
+    pad = hand.pads[0]
+    contact = next(c for c in points if c[3] == pad.link)
+    _, rot = com_frame(scene.client, scene.robot.body_id, pad.link)
+    m, normal = rot.reshape(9).tolist(), contact[7]
+    rng = np.random.default_rng(0)
+    for _ in range(1000):
+        skew = pad.open_axis + rng.normal(scale=0.3, size=3)
+        skew /= np.linalg.norm(skew)
+        along = float(np.dot(normal, rot @ skew))
+        x = skew.tolist()
+        in_floats = [m[3 * i] * x[0] + m[3 * i + 1] * x[1] + m[3 * i + 2] * x[2] for i in range(3)]
+        along_floats = normal[0] * in_floats[0] + normal[1] * in_floats[1] + normal[2] * in_floats[2]
+        if along != along_floats:
+            break
+    else:
+        pytest.fail("no skew axis rounds differently in floats")
+    hand = dataclasses.replace(hand, pads=(dataclasses.replace(pad, open_axis=skew), hand.pads[1]))
+    for cone in (along, along_floats):
+        grasping.settings = dataclasses.replace(grasping.settings, pad_normal_cos=cone)
+        a, b = grasping._pad_contacts(hand, points)
+        assert grasping._pad_touch(hand, points) == (a.touched or b.touched,
+                                                     a.total_n + b.total_n), cone
