@@ -18,6 +18,8 @@ episode calls it by hand side, "left" or "right", never by a bunch id):
 - ``update()``: once per control tick, after physics: makes, keeps and removes holds.
 - ``cut(side) -> bool``: the blade cuts the stems its edge crosses (True when one was cut).
 - ``gripper_state(side) -> GripperState``: what the hand senses.
+- ``version``: a counter bumped by ``update()`` and by every change of a grip or finger command
+  (:class:`harvest_sim.sim.robot_io.RobotIO` keeps a hand's reading until it or the tick changes).
 - ``held_bunch(side) -> int | None``: the bunch a hand holds (for the evaluator and tests only).
 - :class:`ContactMonitor`: contacts of the robot with the vine and with bunches it does not hold,
   with peak normal forces (``update()`` per tick, ``summary()``), and ``bunch_displacements()``.
@@ -82,7 +84,7 @@ from harvest_sim.exceptions import HarvestSimError
 from harvest_sim.sensing import GripperState
 from harvest_sim.world.contacts import ContactMonitor
 from harvest_sim.world.grapes import PEDUNCLE_LINK
-from harvest_sim.world.hands import SIDES, Hand, box_of, com_frame, find_hand, link_frame
+from harvest_sim.world.hands import SIDES, Hand, box_of, com_frame, com_rotation, find_hand, link_frame
 
 logger = logging.getLogger(__name__)
 
@@ -226,7 +228,10 @@ class _PadContacts:
 def _gap(hand: Hand, finger_q) -> float:
     """Pad gap [m] of ``hand`` with its finger joints at ``finger_q`` [m] (a finger past its
     closed stop counts as closed: see :meth:`Grasping.gap`)."""
-    return float(hand.closed_gap_m + sum(max(float(v), 0.0) for v in finger_q))
+    opening = 0   # summed as sum() does (from int 0), without its generator
+    for v in finger_q:
+        opening += max(float(v), 0.0)
+    return float(hand.closed_gap_m + opening)
 
 
 def _segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
@@ -280,6 +285,10 @@ class Grasping:
         self._slipped: dict[str, tuple[int, float]] = {}
         self.events: list[dict] = []
         self.ticks = 0
+        #: bumped by every change of what a hand senses other than a physics step (a hold made
+        #: or ended, the fingers commanded) and by every :meth:`update`: a reader that keeps
+        #: :meth:`gripper_state` between physics steps re-reads when it changed
+        self.version = 0
         apply_collision_table(self.client, robot, list(self.hands.values()), list(self.stems),
                               self.settings.cutting_sides)
 
@@ -297,12 +306,14 @@ class Grasping:
     def close(self, side: str, speed_mps: float | None = None) -> None:
         """Close the fingers of ``side`` (force-limited: they stop on what is between them)."""
         hand = self._hand(side)
+        self.version += 1
         self.robot.grip(side=side, speed=speed_mps)
         self._slipped.pop(hand.side, None)
 
     def open(self, side: str, opening_m: float | None = None) -> None:
         """Open the fingers of ``side`` (default: fully) and let go of what they hold."""
         hand = self._hand(side)
+        self.version += 1
         self.release(side)
         self._slipped.pop(side, None)
         if opening_m is None:
@@ -314,6 +325,7 @@ class Grasping:
         hold = self._holds.pop(side, None)
         if hold is None:
             return None
+        self.version += 1
         p.removeConstraint(hold.constraint, physicsClientId=self.client)
         body = self._stem_of(hold.bunch).body
         # a let-go bunch may sleep once at rest (Bullet's deactivation: 2 s below its speed
@@ -343,15 +355,24 @@ class Grasping:
 
     def _pad_contacts(self, hand: Hand, points: list) -> tuple[_PadContacts, _PadContacts]:
         s = self.settings
+        # the points on each pad, in their order (the force-weighted means below depend on it):
+        # a pad without any is not looked up (a link-state query with forward kinematics each)
+        on_pad: dict[int, list] = {pad.link: [] for pad in hand.pads}
+        for c in points:
+            mine = on_pad.get(c[3])
+            if mine is not None:
+                mine.append(c)
         out = []
         for pad in hand.pads:
-            _, rot = com_frame(self.client, self.robot.body_id, pad.link)
-            open_world = rot @ pad.open_axis
             pc = _PadContacts()
-            for c in points:
+            mine = on_pad[pad.link]
+            if mine:
+                _, rot = com_frame(self.client, self.robot.body_id, pad.link)
+                open_world = rot @ pad.open_axis
+            for c in mine:
                 # normal on B points from the object to the pad: along the opening direction
                 # for a contact on the inner face
-                if c[3] != pad.link or np.dot(c[7], open_world) < s.pad_normal_cos:
+                if np.dot(c[7], open_world) < s.pad_normal_cos:
                     continue
                 force = float(c[9])
                 key = (int(c[2]), int(c[4]))
@@ -368,6 +389,36 @@ class Grasping:
             out.append(pc)
         return out[0], out[1]
 
+    def _pad_touch(self, hand: Hand, points: list) -> tuple[bool, float]:
+        """(touched, sum of the normal forces [N]) of both pads' inner-face contacts among
+        ``points``, as :meth:`_pad_contacts` finds them (without its per-stem detail): what the
+        touch sensor reads. In floats; a normal within 1e-9 of the inner-face cone's edge is
+        tested as :meth:`_pad_contacts` tests it (numpy's dot), so the verdicts are its own."""
+        s = self.settings
+        cone, least = s.pad_normal_cos, s.touch_min_force_n
+        touched, totals = False, []
+        for pad in hand.pads:
+            total = 0.0
+            mine = [c for c in points if c[3] == pad.link]
+            if mine:
+                m = com_rotation(self.client, self.robot.body_id, pad.link)
+                a0, a1, a2 = pad.open_axis.tolist()
+                o0 = m[0] * a0 + m[1] * a1 + m[2] * a2
+                o1 = m[3] * a0 + m[4] * a1 + m[5] * a2
+                o2 = m[6] * a0 + m[7] * a1 + m[8] * a2
+                for c in mine:
+                    n = c[7]
+                    along = n[0] * o0 + n[1] * o1 + n[2] * o2
+                    if abs(along - cone) <= 1e-9:
+                        along = np.dot(n, np.asarray(m, dtype=float).reshape(3, 3) @ pad.open_axis)
+                    if along < cone:
+                        continue
+                    force = float(c[9])
+                    total += force
+                    touched = touched or force >= least
+            totals.append(total)
+        return touched, totals[0] + totals[1]
+
     def _hold_force(self, side: str) -> np.ndarray:
         """Force of the hold constraint on the palm, world frame [N] (zero without a hold)."""
         hold = self._holds.get(side)
@@ -380,27 +431,33 @@ class Grasping:
 
     def _contact_force_on_hand(self, hand: Hand, points: list | None = None) -> np.ndarray:
         """Sum of the contact forces of other bodies on the hand's links, world frame [N]."""
-        total = np.zeros(3)
+        links = hand.links
+        fx = fy = fz = 0.0
         for c in self._robot_contacts() if points is None else points:
-            if c[3] not in hand.links:
+            if c[3] not in links:
                 continue
-            # force on A: normal force along the normal on B (from B to A) plus friction
-            total += (c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11])
-                      + c[12] * np.asarray(c[13]))
-        return total
+            # force on A: normal force along the normal on B (from B to A) plus friction; per
+            # axis in floats, summed in the order of the vector sum (the same roundings)
+            fn, n, f1, d1, f2, d2 = c[9], c[7], c[10], c[11], c[12], c[13]
+            fx += fn * n[0] + f1 * d1[0] + f2 * d2[0]
+            fy += fn * n[1] + f1 * d1[1] + f2 * d2[1]
+            fz += fn * n[2] + f1 * d1[2] + f2 * d2[2]
+        return np.array((fx, fy, fz))
 
     def gripper_state(self, side: str) -> GripperState:
         """What the hand of ``side`` senses now (contacts of the last physics step)."""
         hand = self._hand(side)
-        points = self._robot_contacts()
-        pads = self._pad_contacts(hand, points)
+        links, body = hand.links, self.robot.body_id
+        # this hand's contacts only (one query; pads and wrist load filter them further)
+        points = [c for c in p.getContactPoints(bodyA=body, physicsClientId=self.client) or ()
+                  if c[3] in links and c[2] != body]
+        touch, touch_force = self._pad_touch(hand, points)
         load = self._hold_force(side) + self._contact_force_on_hand(hand, points)
         fingers = self.robot.read_q(hand.finger_joints)   # one encoder read: gap and positions
-        return GripperState(gap_m=_gap(hand, fingers),
-                            touch=bool(pads[0].touched or pads[1].touched),
-                            touch_force_n=float(pads[0].total_n + pads[1].total_n),
-                            wrist_load_n=float(np.linalg.norm(load)),
-                            finger_positions_m=tuple(float(q) for q in fingers))
+        return GripperState(gap_m=_gap(hand, fingers), touch=touch, touch_force_n=touch_force,
+                            # |load| as numpy.linalg.norm computes it: sqrt(load . load)
+                            wrist_load_n=math.sqrt(load.dot(load)),
+                            finger_positions_m=tuple(map(float, fingers)))
 
     def held_bunch(self, side: str) -> int | None:
         """Index of the bunch the hand of ``side`` holds (evaluator and tests only)."""
@@ -437,6 +494,7 @@ class Grasping:
     def update(self) -> None:
         """Make, keep or remove the holds from this step's contacts (call after physics)."""
         self.ticks += 1
+        self.version += 1
         points = None
         for side, hand in self.hands.items():
             hold = self._holds.get(side)
@@ -513,6 +571,7 @@ class Grasping:
         on_palm = rot.T @ (point - pos)
         on_stem = srot.T @ (point - spos)
         cap = self.settings.grip_friction * 2.0 * self._finger_force(hand)
+        self.version += 1
         constraint = int(p.createConstraint(
             self.robot.body_id, hand.palm, stem.body, PEDUNCLE_LINK, p.JOINT_POINT2POINT,
             [0.0, 0.0, 0.0], parentFramePosition=on_palm.tolist(),
@@ -553,6 +612,7 @@ class Grasping:
     def cut(self, side: str) -> bool:
         """Cut every stem still on the vine that the blade's edge crosses; True if one was."""
         a, b = self.blade_edge(side)
+        self.version += 1
         cut_any = False
         for bunch in self.bunches:
             if bunch.hang_constraint is None:

@@ -10,6 +10,7 @@ pergola; the fingers grip and open through ``world.grasping``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,12 +20,15 @@ import pytest
 from control import RobotModel
 from control.ik import solve_ik
 from harvest_sim.config.camera import CameraConfig
+from harvest_sim.robot_profile import RobotProfile
 from harvest_sim.scenario import load_scenario
 from harvest_sim.sensing import GripperState, SensingThresholds, is_holding, is_loaded
 from harvest_sim.sim.robot import LOOP_SOLVER, configure_solver
+from harvest_sim.sim.robot_io import RobotIO
 from harvest_sim.world import World
 from harvest_sim.world.grapes import PEDUNCLE_LINK
 from harvest_sim.world.grasping import GraspSettings, _segment_distance
+from harvest_sim.world.hands import com_frame
 from harvest_sim.world.vineyard import CANE_RADIUS, SolidPiece, create_vine_collision
 
 SMALL_CAMERA = CameraConfig(width=160, height=120)
@@ -546,3 +550,115 @@ def test_the_sensed_grasp_agrees_with_the_grip_across_the_fingers(scene: Scene,
     state = scene.state()
     held = scene.grasping.held_bunch("right") == TARGET
     assert is_holding(state, SENSE) is held, (state, held)
+
+
+class _SceneTicks:
+    """The runner as RobotIO uses it, over a Scene: ``tick()`` runs ``hook`` (the runner's
+    controller callback), one physics step with the loop's hold, ``hook`` again (the runner's
+    bookkeeping after physics), then counts the tick."""
+
+    def __init__(self, scene: Scene, model: RobotModel) -> None:
+        self.scene, self.model = scene, model
+        self.k, self.dt, self.phase = 0, DT, ""
+        self.hook = None
+
+    def tick(self) -> None:
+        self.hook()
+        self.scene._drive()
+        p.stepSimulation(physicsClientId=self.scene.client)
+        self.hook()
+        self.k += 1
+
+
+def test_robot_io_reads_a_hand_once_between_steps_and_never_stale(scene: Scene,
+                                                                  model: RobotModel) -> None:
+    """RobotIO.gripper keeps a hand's state between physics steps: closing on a stem (the pads
+    touch it, the grip is made), cutting and letting go, every read, also two inside one tick
+    on either side of its physics step, equals the grasp model's fresh reading; a second read
+    between two steps is the same reading."""
+    world = scene.world
+    runner = _SceneTicks(scene, model)
+    robot = RobotIO(world, runner, RobotProfile.load(model))
+    robot.after_physics(world.grasping.update)
+    robot.after_physics(world.contacts.update)
+    fresh = world.grasping.gripper_state
+    inside: list[bool] = []
+    runner.hook = lambda: inside.append(robot.gripper("right") == fresh("right"))
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    scene.step(5)
+    before = robot.gripper("right")
+    robot.close_fingers("right")
+    states = []
+    for _ in range(80):
+        robot.tick("grasp")
+        state = robot.gripper("right")
+        assert state == fresh("right") and robot.gripper("right") is state
+        assert robot.gripper("left") == fresh("left")
+        states.append(state)
+    assert not before.touch and states[-1].touch and is_holding(states[-1], SENSE)
+    assert world.grasping.held_bunch("right") == TARGET
+    assert states[0].gap_m > states[-1].gap_m + 0.02   # the reads followed the closing
+    robot.actuate_blade("right")
+    hook = runner.hook
+    for i in range(30):
+        if i % 10 == 9:   # a tick of the runner itself (the validation cases' loop)
+            runner.hook = lambda: None
+            runner.tick()
+            runner.hook = hook
+        else:
+            robot.tick("cut")
+        assert robot.gripper("right") == fresh("right")
+    loaded = robot.gripper("right")
+    assert is_loaded(loaded, SENSE)
+    # let go between two ticks: the grip's pull is gone at once (the pads' last contacts stay
+    # until the next step), and so it is from the reading
+    robot.open_fingers("right", 0.04)
+    let_go = robot.gripper("right")
+    assert let_go == fresh("right") and let_go.wrist_load_n != loaded.wrist_load_n
+    assert len(inside) == 2 * (110 - 3) and all(inside)
+
+
+def test_the_touch_sensor_reads_the_pad_contacts_the_grip_uses(scene: Scene) -> None:
+    """gripper_state's touch and touch force are those of the grip's pad contacts
+    (Grasping._pad_contacts) while closing on a stem and holding it, and for a contact whose
+    normal lies exactly on the inner-face cone's edge (pad_normal_cos), also where the sensor's
+    products in floats round differently from numpy's."""
+    grasping = scene.grasping
+    hand = grasping.hands["right"]
+    scene.place_hand("right", grasp_pose(scene.cut_point(TARGET)))
+    grasping.close("right")
+    both = 0
+    for _ in range(80):
+        scene.step(1)
+        points = grasping._robot_contacts()
+        a, b = grasping._pad_contacts(hand, points)
+        state = scene.state()
+        assert (state.touch, state.touch_force_n) == (a.touched or b.touched, a.total_n + b.total_n)
+        both += bool(a.force and b.force)
+    assert both > 10 and grasping.held_bunch("right") == TARGET
+    # the farming robot's pads open along a link axis, where products in floats and numpy's
+    # agree; along a skew axis (another robot's pads) they may round differently: the cone's
+    # edge between the two takes the exact fallback
+    points = grasping._robot_contacts()
+    pad = hand.pads[0]
+    contact = next(c for c in points if c[3] == pad.link)
+    _, rot = com_frame(scene.client, scene.robot.body_id, pad.link)
+    m, normal = rot.reshape(9).tolist(), contact[7]
+    rng = np.random.default_rng(0)
+    for _ in range(1000):
+        skew = pad.open_axis + rng.normal(scale=0.3, size=3)
+        skew /= np.linalg.norm(skew)
+        along = float(np.dot(normal, rot @ skew))
+        x = skew.tolist()
+        in_floats = [m[3 * i] * x[0] + m[3 * i + 1] * x[1] + m[3 * i + 2] * x[2] for i in range(3)]
+        along_floats = normal[0] * in_floats[0] + normal[1] * in_floats[1] + normal[2] * in_floats[2]
+        if along != along_floats:
+            break
+    else:
+        pytest.fail("no skew axis rounds differently in floats")
+    hand = dataclasses.replace(hand, pads=(dataclasses.replace(pad, open_axis=skew), hand.pads[1]))
+    for cone in (along, along_floats):
+        grasping.settings = dataclasses.replace(grasping.settings, pad_normal_cos=cone)
+        a, b = grasping._pad_contacts(hand, points)
+        assert grasping._pad_touch(hand, points) == (a.touched or b.touched,
+                                                     a.total_n + b.total_n), cone
