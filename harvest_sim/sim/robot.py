@@ -223,6 +223,7 @@ class SimRobot:
         # every tick
         self._index_cache: dict[tuple[str, ...], list[int]] = {}
         self._link_lists: dict[tuple[int, ...], list[int]] = {}   # link indices without -1
+        self._commanded_cache: dict[tuple[str, ...], tuple[int, list[int]]] = {}
         self.link_names = list(self._link_index)
         # PyBullet's default motors hold zero velocity with a small force; give every joint its
         # own motor force so an uncommanded joint holds still
@@ -320,8 +321,8 @@ class SimRobot:
     def read_state(self, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions [rad or m] and velocities [rad/s or m/s] of ``names``, one query."""
         states = p.getJointStates(self.body_id, self._indices(names), physicsClientId=self.client)
-        q = np.fromiter((s[0] for s in states), dtype=float, count=len(states))
-        qdot = np.fromiter((s[1] for s in states), dtype=float, count=len(states))
+        q = np.array([s[0] for s in states], dtype=float)
+        qdot = np.array([s[1] for s in states], dtype=float)
         return q, qdot
 
     def motor_force(self, name: str) -> float:
@@ -354,6 +355,8 @@ class SimRobot:
             raise SimulationError(f"command_velocities: non-finite velocity for {bad}")
         if max_forces is None:
             forces = [self.motor_force(n) for n in names]
+        elif type(max_forces) is list:   # the closed loop's own list, every tick (read only)
+            forces = max_forces
         else:
             forces = max_forces.tolist() if isinstance(max_forces, np.ndarray) else [
                 float(f) for f in max_forces]
@@ -364,10 +367,11 @@ class SimRobot:
         indices = self._indices(names)
         targets = qdot.tolist()
         if self._gripper_driven:
-            keep = [k for k, n in enumerate(names) if n not in self._gripper_driven]
-            indices = [indices[k] for k in keep]
-            targets = [targets[k] for k in keep]
-            forces = [forces[k] for k in keep]
+            keep = self._commanded(names)
+            if len(keep) != len(names):
+                indices = [indices[k] for k in keep]
+                targets = [targets[k] for k in keep]
+                forces = [forces[k] for k in keep]
         p.setJointMotorControlArray(
             self.body_id,
             indices,
@@ -376,6 +380,18 @@ class SimRobot:
             forces=forces,
             physicsClientId=self.client,
         )
+
+    def _commanded(self, names: Sequence[str]) -> list[int]:
+        """Positions in ``names`` of the joints :meth:`command_velocities` drives (not the
+        gripper-driven fingers); kept per names while the set of gripper-driven joints, which
+        only grows, keeps its size."""
+        key = tuple(names)
+        driven = len(self._gripper_driven)
+        cached = self._commanded_cache.get(key)
+        if cached is None or cached[0] != driven:
+            cached = self._commanded_cache[key] = (
+                driven, [k for k, n in enumerate(key) if n not in self._gripper_driven])
+        return cached[1]
 
     def hold(self) -> None:
         """Command zero velocity to every movable joint (with the default motor forces)."""
@@ -527,18 +543,24 @@ class SimRobot:
         links = self._link_lists.get(key)
         if links is None:
             links = self._link_lists[key] = [i for i in indices if i != -1]
-        rows = []
+        flat: list[float] = []
         if links:
             states = p.getLinkStates(
                 self.body_id, links, computeForwardKinematics=True, physicsClientId=self.client
             )
-            # URDF link frame: worldLinkFramePosition (4), worldLinkFrameOrientation (5)
-            rows = [st[4] + st[5] for st in states]
-        if len(links) != len(indices):
+            if len(links) != len(indices):   # the root link's pose in its place
+                base = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)
+                it = iter(states)
+                states = [(None,) * 4 + base if i == -1 else next(it) for i in indices]
+            # URDF link frame: worldLinkFramePosition (4), worldLinkFrameOrientation (5), as one
+            # flat list of floats (numpy converts it faster than a list of tuples)
+            for st in states:
+                flat += st[4]
+                flat += st[5]
+        elif indices:
             base = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)
-            it = iter(rows)
-            rows = [base[0] + base[1] if i == -1 else next(it) for i in indices]
-        frames = np.array(rows, dtype=float).reshape(-1, 7)
+            flat = list(base[0] + base[1]) * len(indices)
+        frames = np.array(flat, dtype=float).reshape(-1, 7)
         return frames[:, :3], quaternions_to_matrices(frames[:, 3:])
 
     # ---- contacts ------------------------------------------------------------------------------
