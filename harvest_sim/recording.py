@@ -22,7 +22,7 @@ from harvest_sim.report import write_npz
 TIMESERIES_FILE = "timeseries.npz"
 
 
-_OK, _SOLVE_TIME = ["ok"], ["solve_time_s"]  # column names of the solver series
+_OK, _SOLVE_TIME = ("ok",), ("solve_time_s",)  # column names of the solver series
 #: Rows allocated up front (10 s at 100 Hz); buffers double when full (project's choice).
 INITIAL_CAPACITY = 1024
 
@@ -30,12 +30,14 @@ INITIAL_CAPACITY = 1024
 class _Series:
     """One named group of columns: a NaN-filled (capacity, m) buffer, one row per tick."""
 
-    __slots__ = ("buffer", "m", "names")
+    __slots__ = ("buffer", "checked", "m", "names")
 
     def __init__(self, names: list[str], capacity: int) -> None:
         self.names = names
         self.m = len(names)
         self.buffer = np.full((capacity, self.m), np.nan)
+        #: the names object last found equal to ``names`` (callers pass the same list each tick)
+        self.checked: object = None
 
 
 class Recorder:
@@ -52,12 +54,13 @@ class Recorder:
     def __init__(self, q_names: Sequence[str], zeta_names: Sequence[str]) -> None:
         self.q_names = list(q_names)
         self.zeta_names = list(zeta_names)
+        self._q_key, self._zeta_key = tuple(self.q_names), tuple(self.zeta_names)
         self._capacity = INITIAL_CAPACITY
         self._t = np.empty(self._capacity)
         self._n = 0                     # ticks begun
         self._series: dict[str, _Series] = {}
         self._labels: dict[str, list[str]] = {}
-        self._slack_names: dict[int, list[str]] = {}
+        self._slack_names: dict[int, tuple[str, ...]] = {}
         self._open = False
 
     # -- ticks ---------------------------------------------------------------------------------
@@ -88,10 +91,10 @@ class Recorder:
     # -- values --------------------------------------------------------------------------------
     def state(self, q: np.ndarray, q_d: np.ndarray, zeta: np.ndarray, qdot: np.ndarray) -> None:
         """Measured q, high-level q_d, the command ζ and the measured q̇ of this tick."""
-        self.series("q", self.q_names, q)
-        self.series("q_d", self.q_names, q_d)
-        self.series("qdot", self.q_names, qdot)
-        self.series("zeta", self.zeta_names, zeta)
+        self.series("q", self._q_key, q)
+        self.series("q_d", self._q_key, q_d)
+        self.series("qdot", self._q_key, qdot)
+        self.series("zeta", self._zeta_key, zeta)
 
     def solver(self, status: str, ok: bool, solve_time_s: float,
                level_slack_norms: Sequence[float] | None = None) -> None:
@@ -103,7 +106,7 @@ class Recorder:
             n = len(level_slack_norms)
             names = self._slack_names.get(n)
             if names is None:
-                names = self._slack_names[n] = [f"level_{i}" for i in range(n)]
+                names = self._slack_names[n] = tuple(f"level_{i}" for i in range(n))
             self.series("level_slack_norms", names, level_slack_norms)
 
     def label(self, key: str, value: str) -> None:
@@ -123,26 +126,34 @@ class Recorder:
             labels.append(str(value))
 
     def series(self, key: str, names: Sequence[str], values: Any) -> None:
-        """A named group of columns for this tick; ``names`` must stay the same every tick."""
+        """A named group of columns for this tick; ``names`` must stay the same every tick
+        (compared each tick, except a tuple found equal once: callers on the hot path pass the
+        same tuple every tick)."""
         if not self._open:
             self._require_open()
         s = self._series.get(key)
         if s is None:
             s = self._new_series(key, names)
-        elif names != s.names and [str(n) for n in names] != s.names:
-            raise SimulationError(
-                f"recorder series {key!r}: names changed from {s.names[:3]}... to "
-                f"{[str(n) for n in names][:3]}...; a series keeps its columns for the whole run"
-            )
+        elif names is not s.checked:
+            if names != s.names and [str(n) for n in names] != s.names:
+                raise SimulationError(
+                    f"recorder series {key!r}: names changed from {s.names[:3]}... to "
+                    f"{[str(n) for n in names][:3]}...; a series keeps its columns for the "
+                    "whole run"
+                )
+            if isinstance(names, tuple):   # immutable: equal from now on
+                s.checked = names
         row = values if type(values) is np.ndarray else np.asarray(values, dtype=float)
         if row.size != s.m:
             raise SimulationError(
                 f"recorder series {key!r}: {row.size} values for {s.m} names"
             )
-        s.buffer[self._n - 1] = row.reshape(-1)
+        s.buffer[self._n - 1] = row if row.ndim == 1 else row.reshape(-1)
 
     def _new_series(self, key: str, names: Sequence[str]) -> _Series:
         s = _Series([str(n) for n in names], self._capacity)
+        if isinstance(names, tuple):
+            s.checked = names
         self._series[key] = s
         return s
 

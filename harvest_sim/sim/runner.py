@@ -27,12 +27,22 @@ states, before t = 0. A QP failure or a non-finite ζ becomes a safe stop (ζ = 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+
+# numpy's einsum and clip without their Python wrappers (same arithmetic: the wrappers only
+# forward), as the safety monitor and the loop call them every tick
+try:  # numpy >= 2
+    from numpy._core.multiarray import c_einsum as _einsum
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.multiarray import c_einsum as _einsum
+    from numpy.core.umath import clip as _clip
 
 from control.tasks.base import Midpoint, Point, SegmentPoint
 from harvest_sim.config.control import ControlConfig, check_rate_ratio
@@ -222,6 +232,10 @@ class _PointTable:
         )
 
 
+_EMPTY = np.zeros(0)
+_ZERO_POSITION = np.zeros((1, 3))
+_IDENTITY_ROTATION = np.eye(3)[None]
+
 #: Name of the identity frame of walls given in the world (not a link name: URDF names are
 #: printable, so it never collides with a robot's root link, often called "world").
 _WORLD = "\x00world"
@@ -315,6 +329,7 @@ class SafetyMonitor:
             base_frame[np.asarray(table.base_frame) == self._world_frame] = len(self._frames)
         self._base_frame = base_frame
         self._base_offset = np.asarray(table.base_offset, dtype=float).reshape(-1, 3)
+        self._base_offset_column = self._base_offset[:, :, None]
         weights = np.zeros((len(rows), len(table.base_frame)))
         for r, row in enumerate(rows):
             for k, w in row.items():
@@ -361,35 +376,38 @@ class SafetyMonitor:
         qj = q[self._jidx]
         margin = np.minimum(qj - self._lower, self._upper - qj)   # < 0: outside the limits
         ratio = np.abs(qdot[self._jidx]) * self._inv_vmax
-        walls = np.zeros(0)
-        pairs = np.zeros(0)
+        walls = _EMPTY
+        pairs = _EMPTY
         if self._weights.shape[0]:
             pos, rot = self.link_frames()
             if self._world_frame >= 0:
-                pos = np.concatenate((pos, np.zeros((1, 3))))
-                rot = np.concatenate((rot, np.eye(3)[None]))
+                pos = np.concatenate((pos, _ZERO_POSITION))
+                rot = np.concatenate((rot, _IDENTITY_ROTATION))
             fr = self._base_frame
-            base = (rot[fr] @ self._base_offset[:, :, None])[:, :, 0] + pos[fr]
+            base = (rot[fr] @ self._base_offset_column)[:, :, 0] + pos[fr]
             vec = self._weights @ base
             nw, nw2, npp, nps, nps2 = self._slices
             if nw:
-                walls = np.einsum("ni,ni->n", vec[nw:nw2], vec[:nw])
+                walls = _einsum("ni,ni->n", vec[nw:nw2], vec[:nw])
             pairs = np.empty(self._n_pairs)
             if npp > nw2:
                 dpp = vec[nw2:npp]
-                dist = np.sqrt(np.einsum("ni,ni->n", dpp, dpp))
+                dist = np.sqrt(_einsum("ni,ni->n", dpp, dpp))
                 if self._pp_all:
                     pairs = dist
                 else:
                     pairs[self._pp_rows] = dist
             if nps > npp:
                 u, ab = vec[npp:nps], vec[nps:nps2]   # point − s0, s1 − s0
-                denom = np.einsum("ni,ni->n", ab, ab)
-                num = np.einsum("ni,ni->n", u, ab)
+                denom = _einsum("ni,ni->n", ab, ab)
+                num = _einsum("ni,ni->n", u, ab)
                 short = denom < 1e-12
-                s = np.where(short, 0.0, np.clip(num / np.where(short, 1.0, denom), 0.0, 1.0))
+                if short.any():
+                    s = np.where(short, 0.0, _clip(num / np.where(short, 1.0, denom), 0.0, 1.0))
+                else:   # the same values without the two selections
+                    s = _clip(num / denom, 0.0, 1.0)
                 d = u - s[:, None] * ab
-                pairs[self._ps_rows] = np.sqrt(np.einsum("ni,ni->n", d, d)) - self._ps_radius
+                pairs[self._ps_rows] = np.sqrt(_einsum("ni,ni->n", d, d)) - self._ps_radius
         return {
             "joint_margin": margin,
             "velocity_ratio": ratio,
@@ -401,7 +419,7 @@ class SafetyMonitor:
 # ------------------------------------------------------------------------------------------------
 # The loop
 # ------------------------------------------------------------------------------------------------
-_COUNT = ["count"]  # column name of the self-contact series
+_COUNT = ("count",)  # column name of the self-contact series
 #: The parts of one tick timed by :class:`TickTiming`, in tick order.
 TICK_PARTS = ("read", "safety", "callback", "controller", "command", "physics", "contacts",
               "record", "integrate")
@@ -506,10 +524,14 @@ class Runner:
         self.physics_dt = self.dt / self.substeps
         self.recorder = recorder or Recorder(model.q_names, model.zeta_names)
         self.monitor = SafetyMonitor(plant, model, safety or SafetySpec())
+        mon = self.monitor
+        # the recorder's column names as tuples (checked once, then passed every tick)
+        self._safety_keys = (tuple(mon.joint_names), tuple(mon.wall_names), tuple(mon.pair_names))
         self.stats = RunStats()
         self.timing = TickTiming()
         nq = len(model.q_names)
         self._q_names = list(model.q_names)
+        self._q_key = tuple(self._q_names)
         # q entries the application drives directly (head, fingers; CONTRACTS §2)
         groups = getattr(model, "groups", {})
         self.app_joints = [n for g in ("head", "fingers") for n in groups.get(g, [])]
@@ -529,6 +551,7 @@ class Runner:
             raise ScenarioError(str(exc)) from exc
         self._forces = [config.motor_force_scale * plant.motor_force(n) for n in model.q_names]
         self._vmax = config.command_speed_fraction * np.asarray(model.qdot_max, dtype=float)
+        self._vmin = -self._vmax
         self._read_state = getattr(plant, "read_state", None)
         self._contact_count = getattr(plant, "self_contact_count", None)
         self._contact_list = getattr(plant, "self_contacts", None)
@@ -655,8 +678,7 @@ class Runner:
         app_rates = self._app_rates()
         qdot_d[self._app_idx] = app_rates
         qdot_ref = qdot_d + self.intermediate_gains * (self.q_d - q)
-        vmax = self._vmax
-        clipped = np.clip(qdot_ref, -vmax, vmax)   # ±inf bounds leave unbounded joints alone
+        clipped = _clip(qdot_ref, self._vmin, self._vmax)   # ±inf leave unbounded joints alone
         if np.abs(clipped - qdot_ref).max(initial=0.0) > 1e-9:
             self.stats.clipped_commands += 1
         self.plant.command_velocities(self._q_names, clipped, self._forces)
@@ -668,19 +690,18 @@ class Runner:
         t7 = clock()
         # record the state at the start of the tick with the command it produced
         rec.state(q, self.q_d, zeta, qdot)
-        rec.series("qdot_ref", self._q_names, clipped)
+        rec.series("qdot_ref", self._q_key, clipped)
         slacks = step.level_slack_norms
         rec.solver(step.status if ok else f"safe_stop:{step.status}", ok, step.solve_time_s,
                    slacks if len(slacks) else None)
         rec.label("phase", ctx.phase)
-        mon = self.monitor
-        rec.series("joint_margin", mon.joint_names, safety["joint_margin"])
-        rec.series("velocity_ratio", mon.joint_names, safety["velocity_ratio"])
-        if mon.wall_names:
-            rec.series("wall_distance", mon.wall_names, safety["wall_distance"])
-        if mon.pair_names:
-            rec.series("self_collision_distance", mon.pair_names,
-                       safety["self_collision_distance"])
+        joint_key, wall_key, pair_key = self._safety_keys
+        rec.series("joint_margin", joint_key, safety["joint_margin"])
+        rec.series("velocity_ratio", joint_key, safety["velocity_ratio"])
+        if wall_key:
+            rec.series("wall_distance", wall_key, safety["wall_distance"])
+        if pair_key:
+            rec.series("self_collision_distance", pair_key, safety["self_collision_distance"])
         rec.series("self_contacts", _COUNT, (contacts,))
         if contacts:
             self.stats.self_contact_ticks += 1
@@ -712,7 +733,8 @@ class Runner:
         self._zeta_prev = zeta.copy()
         stats = self.stats
         stats.zeta_step_max_abs = max(stats.zeta_step_max_abs, float(np.abs(step).max(initial=0)))
-        stats.zeta_step_max_norm = max(stats.zeta_step_max_norm, float(np.linalg.norm(step)))
+        # ‖Δζ‖₂ as np.linalg.norm computes it for a vector: sqrt(Δζ · Δζ)
+        stats.zeta_step_max_norm = max(stats.zeta_step_max_norm, math.sqrt(step.dot(step)))
 
     def _self_contacts(self) -> int:
         if self._contact_count is not None:
