@@ -13,6 +13,10 @@ import numpy as np
 from control.spatial import matrix_to_quat, quat_error
 from harvest_sim.harvest.controller import SIDES
 
+_XYZ, _XYZW, _ON = ("x", "y", "z"), ("x", "y", "z", "w"), ("on",)   # column names
+#: the errors of a tick without a Cartesian target (the recorder copies the row)
+_NO_ERROR = np.full(3, np.nan)
+
 
 class TargetSeries:
     """Records each active tool's desired and measured pose and their errors.
@@ -22,21 +26,27 @@ class TargetSeries:
 
     def __init__(self, recorder, sides) -> None:
         self.rec, self.sides = recorder, tuple(sides)
+        # per side: the keys of its five series
+        self._keys = {side: tuple(f"tcp_{side}_{name}" for name in (
+            "desired_position", "desired_quaternion", "position", "position_error",
+            "orientation_error")) for side in self.sides}
 
     def __call__(self, skills, ctx) -> None:
         rec, u = self.rec, skills.u
+        series = rec.series
         cartesian = u.joint_target is None
         for side in self.sides:
             target, pose = u.poses[side], skills.tool_pose(side)
             qd, qa = matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3])
-            e_p = target[:3, 3] - pose[:3, 3] if cartesian else np.full(3, np.nan)
-            e_o = quat_error(qd, qa) if cartesian else np.full(3, np.nan)
-            rec.series(f"tcp_{side}_desired_position", ["x", "y", "z"], target[:3, 3])
-            rec.series(f"tcp_{side}_desired_quaternion", ["x", "y", "z", "w"], qd)
-            rec.series(f"tcp_{side}_position", ["x", "y", "z"], pose[:3, 3])
-            rec.series(f"tcp_{side}_position_error", ["x", "y", "z"], e_p)
-            rec.series(f"tcp_{side}_orientation_error", ["x", "y", "z"], e_o)
-        rec.series("coordinated", ["on"], [1.0 if u.coordinated and cartesian else 0.0])
+            e_p = target[:3, 3] - pose[:3, 3] if cartesian else _NO_ERROR
+            e_o = quat_error(qd, qa) if cartesian else _NO_ERROR
+            k_desired, k_quat, k_position, k_error, k_orientation = self._keys[side]
+            series(k_desired, _XYZ, target[:3, 3])
+            series(k_quat, _XYZW, qd)
+            series(k_position, _XYZ, pose[:3, 3])
+            series(k_error, _XYZ, e_p)
+            series(k_orientation, _XYZ, e_o)
+        series("coordinated", _ON, (1.0 if u.coordinated and cartesian else 0.0,))
 
 
 class SetActivity:
@@ -57,12 +67,14 @@ class VideoObserver:
     as functions, called when a frame is due)."""
 
     def __init__(self, video, model, dual: bool, released) -> None:
-        self.video, self.model, self.dual, self.released = video, model, dual, released
-        self._yaw = model.q_index("base_yaw")
-
-    def __call__(self, skills, ctx) -> None:
         from harvest_sim.video import caption_lines, status_lines
 
+        self.video, self.model, self.dual, self.released = video, model, dual, released
+        self._yaw = model.q_index("base_yaw")
+        self._caption_lines, self._status_lines = caption_lines, status_lines
+
+    def __call__(self, skills, ctx) -> None:
+        caption_lines, status_lines = self._caption_lines, self._status_lines
         coordinated = bool(skills.u.coordinated)
         phase, label, t = skills.phase, skills.label, ctx.t
         # the text is made only for the ticks that take a frame (one in three at 30 fps)
