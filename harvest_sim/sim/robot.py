@@ -117,8 +117,11 @@ def quaternions_to_matrices(quats_xyzw: np.ndarray) -> np.ndarray:
     q = np.asarray(quats_xyzw, dtype=float).reshape(-1, 4)
     n = q.shape[0]
     outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
-    scale = 2.0 / outer[:, ::5].sum(axis=1)   # the diagonal of q qᵀ: |q|²
-    return (((outer * scale[:, None]) @ _QUAT_TO_ROT) + _EYE9).reshape(n, 3, 3)
+    scale = 2.0 / np.add.reduce(outer[:, ::5], axis=1)   # the diagonal of q qᵀ: |q|²
+    outer *= scale[:, None]
+    rot = outer @ _QUAT_TO_ROT
+    rot += _EYE9
+    return rot.reshape(n, 3, 3)
 
 
 _JOINT_TYPES = {

@@ -343,6 +343,11 @@ class SafetyMonitor:
         self._pp_rows = np.asarray(pp_rows, dtype=int)
         self._ps_rows = np.asarray(ps_rows, dtype=int)
         self._ps_radius = np.asarray(ps_r, dtype=float)
+        # a segment's length is fixed on its link: only one shorter than ~3e-5 m can come out
+        # below measure's 1e-12 m² (degenerate) threshold once its ends are in the world
+        self._ps_may_be_degenerate = any(
+            sum((b - a) ** 2 for a, b in zip(pair.b.a, pair.b.b)) < 1e-9
+            for pair in spec.pairs if isinstance(pair.b, SegmentPoint))
         self._pp_all = npp == len(spec.pairs)   # no reordering needed
         self._n_pairs = len(spec.pairs)
 
@@ -401,10 +406,10 @@ class SafetyMonitor:
                 u, ab = vec[npp:nps], vec[nps:nps2]   # point − s0, s1 − s0
                 denom = _einsum("ni,ni->n", ab, ab)
                 num = _einsum("ni,ni->n", u, ab)
-                short = denom < 1e-12
-                if short.any():
+                short = denom < 1e-12 if self._ps_may_be_degenerate else None
+                if short is not None and short.any():
                     s = np.where(short, 0.0, _clip(num / np.where(short, 1.0, denom), 0.0, 1.0))
-                else:   # the same values without the two selections
+                else:   # no degenerate segment: the same values without the two selections
                     s = _clip(num / denom, 0.0, 1.0)
                 d = u - s[:, None] * ab
                 pairs[self._ps_rows] = np.sqrt(_einsum("ni,ni->n", d, d)) - self._ps_radius
