@@ -232,6 +232,7 @@ class _PointTable:
         )
 
 
+_max = np.maximum.reduce   # ndarray.max without its wrapper (over all entries)
 _EMPTY = np.zeros(0)
 _ZERO_POSITION = np.zeros((1, 3))
 _IDENTITY_ROTATION = np.eye(3)[None]
@@ -544,6 +545,9 @@ class Runner:
         self._app_rate = np.zeros(len(self.app_joints))
         self._app_target: dict[int, float] = {}
         self._app_vmax = [float(model.qdot_max[i]) for i in self._app_idx]
+        self._app_slots: dict[int, list[int]] = {}   # q index -> its entries in app_joints
+        for i, qi in enumerate(self._app_idx.tolist()):
+            self._app_slots.setdefault(qi, []).append(i)
         self.q_d = np.zeros(nq)
         self.k = 0
         #: the label recorded with each tick (``phase`` of the time series); on_tick may change it
@@ -618,11 +622,11 @@ class Runner:
     def _app_rates(self) -> np.ndarray:
         rates = self._app_rate.copy()
         if self._app_target:
-            for i, qi in enumerate(self._app_idx):
-                target = self._app_target.get(int(qi))
-                if target is not None:
+            q_d, dt = self.q_d, self.dt
+            for qi, target in self._app_target.items():   # entries are independent
+                for i in self._app_slots[qi]:
                     vmax = self._app_vmax[i]
-                    rates[i] = min(max((target - self.q_d[qi]) / self.dt, -vmax), vmax)
+                    rates[i] = min(max((target - q_d[qi]) / dt, -vmax), vmax)
         return rates
 
     # -- the loop ------------------------------------------------------------------------------
@@ -684,7 +688,7 @@ class Runner:
         qdot_d[self._app_idx] = app_rates
         qdot_ref = qdot_d + self.intermediate_gains * (self.q_d - q)
         clipped = _clip(qdot_ref, self._vmin, self._vmax)   # ±inf leave unbounded joints alone
-        if np.abs(clipped - qdot_ref).max(initial=0.0) > 1e-9:
+        if _max(np.abs(clipped - qdot_ref), axis=None, initial=0.0) > 1e-9:
             self.stats.clipped_commands += 1
         self.plant.command_velocities(self._q_names, clipped, self._forces)
         t5 = clock()
@@ -737,7 +741,8 @@ class Runner:
         step = zeta - self._zeta_prev
         self._zeta_prev = zeta.copy()
         stats = self.stats
-        stats.zeta_step_max_abs = max(stats.zeta_step_max_abs, float(np.abs(step).max(initial=0)))
+        largest = float(_max(np.abs(step), axis=None, initial=0))
+        stats.zeta_step_max_abs = max(stats.zeta_step_max_abs, largest)
         # ‖Δζ‖₂ as np.linalg.norm computes it for a vector: sqrt(Δζ · Δζ)
         stats.zeta_step_max_norm = max(stats.zeta_step_max_norm, math.sqrt(step.dot(step)))
 
