@@ -36,7 +36,7 @@ class _Series:
         self.names = names
         self.m = len(names)
         self.buffer = np.full((capacity, self.m), np.nan)
-        #: the names object last found equal to ``names`` (callers pass the same list each tick)
+        #: the names tuple found equal to ``names`` (the loop passes the same tuple every tick)
         self.checked: object = None
 
 

@@ -51,6 +51,8 @@ from harvest_sim.recording import Recorder
 
 log = logging.getLogger(__name__)
 
+_max = np.maximum.reduce   # ndarray.max without its wrapper (pass axis=None: over all entries)
+
 
 # ------------------------------------------------------------------------------------------------
 # What the runner needs from its parts (duck-typed: RobotModel, SimRobot and controllers)
@@ -232,7 +234,6 @@ class _PointTable:
         )
 
 
-_max = np.maximum.reduce   # ndarray.max without its wrapper (over all entries)
 _EMPTY = np.zeros(0)
 _ZERO_POSITION = np.zeros((1, 3))
 _IDENTITY_ROTATION = np.eye(3)[None]
