@@ -175,6 +175,71 @@ def test_recorder_aligns_late_series_and_rejects_changed_names():
         rec.series("late", ["x", "w"], [1.0, 2.0])
 
 
+def test_recorder_checks_tuple_names_once_and_list_names_every_tick():
+    # the loop passes the same tuple every tick (checked once); a list may change in place
+    rec = Recorder(["a"], ["z"])
+    names = ("x", "y")
+    rec.begin_tick(0.0)
+    rec.series("s", names, [1.0, 2.0])
+    rec.begin_tick(0.01)
+    rec.series("s", names, np.array([3.0, 4.0]))
+    assert rec.get("s").tolist() == [[1.0, 2.0], [3.0, 4.0]]
+    with pytest.raises(SimulationError, match="names changed"):
+        rec.series("s", ("x", "w"), [1.0, 2.0])
+    listed = ["x", "y"]
+    rec.series("s", listed, [5.0, 6.0])
+    listed[1] = "w"
+    with pytest.raises(SimulationError, match="names changed"):
+        rec.series("s", listed, [5.0, 6.0])
+    with pytest.raises(SimulationError, match="3 values for 2 names"):
+        rec.series("s", names, [1.0, 2.0, 3.0])
+    assert rec.get("s").tolist() == [[1.0, 2.0], [5.0, 6.0]]
+
+
+def test_a_zero_length_segment_is_measured_as_its_point(model, plant):
+    # a degenerate capsule (both ends at one point) is the distance to that point minus radius
+    tcp, elbow = model.tcp_frame("left"), model.elbow_frame("left")
+    spec = SafetySpec(pairs=(
+        PairSpec("tcp_ball", Point(tcp), SegmentPoint(elbow, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                                      0.05), 0.0),
+        PairSpec("tcp_torso", Point(tcp), SegmentPoint.from_primitive(model, "torso"), 0.0),
+        PairSpec("tcp_elbow", Point(tcp), Point(elbow), 0.0)))
+    runner = Runner(plant, model, ControlConfig(), stand_in(model), safety=spec)
+    runner.reset(model.home_q())
+    runner.run(0.1)
+    pairs = runner.recorder.get("self_collision_distance")
+    np.testing.assert_allclose(pairs[:, 0], pairs[:, 2] - 0.05, rtol=0, atol=1e-12)
+    assert np.all(np.isfinite(pairs[:, 1]))
+
+
+def test_velocity_commands_leave_out_each_newly_gripped_hand(plant):
+    # the loop commands every joint each tick; the joints it may command are kept between
+    # calls, and change when another hand's grip starts
+    names = list(plant.movable_joints)
+    fingers = {side: [j for j in plant.finger_joints if j.startswith(f"gripper_{side}_")]
+               for side in ("left", "right")}
+    opening = np.array([0.05 if n in plant.finger_joints else 0.0 for n in names])
+    plant.reset(dict.fromkeys(plant.finger_joints, 0.02))   # half open, driven by the loop
+
+    def gaps() -> dict[str, float]:
+        return {side: float(np.sum(plant.read_q(js))) for side, js in fingers.items()}
+
+    def command_opening(steps: int) -> dict[str, float]:
+        before = gaps()
+        for _ in range(steps):
+            plant.command_velocities(names, opening)
+            p.stepSimulation(physicsClientId=plant.client)
+        return {side: gap - before[side] for side, gap in gaps().items()}
+
+    plant.grip("left")
+    change = command_opening(30)
+    assert change["left"] < -1e-3 and change["right"] > 1e-3   # left gripped, right commanded
+    plant.reset(dict.fromkeys(fingers["right"], 0.02))
+    plant.grip("right")
+    change = command_opening(30)
+    assert change["right"] < -1e-3                              # now the right grip holds too
+
+
 def test_application_joints_are_driven_directly(model, plant):
     # the head and fingers are not in ζ: the application moves them (here: pan to 0.5 rad)
     def controller(q_d, ctx):
