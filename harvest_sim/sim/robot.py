@@ -226,7 +226,7 @@ class SimRobot:
         # every tick
         self._index_cache: dict[tuple[str, ...], list[int]] = {}
         self._link_lists: dict[tuple[int, ...], list[int]] = {}   # link indices without -1
-        self._commanded_cache: dict[tuple[str, ...], tuple[int, list[int]]] = {}
+        self._commanded_cache: dict[tuple[str, ...], tuple[frozenset, list[int]]] = {}
         self.link_names = list(self._link_index)
         # PyBullet's default motors hold zero velocity with a small force; give every joint its
         # own motor force so an uncommanded joint holds still
@@ -386,14 +386,14 @@ class SimRobot:
 
     def _commanded(self, names: Sequence[str]) -> list[int]:
         """Positions in ``names`` of the joints :meth:`command_velocities` drives (not the
-        gripper-driven fingers); kept per names while the set of gripper-driven joints, which
-        only grows, keeps its size."""
+        gripper-driven fingers); kept per names while the set of gripper-driven joints stays
+        the same."""
         key = tuple(names)
-        driven = len(self._gripper_driven)
+        driven = self._gripper_driven.keys()
         cached = self._commanded_cache.get(key)
         if cached is None or cached[0] != driven:
             cached = self._commanded_cache[key] = (
-                driven, [k for k, n in enumerate(key) if n not in self._gripper_driven])
+                frozenset(driven), [k for k, n in enumerate(key) if n not in driven])
         return cached[1]
 
     def hold(self) -> None:
