@@ -120,6 +120,7 @@ __all__ = [
     "Hierarchy",
     "HqpController",
     "Level",
+    "check_quaternion",
 ]
 
 log = logging.getLogger(__name__)
@@ -374,6 +375,7 @@ class HqpController:
         self.nzeta = self.ctx.nzeta
         self.nq = 0 if model is None else int(model.nq)
         self.native = bool(native)
+        self._level_names = tuple(lv.name for lv in self.hierarchy.levels)
         self._build_problem()
         # targets checked on the way in (set_params): "<task>.<...>quaternion" parameters
         self._quaternion_params = frozenset(
@@ -452,15 +454,24 @@ class HqpController:
 
     @property
     def level_names(self) -> list[str]:
-        return [lv.name for lv in self.hierarchy.levels]
+        return list(self._level_names)
 
     def set_params(self, params: dict | None = None, **kwargs) -> None:
         """Store parameter values (kept until changed): keys ``"task.field"`` or ``task__field``."""
         vals = dict(params or {})
         vals.update({k.replace("__", "."): v for k, v in kwargs.items()})
         for name in self._quaternion_params.intersection(vals):
-            _check_quaternion(name, vals[name])
+            check_quaternion(name, vals[name])
         self.ctx.params.pack(vals, self._p)
+
+    def param_views(self, names: Sequence[str]) -> dict[str, np.ndarray]:
+        """Name → writable view (size,) of that parameter in the stored vector, for a caller
+        that sets the same parameters every tick: ``view[:] = value`` is
+        :meth:`set_params` of that one value without its lookup and checks (the caller checks
+        its quaternions with :func:`check_quaternion`). The views stay valid for the
+        controller's life (the vector is written in place, also by :meth:`scratch`)."""
+        reg = self.ctx.params
+        return {name: self._p[reg.slice(name)] for name in names}
 
     def get_param(self, name: str) -> np.ndarray:
         return self._p[self.ctx.params.slice(name)].copy()
@@ -922,25 +933,22 @@ class HqpController:
         n, nl = self.nzeta, len(self._plans)
         if self._buf.ret() != 0:
             return True
-        oks = self._out_buf[n + nl : n + 2 * nl]
-        return not bool((oks > 0.5).all()) or math.isnan(self._p.sum())
+        # every level's flag > 0.5 (a NaN flag makes the minimum NaN: not > 0.5)
+        return not self._out_buf[n + nl : n + 2 * nl].min() > 0.5 or math.isnan(self._p.sum())
 
     def _unpack(self, out: np.ndarray, elapsed: float, warn: bool = True) -> HqpResult:
         n, nl = self.nzeta, len(self._plans)
         zeta = out[:n].copy()
         norms = out[n : n + nl].copy()
+        active: dict[str, np.ndarray] = {}
+        if self.track_active_rows:
+            self._active_rows(out[n + 3 * nl :] > 0.5, active)
+        # the usual step: every level solved, ζ finite (a finite sum: every entry is finite)
+        if out[n + nl : n + 2 * nl].min() > 0.5 and (math.isfinite(zeta.sum())
+                                                     or np.isfinite(zeta).all()):
+            return HqpResult(zeta, norms, active, "ok", True, elapsed, list(self._level_names))
         oks = out[n + nl : n + 2 * nl] > 0.5
         viols = out[n + 2 * nl : n + 3 * nl]
-        act = out[n + 3 * nl :] > 0.5
-        active: dict[str, np.ndarray] = {}
-        hits = np.flatnonzero(act) if self.track_active_rows else np.zeros(0, dtype=int)
-        if hits.size:
-            blocks = self._active_block[hits]
-            for b in np.unique(blocks):
-                task, off, _m = self._ineq_blocks[b]
-                rows = hits[blocks == b] - off
-                prev = active.get(task)
-                active[task] = rows if prev is None else np.concatenate([prev, rows])
         ok = bool(oks.all() and np.isfinite(zeta).all())
         status = "ok"
         if not ok:
@@ -962,6 +970,17 @@ class HqpController:
                 log.warning("HQP %s", status)
             return HqpResult(zeta, norms, active, status, ok, elapsed, self.level_names, bad)
         return HqpResult(zeta, norms, active, status, ok, elapsed, self.level_names)
+
+    def _active_rows(self, act: np.ndarray, active: dict[str, np.ndarray]) -> None:
+        """Task name → its active inequality rows, into ``active``, from the step's flags."""
+        hits = np.flatnonzero(act)
+        if hits.size:
+            blocks = self._active_block[hits]
+            for b in np.unique(blocks):
+                task, off, _m = self._ineq_blocks[b]
+                rows = hits[blocks == b] - off
+                prev = active.get(task)
+                active[task] = rows if prev is None else np.concatenate([prev, rows])
 
     # ----------------------------------------------------------------- per-level path
 
@@ -1208,8 +1227,17 @@ def _eliminate_fixed_np(a: np.ndarray, lb: np.ndarray, ub: np.ndarray, lo: np.nd
     return a_free, np.where(live, lb - shift, -np.inf), np.where(live, ub - shift, np.inf)
 
 
-def _check_quaternion(name: str, value) -> None:
-    """Refuse a quaternion target [x, y, z, w] that is not finite or has no length."""
+def check_quaternion(name: str, value) -> None:
+    """Refuse a quaternion target [x, y, z, w] (parameter ``name``) that is not finite or has
+    no length (:meth:`HqpController.set_params` checks every ``*quaternion`` parameter; a caller
+    writing :meth:`HqpController.param_views` checks its own)."""
+    if type(value) is tuple and len(value) == 4:  # floats: the same test without numpy
+        x, y, z, w = value
+        try:
+            if _MIN_QUATERNION_NORM ** 2 <= x * x + y * y + z * z + w * w < math.inf:
+                return
+        except TypeError:  # not numbers: numpy's conversion below says what is wrong
+            pass
     quat = np.asarray(value, dtype=float).reshape(-1)
     # the squared norm is finite only if every entry is (NaN and inf propagate; no cancellation)
     if quat.size == 4 and _MIN_QUATERNION_NORM ** 2 <= quat.dot(quat) < math.inf:

@@ -17,6 +17,7 @@ from control.tasks.base import (
 from control.tasks.frames import (
     Coordinated,
     PoseTask,
+    TargetCache,
     Uncoordinated,
     absolute_relative,
     coordinated_targets,
@@ -65,6 +66,7 @@ __all__ = [
     "SetBased",
     "Swivel",
     "Task",
+    "TargetCache",
     "TaskOutput",
     "Uncoordinated",
     "VirtualWall",

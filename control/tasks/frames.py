@@ -27,6 +27,8 @@ import numpy as np
 
 from control.exceptions import TaskDefinitionError
 from control.spatial import (
+    _mat3,
+    _matrix_to_quat_scalars,
     matrix_to_quat,
     matrix_to_quat_expr,
     quat_error_expr,
@@ -38,6 +40,7 @@ from control.tasks.base import BuildContext, Equality, Task, TaskOutput
 __all__ = [
     "Coordinated",
     "PoseTask",
+    "TargetCache",
     "Uncoordinated",
     "absolute_relative",
     "coordinated_targets",
@@ -64,17 +67,23 @@ def absolute_relative(pose_l: np.ndarray, pose_r: np.ndarray, alpha: float):
     Returns ``(p_a, R_a, p_rel, R_rel)``: absolute position/rotation in world, relative position
     p_r − p_l in world, relative rotation R_lᵀ R_r (right tool in the left tool frame).
     """
+    return _absolute_relative(pose_l, pose_r, alpha)[:4]
+
+
+def _absolute_relative(pose_l: np.ndarray, pose_r: np.ndarray, alpha: float):
+    """:func:`absolute_relative` and the quaternion of R_rel it forms on the way (floats)."""
     if not 0.0 <= alpha <= 1.0:
         raise TaskDefinitionError(f"alpha must be in [0, 1], got {alpha}")
     pl, rl = pose_l[:3, 3], pose_l[:3, :3]
     pr, rr = pose_r[:3, 3], pose_r[:3, :3]
     r_rel = rl.T @ rr
-    x, y, z, w = matrix_to_quat(r_rel).tolist()
+    q_rel = _matrix_to_quat_scalars(r_rel)
+    x, y, z, w = q_rel
     nv = math.sqrt(x * x + y * y + z * z)
     half = math.atan2(nv, w)
     scale = math.sin((1 - alpha) * half) / nv if nv > 1e-12 else (1 - alpha)
     r_a = rl @ quat_to_matrix((scale * x, scale * y, scale * z, math.cos((1 - alpha) * half)))
-    return alpha * pl + (1 - alpha) * pr, r_a, pr - pl, r_rel
+    return alpha * pl + (1 - alpha) * pr, r_a, pr - pl, r_rel, q_rel
 
 
 def coordinated_targets(name: str, pose_l, pose_r, alpha: float, twist_l=None, twist_r=None):
@@ -84,14 +93,15 @@ def coordinated_targets(name: str, pose_l, pose_r, alpha: float, twist_l=None, t
     """
     tl = np.zeros(6) if twist_l is None else np.asarray(twist_l, float)
     tr = np.zeros(6) if twist_r is None else np.asarray(twist_r, float)
-    p_a, r_a, p_rel, r_rel = absolute_relative(np.asarray(pose_l), np.asarray(pose_r), alpha)
+    p_a, r_a, p_rel, _r_rel, q_rel = _absolute_relative(np.asarray(pose_l), np.asarray(pose_r),
+                                                        alpha)
     return {
         f"{name}.alpha": alpha,
         f"{name}.abs_position": p_a,
         f"{name}.abs_quaternion": matrix_to_quat(r_a),
         f"{name}.abs_twist": alpha * tl + (1 - alpha) * tr,
         f"{name}.rel_position": p_rel,
-        f"{name}.rel_quaternion": matrix_to_quat(r_rel),
+        f"{name}.rel_quaternion": np.array(q_rel),
         f"{name}.rel_twist": tr - tl,
     }
 
@@ -109,6 +119,54 @@ def uncoordinated_targets(name: str, pose_l, pose_r, twist_l=None, twist_r=None)
         f"{name}.right_quaternion": matrix_to_quat(pose_r[:3, :3]),
         f"{name}.right_twist": tr,
     }
+
+
+def _array_key(arr: np.ndarray) -> tuple:
+    """The exact identity of an array's value: dtype, shape and every bit."""
+    return arr.dtype.str, arr.shape, arr.tobytes()
+
+
+class TargetCache:
+    """The quaternions and absolute/relative frames of tool target poses, recomputed only when
+    a pose changes bit for bit.
+
+    Every tick sets every target parameter, but a held target (the supporting hand, a tool
+    waiting for its gripper, a segment's end) is the same pose tick after tick; the numbers
+    below are pure functions of the poses, so the last value of each slot is returned while
+    its poses' bits are unchanged, a comparison of bytes instead of a conversion. The returned
+    values are exactly what :func:`coordinated_targets` / :func:`uncoordinated_targets` compute
+    (quaternions as float tuples; the position arrays are read-only, shared between calls).
+    """
+
+    def __init__(self) -> None:
+        self._last: dict[str, tuple] = {}
+
+    def quaternion(self, slot: str, pose) -> tuple[float, float, float, float]:
+        """``matrix_to_quat(pose[:3, :3])`` [x, y, z, w] of the 4×4 ``pose``, for cache slot
+        ``slot`` (e.g. the side: one entry each)."""
+        pose = np.asarray(pose)
+        key = _array_key(pose)
+        last = self._last.get(slot)
+        if last is not None and last[0] == key:
+            return last[1]
+        value = _matrix_to_quat_scalars(_mat3(pose[:3, :3], "rotation"))
+        self._last[slot] = (key, value)
+        return value
+
+    def coordinated(self, pose_l, pose_r, alpha: float):
+        """``(p_a, Q_a, p_rel, Q_rel)`` of :func:`coordinated_targets` for the 4×4 tool target
+        poses and α (positions [m] in world, quaternions [x, y, z, w])."""
+        pose_l, pose_r = np.asarray(pose_l), np.asarray(pose_r)
+        key = (alpha, _array_key(pose_l), _array_key(pose_r))
+        last = self._last.get("coordinated")
+        if last is not None and last[0] == key:
+            return last[1]
+        p_a, r_a, p_rel, _r_rel, q_rel = _absolute_relative(pose_l, pose_r, alpha)
+        p_a.flags.writeable = False
+        p_rel.flags.writeable = False
+        value = (p_a, _matrix_to_quat_scalars(r_a), p_rel, q_rel)
+        self._last["coordinated"] = (key, value)
+        return value
 
 
 def _pose_rows(task: Task, ctx: BuildContext, frame: str, prefix: str, gain):

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from control.hqp import Hierarchy, HqpController, Level
+from control.hqp import Hierarchy, HqpController, Level, check_quaternion
 from control.solution import HqpResult
 from control.spatial import matrix_to_quat
 from control.tasks import (
@@ -32,6 +32,7 @@ from control.tasks import (
     Posture,
     SelfCollision,
     Swivel,
+    TargetCache,
     Uncoordinated,
     VirtualWall,
     coordinated_targets,
@@ -181,6 +182,8 @@ class HarvestController:
         self.steps = 0
         #: level name -> steps sent to the robot whose ζ skipped that level (it failed)
         self.level_failures = dict.fromkeys(self.hqp.level_names, 0)
+        self._targets = TargetCache()
+        self._views = self.hqp.param_views(self._param_names_written())
 
     def _limit_margins(self, model, ctl) -> np.ndarray:
         """The joint-limit margin of each of ``self.joints`` [rad or m]: revolute joints
@@ -212,7 +215,8 @@ class HarvestController:
                             zeta_prev=np.zeros(len(self.joints)))
 
     def params(self, u: ControlInput) -> dict[str, np.ndarray | float]:
-        """Every parameter of the compiled problem for input ``u``."""
+        """Every parameter of the compiled problem for input ``u`` (by name; :meth:`step` writes
+        the same numbers straight into the HQP's parameter vector, :meth:`_write_params`)."""
         joint_move = u.joint_target is not None
         single = not self.dual
         coordinated = self.dual and u.coordinated and not joint_move
@@ -247,10 +251,103 @@ class HarvestController:
         out.update(u.extra)
         return out
 
+    def _param_names_written(self) -> list[str]:
+        """The parameters :meth:`params` sets besides ``u.extra`` (every input sets each)."""
+        names = ["right_pose.enabled", "uncoordinated.enabled", "coordinated.enabled",
+                 "ready.enabled", "rest.enabled", "dof_switch.lock_arm_left", "ready.target",
+                 "ready.velocity", "rest.target", "rest.velocity",
+                 "joint_acceleration_limits.previous",
+                 "right_pose.position", "right_pose.quaternion", "right_pose.twist"]
+        if self.cfg.controller.use_swivel:
+            names += [f"swivel_{s}.psi" for s in SIDES]
+        if self.dual:
+            names += [f"coordinated.{f}" for f in ("alpha", "abs_position", "abs_quaternion",
+                                                   "abs_twist", "rel_position", "rel_quaternion",
+                                                   "rel_twist")]
+            names += [f"uncoordinated.{s}_{f}" for s in SIDES
+                      for f in ("position", "quaternion", "twist")]
+        return names
+
+    def _put(self, name: str, value) -> None:
+        """Write one array parameter: straight into its view when it is a float array of the
+        parameter's shape, else through ``set_params`` (its conversion, broadcast and error)."""
+        view = self._views[name]
+        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == view.shape:
+            view[:] = value
+        else:
+            self.hqp.set_params({name: value})
+
+    def _write_params(self, u: ControlInput) -> None:
+        """:meth:`params` of ``u`` written into the HQP's stored parameters: the same numbers
+        (bit for bit; tests/harvest_sim/test_controller_params.py) without the dict, the
+        lookups by name and, for targets held since the last call, the conversions
+        (:class:`control.tasks.TargetCache`)."""
+        v, put = self._views, self._put
+        joint_move = u.joint_target is not None
+        single = not self.dual
+        coordinated = self.dual and u.coordinated and not joint_move
+        pose_r, pose_l = u.poses["right"], u.poses["left"]
+        quat_r = self._targets.quaternion("right", pose_r)
+        quats = {"right_pose.quaternion": quat_r}
+        if self.dual:
+            p_a, quat_a, p_rel, quat_rel = self._targets.coordinated(pose_l, pose_r,
+                                                                     self.cfg.dual_arm.alpha)
+            quats.update({"coordinated.abs_quaternion": quat_a,
+                          "coordinated.rel_quaternion": quat_rel,
+                          "uncoordinated.left_quaternion": self._targets.quaternion("left", pose_l),
+                          "uncoordinated.right_quaternion": quat_r})
+        for name, quat in quats.items():  # as set_params checks them, before any write
+            check_quaternion(name, quat)
+        v["right_pose.enabled"][0] = 1.0 if single and not joint_move else 0.0
+        v["uncoordinated.enabled"][0] = 1.0 if self.dual and not coordinated and not joint_move \
+            else 0.0
+        v["coordinated.enabled"][0] = 1.0 if coordinated else 0.0
+        v["ready.enabled"][0] = 1.0 if joint_move else 0.0
+        v["rest.enabled"][0] = 1.0
+        v["dof_switch.lock_arm_left"][0] = 1.0 if single and not joint_move else 0.0
+        put("ready.target", u.joint_target if joint_move else u.rest_target)
+        if joint_move and u.joint_velocity is not None:
+            put("ready.velocity", u.joint_velocity)
+        else:
+            v["ready.velocity"][:] = 0.0
+        put("rest.target", u.rest_target)
+        if u.rest_velocity is not None:
+            put("rest.velocity", u.rest_velocity)
+        else:
+            v["rest.velocity"][:] = 0.0
+        put("joint_acceleration_limits.previous", u.zeta_prev)
+        if self.cfg.controller.use_swivel:
+            for s in SIDES:
+                v[f"swivel_{s}.psi"][0] = float(u.swivel[s])
+        twist_r, twist_l = u.twists["right"], u.twists["left"]
+        put("right_pose.position", pose_r[:3, 3])
+        v["right_pose.quaternion"][:] = quat_r
+        put("right_pose.twist", twist_r)
+        if self.dual:
+            alpha = self.cfg.dual_arm.alpha
+            tl = np.zeros(6) if twist_l is None else np.asarray(twist_l, float)
+            tr = np.zeros(6) if twist_r is None else np.asarray(twist_r, float)
+            v["coordinated.alpha"][0] = alpha
+            put("coordinated.abs_position", p_a)
+            v["coordinated.abs_quaternion"][:] = quat_a
+            put("coordinated.abs_twist", alpha * tl + (1 - alpha) * tr)
+            put("coordinated.rel_position", p_rel)
+            v["coordinated.rel_quaternion"][:] = quat_rel
+            put("coordinated.rel_twist", tr - tl)
+            put("uncoordinated.left_position", pose_l[:3, 3])
+            v["uncoordinated.left_quaternion"][:] = quats["uncoordinated.left_quaternion"]
+            put("uncoordinated.left_twist", tl)
+            put("uncoordinated.right_position", pose_r[:3, 3])
+            v["uncoordinated.right_quaternion"][:] = quat_r
+            put("uncoordinated.right_twist", tr)
+        if u.extra:
+            self.hqp.set_params(u.extra)
+
     # ---- stepping ---------------------------------------------------------------------------
     def step(self, q_d: np.ndarray, u: ControlInput) -> HqpResult:
         """One HQP step from the controller's state ``q_d`` with input ``u`` (no counting)."""
-        return self.hqp.step(q_d, self.params(u))
+        self._write_params(u)
+        return self.hqp.step(q_d)
 
     def count(self, result: HqpResult) -> None:
         """Count a step that is sent to the robot (best effort / fallback solves)."""
