@@ -943,8 +943,9 @@ class HqpController:
         active: dict[str, np.ndarray] = {}
         if self.track_active_rows:
             self._active_rows(out[n + 3 * nl :] > 0.5, active)
-        # the usual step: every level solved, ζ finite (a finite sum: every entry is finite)
-        if out[n + nl : n + 2 * nl].min() > 0.5 and (math.isfinite(zeta.sum())
+        # the usual step: every level solved, ζ finite (a finite sum, in Python floats that
+        # overflow quietly, means every entry is finite)
+        if out[n + nl : n + 2 * nl].min() > 0.5 and (math.isfinite(sum(zeta.tolist()))
                                                      or np.isfinite(zeta).all()):
             return HqpResult(zeta, norms, active, "ok", True, elapsed, list(self._level_names))
         oks = out[n + nl : n + 2 * nl] > 0.5
