@@ -464,14 +464,20 @@ class HqpController:
             check_quaternion(name, vals[name])
         self.ctx.params.pack(vals, self._p)
 
-    def param_views(self, names: Sequence[str]) -> dict[str, np.ndarray]:
-        """Name → writable view (size,) of that parameter in the stored vector, for a caller
-        that sets the same parameters every tick: ``view[:] = value`` is
-        :meth:`set_params` of that one value without its lookup and checks (the caller checks
-        its quaternions with :func:`check_quaternion`). The views stay valid for the
-        controller's life (the vector is written in place, also by :meth:`scratch`)."""
+    def param_index(self, names: Sequence[str]) -> np.ndarray:
+        """The positions of parameters ``names`` in the stored vector, one after the other (for
+        :meth:`set_param_values`)."""
         reg = self.ctx.params
-        return {name: self._p[reg.slice(name)] for name in names}
+        slices = [reg.slice(name) for name in names]
+        return np.concatenate([np.arange(sl.start, sl.stop) for sl in slices]) if slices \
+            else np.zeros(0, dtype=int)
+
+    def set_param_values(self, index: np.ndarray, values) -> None:
+        """Store ``values`` (floats, as many as ``index`` has) at :meth:`param_index` positions:
+        :meth:`set_params` in one assignment, for a caller that sets the same parameters every
+        tick, without the lookups by name and the checks (the caller checks its quaternions
+        with :func:`check_quaternion`)."""
+        self._p[index] = values
 
     def get_param(self, name: str) -> np.ndarray:
         return self._p[self.ctx.params.slice(name)].copy()
@@ -1231,7 +1237,7 @@ def _eliminate_fixed_np(a: np.ndarray, lb: np.ndarray, ub: np.ndarray, lo: np.nd
 def check_quaternion(name: str, value) -> None:
     """Refuse a quaternion target [x, y, z, w] (parameter ``name``) that is not finite or has
     no length (:meth:`HqpController.set_params` checks every ``*quaternion`` parameter; a caller
-    writing :meth:`HqpController.param_views` checks its own)."""
+    of :meth:`HqpController.set_param_values` checks its own)."""
     if type(value) is tuple and len(value) == 4:  # floats: the same test without numpy
         x, y, z, w = value
         try:

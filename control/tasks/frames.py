@@ -123,7 +123,7 @@ def uncoordinated_targets(name: str, pose_l, pose_r, twist_l=None, twist_r=None)
 
 def _array_key(arr: np.ndarray) -> tuple:
     """The exact identity of an array's value: dtype, shape and every bit."""
-    return arr.dtype.str, arr.shape, arr.tobytes()
+    return arr.dtype, arr.shape, arr.tobytes()
 
 
 class TargetCache:
@@ -133,23 +133,26 @@ class TargetCache:
     Every tick sets every target parameter, but a held target (the supporting hand, a tool
     waiting for its gripper, a segment's end) is the same pose tick after tick; the numbers
     below are pure functions of the poses, so the last value of each slot is returned while
-    its poses' bits are unchanged, a comparison of bytes instead of a conversion. The returned
-    values are exactly what :func:`coordinated_targets` / :func:`uncoordinated_targets` compute
-    (quaternions as float tuples; the position arrays are read-only, shared between calls).
+    its poses' bits are unchanged, a comparison of bytes instead of a conversion. The values
+    are exactly what :func:`coordinated_targets` / :func:`uncoordinated_targets` compute, as
+    tuples of Python floats.
     """
 
     def __init__(self) -> None:
         self._last: dict[str, tuple] = {}
 
-    def quaternion(self, slot: str, pose) -> tuple[float, float, float, float]:
-        """``matrix_to_quat(pose[:3, :3])`` [x, y, z, w] of the 4×4 ``pose``, for cache slot
-        ``slot`` (e.g. the side: one entry each)."""
+    def pose(self, slot: str, pose) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """``(position [m], quaternion [x, y, z, w])`` of the 4×4 ``pose``: ``pose[:3, 3]`` and
+        ``matrix_to_quat(pose[:3, :3])``, for cache slot ``slot`` (one entry each, e.g. the
+        side)."""
         pose = np.asarray(pose)
         key = _array_key(pose)
         last = self._last.get(slot)
         if last is not None and last[0] == key:
             return last[1]
-        value = _matrix_to_quat_scalars(_mat3(pose[:3, :3], "rotation"))
+        rot = _mat3(pose[:3, :3], "rotation")
+        value = (tuple(np.asarray(pose[:3, 3], dtype=float).tolist()),
+                 _matrix_to_quat_scalars(rot))
         self._last[slot] = (key, value)
         return value
 
@@ -162,9 +165,7 @@ class TargetCache:
         if last is not None and last[0] == key:
             return last[1]
         p_a, r_a, p_rel, _r_rel, q_rel = _absolute_relative(pose_l, pose_r, alpha)
-        p_a.flags.writeable = False
-        p_rel.flags.writeable = False
-        value = (p_a, _matrix_to_quat_scalars(r_a), p_rel, q_rel)
+        value = (tuple(p_a.tolist()), _matrix_to_quat_scalars(r_a), tuple(p_rel.tolist()), q_rel)
         self._last["coordinated"] = (key, value)
         return value
 

@@ -44,6 +44,9 @@ from control.tasks import (
 from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
 
 SIDES = ("left", "right")
+#: the pose tasks' parameter prefixes (an input's ``extra`` naming one sets every target)
+_POSE_TASKS = ("right_pose.", "uncoordinated.", "coordinated.")
+_F64 = np.dtype(np.float64)
 
 
 @dataclass
@@ -183,7 +186,8 @@ class HarvestController:
         #: level name -> steps sent to the robot whose ζ skipped that level (it failed)
         self.level_failures = dict.fromkeys(self.hqp.level_names, 0)
         self._targets = TargetCache()
-        self._views = self.hqp.param_views(self._param_names_written())
+        self._layout = self._layouts()
+        self._zeros = [0.0] * len(self.joints)
 
     def _limit_margins(self, model, ctl) -> np.ndarray:
         """The joint-limit margin of each of ``self.joints`` [rad or m]: revolute joints
@@ -251,95 +255,111 @@ class HarvestController:
         out.update(u.extra)
         return out
 
-    def _param_names_written(self) -> list[str]:
-        """The parameters :meth:`params` sets besides ``u.extra`` (every input sets each)."""
+    def _layouts(self) -> dict[bool, np.ndarray]:
+        """Where :meth:`_write_params` writes, by whether it writes the coordinated task's
+        targets: the indices in the HQP's parameter vector of the values it lists, in its
+        order."""
         names = ["right_pose.enabled", "uncoordinated.enabled", "coordinated.enabled",
                  "ready.enabled", "rest.enabled", "dof_switch.lock_arm_left", "ready.target",
                  "ready.velocity", "rest.target", "rest.velocity",
-                 "joint_acceleration_limits.previous",
-                 "right_pose.position", "right_pose.quaternion", "right_pose.twist"]
+                 "joint_acceleration_limits.previous"]
         if self.cfg.controller.use_swivel:
             names += [f"swivel_{s}.psi" for s in SIDES]
+        names += ["right_pose.position", "right_pose.quaternion", "right_pose.twist"]
         if self.dual:
-            names += [f"coordinated.{f}" for f in ("alpha", "abs_position", "abs_quaternion",
-                                                   "abs_twist", "rel_position", "rel_quaternion",
-                                                   "rel_twist")]
-            names += [f"uncoordinated.{s}_{f}" for s in SIDES
-                      for f in ("position", "quaternion", "twist")]
-        return names
+            names += ["coordinated.alpha"] + [f"uncoordinated.{s}_{f}" for s in SIDES
+                                              for f in ("position", "quaternion", "twist")]
+        coordinated = [f"coordinated.{f}" for f in ("abs_position", "abs_quaternion", "abs_twist",
+                                                    "rel_position", "rel_quaternion",
+                                                    "rel_twist")] if self.dual else []
+        return {False: self.hqp.param_index(names),
+                True: self.hqp.param_index(names + coordinated)}
 
-    def _put(self, name: str, value) -> None:
-        """Write one array parameter: straight into its view when it is a float array of the
-        parameter's shape, else through ``set_params`` (its conversion, broadcast and error)."""
-        view = self._views[name]
-        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == view.shape:
-            view[:] = value
-        else:
-            self.hqp.set_params({name: value})
+    def _plain(self, u: ControlInput) -> bool:
+        """Every array of ``u`` that :meth:`_write_params` lists is a float64 ndarray of its
+        parameter's shape (anything else takes :meth:`params`, its conversions and errors)."""
+        joints, pose, twist = (len(self.joints),), (4, 4), (6,)
+        arrays = [(u.rest_target, joints), (u.zeta_prev, joints), (u.poses["right"], pose),
+                  (u.twists["right"], twist)]
+        if u.joint_target is not None:
+            arrays.append((u.joint_target, joints))
+            if u.joint_velocity is not None:
+                arrays.append((u.joint_velocity, joints))
+        if u.rest_velocity is not None:
+            arrays.append((u.rest_velocity, joints))
+        if self.dual:
+            arrays += [(u.poses["left"], pose), (u.twists["left"], twist)]
+        return all(type(a) is np.ndarray and a.dtype == _F64 and a.shape == shape
+                   for a, shape in arrays)
 
     def _write_params(self, u: ControlInput) -> None:
         """:meth:`params` of ``u`` written into the HQP's stored parameters: the same numbers
-        (bit for bit; tests/harvest_sim/test_controller_params.py) without the dict, the
-        lookups by name and, for targets held since the last call, the conversions
-        (:class:`control.tasks.TargetCache`)."""
-        v, put = self._views, self._put
+        (bit for bit; tests/harvest_sim/test_controller_params.py), listed in Python floats
+        and written by one indexed assignment, the pose targets' conversions only when a
+        target changed since the last call (:class:`control.tasks.TargetCache`): a tick's
+        numpy calls, each slow after the compiled step has filled the caches, down from ~60 to
+        ~12.
+
+        One difference: while the coordinated task is off, its targets (the absolute/relative
+        frames, the costliest of the conversions) keep their last values. A task that is off
+        contributes zero rows whatever its parameters hold (``Task.build`` gates them with
+        ``if_else``), so the step is the same bit for bit; an ``extra`` that names a pose
+        task's parameter (it might switch the task on) sets them all as :meth:`params` does."""
+        if not self._plain(u):
+            self.hqp.set_params(self.params(u))
+            return
         joint_move = u.joint_target is not None
         single = not self.dual
         coordinated = self.dual and u.coordinated and not joint_move
-        pose_r, pose_l = u.poses["right"], u.poses["left"]
-        quat_r = self._targets.quaternion("right", pose_r)
-        quats = {"right_pose.quaternion": quat_r}
-        if self.dual:
-            p_a, quat_a, p_rel, quat_rel = self._targets.coordinated(pose_l, pose_r,
-                                                                     self.cfg.dual_arm.alpha)
-            quats.update({"coordinated.abs_quaternion": quat_a,
-                          "coordinated.rel_quaternion": quat_rel,
-                          "uncoordinated.left_quaternion": self._targets.quaternion("left", pose_l),
-                          "uncoordinated.right_quaternion": quat_r})
-        for name, quat in quats.items():  # as set_params checks them, before any write
-            check_quaternion(name, quat)
-        v["right_pose.enabled"][0] = 1.0 if single and not joint_move else 0.0
-        v["uncoordinated.enabled"][0] = 1.0 if self.dual and not coordinated and not joint_move \
-            else 0.0
-        v["coordinated.enabled"][0] = 1.0 if coordinated else 0.0
-        v["ready.enabled"][0] = 1.0 if joint_move else 0.0
-        v["rest.enabled"][0] = 1.0
-        v["dof_switch.lock_arm_left"][0] = 1.0 if single and not joint_move else 0.0
-        put("ready.target", u.joint_target if joint_move else u.rest_target)
-        if joint_move and u.joint_velocity is not None:
-            put("ready.velocity", u.joint_velocity)
-        else:
-            v["ready.velocity"][:] = 0.0
-        put("rest.target", u.rest_target)
-        if u.rest_velocity is not None:
-            put("rest.velocity", u.rest_velocity)
-        else:
-            v["rest.velocity"][:] = 0.0
-        put("joint_acceleration_limits.previous", u.zeta_prev)
+        pos_r, quat_r = self._targets.pose("right", u.poses["right"])
+        check_quaternion("right_pose.quaternion", quat_r)  # as set_params checks them
+        rest = u.rest_target.tolist()
+        values = [1.0 if single and not joint_move else 0.0,
+                  1.0 if self.dual and not coordinated and not joint_move else 0.0,
+                  1.0 if coordinated else 0.0,
+                  1.0 if joint_move else 0.0,
+                  1.0,
+                  1.0 if single and not joint_move else 0.0]
+        values += u.joint_target.tolist() if joint_move else rest
+        values += u.joint_velocity.tolist() if joint_move and u.joint_velocity is not None \
+            else self._zeros
+        values += rest
+        values += u.rest_velocity.tolist() if u.rest_velocity is not None else self._zeros
+        values += u.zeta_prev.tolist()
         if self.cfg.controller.use_swivel:
-            for s in SIDES:
-                v[f"swivel_{s}.psi"][0] = float(u.swivel[s])
-        twist_r, twist_l = u.twists["right"], u.twists["left"]
-        put("right_pose.position", pose_r[:3, 3])
-        v["right_pose.quaternion"][:] = quat_r
-        put("right_pose.twist", twist_r)
+            values += [float(u.swivel[s]) for s in SIDES]
+        twist_r = u.twists["right"].tolist()
+        values += pos_r
+        values += quat_r
+        values += twist_r
+        with_coordinated = False
         if self.dual:
+            pos_l, quat_l = self._targets.pose("left", u.poses["left"])
+            check_quaternion("uncoordinated.left_quaternion", quat_l)
+            twist_l = u.twists["left"].tolist()
             alpha = self.cfg.dual_arm.alpha
-            tl = np.zeros(6) if twist_l is None else np.asarray(twist_l, float)
-            tr = np.zeros(6) if twist_r is None else np.asarray(twist_r, float)
-            v["coordinated.alpha"][0] = alpha
-            put("coordinated.abs_position", p_a)
-            v["coordinated.abs_quaternion"][:] = quat_a
-            put("coordinated.abs_twist", alpha * tl + (1 - alpha) * tr)
-            put("coordinated.rel_position", p_rel)
-            v["coordinated.rel_quaternion"][:] = quat_rel
-            put("coordinated.rel_twist", tr - tl)
-            put("uncoordinated.left_position", pose_l[:3, 3])
-            v["uncoordinated.left_quaternion"][:] = quats["uncoordinated.left_quaternion"]
-            put("uncoordinated.left_twist", tl)
-            put("uncoordinated.right_position", pose_r[:3, 3])
-            v["uncoordinated.right_quaternion"][:] = quat_r
-            put("uncoordinated.right_twist", tr)
+            values.append(alpha)
+            values += pos_l
+            values += quat_l
+            values += twist_l
+            values += pos_r
+            values += quat_r
+            values += twist_r
+            with_coordinated = coordinated or (
+                bool(u.extra) and any(k.startswith(_POSE_TASKS) for k in u.extra))
+            if with_coordinated:
+                p_a, quat_a, p_rel, quat_rel = self._targets.coordinated(
+                    u.poses["left"], u.poses["right"], alpha)
+                check_quaternion("coordinated.abs_quaternion", quat_a)
+                check_quaternion("coordinated.rel_quaternion", quat_rel)
+                # α t_l + (1 − α) t_r and t_r − t_l element by element, as numpy forms them
+                values += p_a
+                values += quat_a
+                values += [alpha * a + (1 - alpha) * b for a, b in zip(twist_l, twist_r)]
+                values += p_rel
+                values += quat_rel
+                values += [b - a for a, b in zip(twist_l, twist_r)]
+        self.hqp.set_param_values(self._layout[with_coordinated], values)
         if u.extra:
             self.hqp.set_params(u.extra)
 

@@ -1,7 +1,7 @@
 """The per-tick shortcuts of the controller give the numbers of the plain computation, bit for bit:
 TargetCache against coordinated_targets / uncoordinated_targets as the poses change (in place,
 by a copy, in the sign of a zero), quat_to_matrix against its numpy formulation, the HQP's
-parameter views against set_params, the quaternion check on float tuples and the step's
+indexed parameter writes against set_params, the quaternion check on float tuples and the step's
 unpacking of a finite / non-finite ζ."""
 
 from __future__ import annotations
@@ -28,13 +28,19 @@ def _assert_same(cache: TargetCache, pose_l: np.ndarray, pose_r: np.ndarray,
     fresh_c = coordinated_targets("c", pose_l, pose_r, alpha)
     fresh_u = uncoordinated_targets("u", pose_l, pose_r)
     p_a, q_a, p_rel, q_rel = cache.coordinated(pose_l, pose_r, alpha)
-    assert np.array_equal(p_a, fresh_c["c.abs_position"])
-    assert np.array_equal(p_rel, fresh_c["c.rel_position"])
+    assert p_a == tuple(fresh_c["c.abs_position"].tolist())
+    assert p_rel == tuple(fresh_c["c.rel_position"].tolist())
     assert q_a == tuple(fresh_c["c.abs_quaternion"].tolist())
     assert q_rel == tuple(fresh_c["c.rel_quaternion"].tolist())
-    assert cache.quaternion("left", pose_l) == tuple(fresh_u["u.left_quaternion"].tolist())
-    assert cache.quaternion("right", pose_r) == tuple(fresh_u["u.right_quaternion"].tolist())
-    assert cache.quaternion("right", pose_r) == tuple(matrix_to_quat(pose_r[:3, :3]).tolist())
+    for slot, pose in (("left", pose_l), ("right", pose_r)):
+        position, quat = cache.pose(slot, pose)
+        assert position == tuple(fresh_u[f"u.{slot}_position"].tolist())
+        assert quat == tuple(fresh_u[f"u.{slot}_quaternion"].tolist())
+        assert quat == tuple(matrix_to_quat(pose[:3, :3]).tolist())
+    for value in (p_a, q_a, p_rel, q_rel, position, quat):  # bits, not only values (-0.0)
+        assert all(type(x) is float for x in value)
+    assert np.array(p_a).tobytes() == fresh_c["c.abs_position"].tobytes()
+    assert np.array(quat).tobytes() == fresh_u["u.right_quaternion"].tobytes()
 
 
 def test_target_cache_follows_every_change_of_the_poses() -> None:
@@ -44,6 +50,7 @@ def test_target_cache_follows_every_change_of_the_poses() -> None:
     _assert_same(cache, pose_l, pose_r, 0.5)
     first = cache.coordinated(pose_l, pose_r, 0.5)
     assert cache.coordinated(pose_l.copy(), pose_r.copy(), 0.5) is first  # equal poses: cached
+    assert cache.pose("left", pose_l.copy()) is cache.pose("left", pose_l)
     pose_r[:3, :3] = pose_r[:3, :3] @ exp_so3([0.0, 0.0, 1e-9])  # the same array, changed
     _assert_same(cache, pose_l, pose_r, 0.5)
     assert cache.coordinated(pose_l, pose_r, 0.5)[1] != first[1]
@@ -51,20 +58,18 @@ def test_target_cache_follows_every_change_of_the_poses() -> None:
     _assert_same(cache, pose_l, pose_r, 0.5)
     pose_l[0, 3] = -0.0  # equal as numbers, another bit: recomputed (and still equal)
     _assert_same(cache, pose_l, pose_r, 0.5)
+    assert str(cache.pose("left", pose_l)[0][0]) == "-0.0"
     _assert_same(cache, pose_l, pose_r, 0.3)  # another α
     for _ in range(20):  # new targets every call, some held from the last one
         pose_l = pose_l if rng.random() < 0.5 else _pose(rng)
         pose_r = pose_r if rng.random() < 0.5 else _pose(rng)
         _assert_same(cache, pose_l, pose_r, 0.5)
-    p_a = cache.coordinated(pose_l, pose_r, 0.5)[0]
-    with pytest.raises(ValueError, match="read-only"):
-        p_a[0] = 1.0  # shared between calls: nobody may change it
 
 
 def test_target_cache_checks_like_the_functions_it_replaces() -> None:
     cache, pose = TargetCache(), np.eye(4)
     with pytest.raises(ControlError, match="3x3"):
-        cache.quaternion("right", np.eye(2))
+        cache.pose("right", np.eye(2))
     with pytest.raises(TaskDefinitionError, match="alpha must be in"):
         cache.coordinated(pose, pose, 1.5)
 
@@ -88,22 +93,22 @@ def test_quat_to_matrix_is_its_numpy_formulation_bit_for_bit() -> None:
         quat_to_matrix((0.0, 0.0, 0.0, 0.0))
 
 
-def test_param_views_write_what_set_params_writes() -> None:
+def test_set_param_values_writes_what_set_params_writes() -> None:
     ctrl = HqpController(None, [LinearTask("t", 2)], nzeta=3)
-    views = ctrl.param_views(["t.b", "t.enabled"])
-    views["t.b"][:] = [0.25, -1.5]
-    by_view = ctrl.param_vector
-    ctrl.set_params({"t.b": [7.0, 8.0]})
-    assert views["t.b"].tolist() == [7.0, 8.0]  # a view of the stored vector, not a copy
-    ctrl.set_params({"t.b": [0.25, -1.5]})
-    assert np.array_equal(ctrl.param_vector, by_view)
-    with ctrl.scratch():  # restored in place: the views stay the controller's
-        views["t.b"][:] = 3.0
-    assert np.array_equal(ctrl.get_param("t.b"), [0.25, -1.5])
-    views["t.enabled"][0] = 0.0
-    assert ctrl.get_param("t.enabled").tolist() == [0.0]
+    index = ctrl.param_index(["t.b", "t.enabled"])
+    assert index.tolist() == [*range(ctrl.ctx.params.slice("t.b").start,
+                                     ctrl.ctx.params.slice("t.b").stop),
+                              ctrl.ctx.params.slice("t.enabled").start]
+    ctrl.set_param_values(index, [0.25, -1.5, 0.0])
+    by_index = ctrl.param_vector
+    ctrl.set_params({"t.b": [7.0, 8.0], "t.enabled": 1.0})
+    ctrl.set_params({"t.b": [0.25, -1.5], "t.enabled": 0.0})
+    assert np.array_equal(ctrl.param_vector, by_index)
+    with pytest.raises(ValueError):
+        ctrl.set_param_values(index, [1.0, 2.0])  # one value short
+    assert ctrl.param_index([]).size == 0
     with pytest.raises(TaskDefinitionError, match="unknown parameter 't.c'"):
-        ctrl.param_views(["t.c"])
+        ctrl.param_index(["t.c"])
 
 
 def test_check_quaternion_on_float_tuples_and_arrays_alike() -> None:

@@ -1,7 +1,8 @@
 """HarvestController.step writes its parameters straight into the HQP's vector: the same numbers,
 bit for bit, as ``set_params(params(u))`` (the dict by name), for every kind of input of both
 modes (Cartesian, coordinated, joint-space moves, rest blends, extras overriding a parameter),
-with targets held and changing, and the same step; bad inputs fail as before."""
+with targets held and changing, except the coordinated task's targets while it is off (kept),
+and the same steps bit for bit; bad inputs fail as before."""
 
 from __future__ import annotations
 
@@ -66,31 +67,65 @@ def _inputs(ctl, q):
 
 
 def _vector_after(ctl, start: np.ndarray, write) -> np.ndarray:
-    views = ctl.hqp.param_views(ctl.hqp.param_names)
-    for name, view in views.items():
-        view[:] = start[ctl.hqp.ctx.params.slice(name)]
+    ctl.hqp.set_param_values(np.arange(start.size), start)
     write()
     return ctl.hqp.param_vector
+
+
+#: the coordinated task's targets, left as they were while the task is off
+COORDINATED_TARGETS = [f"coordinated.{f}" for f in ("abs_position", "abs_quaternion", "abs_twist",
+                                                    "rel_position", "rel_quaternion", "rel_twist")]
 
 
 def test_step_writes_the_parameters_of_params_bit_for_bit(harvest) -> None:
     model, ctl, q = harvest
     start = np.random.default_rng(4).normal(size=ctl.hqp.param_vector.size)
+    kept = np.zeros(start.size, bool)
+    for name in COORDINATED_TARGETS if ctl.dual else ():
+        kept[ctl.hqp.ctx.params.slice(name)] = True
     for u in _inputs(ctl, q):
         direct = _vector_after(ctl, start, lambda u=u: ctl._write_params(u))
         by_name = _vector_after(ctl, start, lambda u=u: ctl.hqp.set_params(ctl.params(u)))
-        assert direct.tobytes() == by_name.tobytes()
         assert not np.array_equal(direct, start)
+        converted = not isinstance(u.rest_target, np.ndarray)  # takes params() as it is
+        if not ctl.dual or (u.coordinated and u.joint_target is None) or converted:
+            assert direct.tobytes() == by_name.tobytes()
+        else:  # the coordinated targets are kept (the task is off), all else is written
+            assert direct[~kept].tobytes() == by_name[~kept].tobytes()
+            assert direct[kept].tobytes() == start[kept].tobytes()
 
 
-def test_step_is_the_step_on_params(harvest) -> None:
+def test_steps_are_the_steps_on_params(harvest) -> None:
+    """The same ζ bit for bit along inputs that switch the coordinated task on and off, whatever
+    its kept targets hold (here noise) while it is off."""
     model, ctl, q = harvest
+    inputs = _inputs(ctl, q)
+    switches = {(a.coordinated, b.coordinated) for a, b in zip(inputs, inputs[1:])}
+    assert {(True, False), (False, True)} <= switches  # on, off and on again
+    kept = ctl.hqp.param_index(COORDINATED_TARGETS if ctl.dual else [])
+    ctl.hqp.set_param_values(kept, np.random.default_rng(6).normal(size=kept.size))
+    direct, qq = [], q.copy()
+    for u in inputs:
+        direct.append(ctl.step(qq, u))
+        qq = model.integrate(qq, direct[-1].zeta, ctl.hqp.dt)
     qq = q.copy()
-    for u in _inputs(ctl, q)[:8]:
-        res = ctl.step(qq, u)
+    for u, res in zip(inputs, direct):
         ref = ctl.hqp.step(qq, ctl.params(u))
         assert res.zeta.tobytes() == ref.zeta.tobytes() and res.status == ref.status
-        qq = model.integrate(qq, res.zeta, ctl.hqp.dt)
+        qq = model.integrate(qq, ref.zeta, ctl.hqp.dt)
+
+
+def test_an_extra_on_a_pose_task_sets_every_target(harvest) -> None:
+    model, ctl, q = harvest
+    if not ctl.dual:
+        pytest.skip("the coordinated task is the dual arm's")
+    u = _inputs(ctl, q)[3]
+    assert not u.coordinated
+    u.extra = {"coordinated.enabled": 1.0, "uncoordinated.enabled": 0.0}
+    start = np.random.default_rng(7).normal(size=ctl.hqp.param_vector.size)
+    direct = _vector_after(ctl, start, lambda: ctl._write_params(u))
+    by_name = _vector_after(ctl, start, lambda: ctl.hqp.set_params(ctl.params(u)))
+    assert direct.tobytes() == by_name.tobytes()
 
 
 def test_bad_inputs_fail_as_through_set_params(harvest) -> None:
