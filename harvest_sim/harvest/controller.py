@@ -7,8 +7,9 @@ mode; uncoordinated or coordinated in the dual-arm mode; a joint-space posture f
 moves) > the swivel angles > the rest posture towards each segment's IK reference.
 
 :meth:`HarvestController.step` is a function of its inputs: every parameter of the compiled
-problem is set from a :class:`ControlInput` on every call, so a rollout (a look-ahead over a
-segment) is just the same calls on a copy of the input, with no state to save and restore.
+problem is set from a :class:`ControlInput` on every call (the coordinated task's targets only
+while it is on: a task that is off has zero rows whatever they hold), so a rollout (a look-ahead
+over a segment) is just the same calls on a copy of the input, with no state to save and restore.
 """
 
 from __future__ import annotations
@@ -304,7 +305,9 @@ class HarvestController:
         frames, the costliest of the conversions) keep their last values. A task that is off
         contributes zero rows whatever its parameters hold (``Task.build`` gates them with
         ``if_else``), so the step is the same bit for bit; an ``extra`` that names a pose
-        task's parameter (it might switch the task on) sets them all as :meth:`params` does."""
+        task's parameter (it might switch the task on) sets them all as :meth:`params` does. A
+        non-finite target rotation is still refused while it is off: the tools' own
+        quaternions, from the same rotations, are checked on every call."""
         if not self._plain(u):
             self.hqp.set_params(self.params(u))
             return
