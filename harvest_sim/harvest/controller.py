@@ -7,8 +7,9 @@ mode; uncoordinated or coordinated in the dual-arm mode; a joint-space posture f
 moves) > the swivel angles > the rest posture towards each segment's IK reference.
 
 :meth:`HarvestController.step` is a function of its inputs: every parameter of the compiled
-problem is set from a :class:`ControlInput` on every call, so a rollout (a look-ahead over a
-segment) is just the same calls on a copy of the input, with no state to save and restore.
+problem is set from a :class:`ControlInput` on every call (the coordinated task's targets only
+while it is on: a task that is off has zero rows whatever they hold), so a rollout (a look-ahead
+over a segment) is just the same calls on a copy of the input, with no state to save and restore.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from control.hqp import Hierarchy, HqpController, Level
+from control.hqp import Hierarchy, HqpController, Level, check_quaternion
 from control.solution import HqpResult
 from control.spatial import matrix_to_quat
 from control.tasks import (
@@ -32,6 +33,7 @@ from control.tasks import (
     Posture,
     SelfCollision,
     Swivel,
+    TargetCache,
     Uncoordinated,
     VirtualWall,
     coordinated_targets,
@@ -43,6 +45,9 @@ from control.tasks import (
 from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
 
 SIDES = ("left", "right")
+#: the pose tasks' parameter prefixes (an input's ``extra`` naming one sets every target)
+_POSE_TASKS = ("right_pose.", "uncoordinated.", "coordinated.")
+_F64 = np.dtype(np.float64)
 
 
 @dataclass
@@ -181,6 +186,9 @@ class HarvestController:
         self.steps = 0
         #: level name -> steps sent to the robot whose ζ skipped that level (it failed)
         self.level_failures = dict.fromkeys(self.hqp.level_names, 0)
+        self._targets = TargetCache()
+        self._layout = self._layouts()
+        self._zeros = [0.0] * len(self.joints)
 
     def _limit_margins(self, model, ctl) -> np.ndarray:
         """The joint-limit margin of each of ``self.joints`` [rad or m]: revolute joints
@@ -212,7 +220,8 @@ class HarvestController:
                             zeta_prev=np.zeros(len(self.joints)))
 
     def params(self, u: ControlInput) -> dict[str, np.ndarray | float]:
-        """Every parameter of the compiled problem for input ``u``."""
+        """Every parameter of the compiled problem for input ``u`` (by name; :meth:`step` writes
+        the same numbers straight into the HQP's parameter vector, :meth:`_write_params`)."""
         joint_move = u.joint_target is not None
         single = not self.dual
         coordinated = self.dual and u.coordinated and not joint_move
@@ -247,10 +256,121 @@ class HarvestController:
         out.update(u.extra)
         return out
 
+    def _layouts(self) -> dict[bool, np.ndarray]:
+        """Where :meth:`_write_params` writes, by whether it writes the coordinated task's
+        targets: the indices in the HQP's parameter vector of the values it lists, in its
+        order."""
+        names = ["right_pose.enabled", "uncoordinated.enabled", "coordinated.enabled",
+                 "ready.enabled", "rest.enabled", "dof_switch.lock_arm_left", "ready.target",
+                 "ready.velocity", "rest.target", "rest.velocity",
+                 "joint_acceleration_limits.previous"]
+        if self.cfg.controller.use_swivel:
+            names += [f"swivel_{s}.psi" for s in SIDES]
+        names += ["right_pose.position", "right_pose.quaternion", "right_pose.twist"]
+        if self.dual:
+            names += ["coordinated.alpha"] + [f"uncoordinated.{s}_{f}" for s in SIDES
+                                              for f in ("position", "quaternion", "twist")]
+        coordinated = [f"coordinated.{f}" for f in ("abs_position", "abs_quaternion", "abs_twist",
+                                                    "rel_position", "rel_quaternion",
+                                                    "rel_twist")] if self.dual else []
+        return {False: self.hqp.param_index(names),
+                True: self.hqp.param_index(names + coordinated)}
+
+    def _plain(self, u: ControlInput) -> bool:
+        """Every array of ``u`` that :meth:`_write_params` lists is a float64 ndarray of its
+        parameter's shape (anything else takes :meth:`params`, its conversions and errors)."""
+        joints, pose, twist = (len(self.joints),), (4, 4), (6,)
+        arrays = [(u.rest_target, joints), (u.zeta_prev, joints), (u.poses["right"], pose),
+                  (u.twists["right"], twist)]
+        if u.joint_target is not None:
+            arrays.append((u.joint_target, joints))
+            if u.joint_velocity is not None:
+                arrays.append((u.joint_velocity, joints))
+        if u.rest_velocity is not None:
+            arrays.append((u.rest_velocity, joints))
+        if self.dual:
+            arrays += [(u.poses["left"], pose), (u.twists["left"], twist)]
+        return all(type(a) is np.ndarray and a.dtype == _F64 and a.shape == shape
+                   for a, shape in arrays)
+
+    def _write_params(self, u: ControlInput) -> None:
+        """:meth:`params` of ``u`` written into the HQP's stored parameters: the same numbers
+        (bit for bit; tests/harvest_sim/test_controller_params.py), listed in Python floats
+        and written by one indexed assignment, the pose targets' conversions only when a
+        target changed since the last call (:class:`control.tasks.TargetCache`): a tick's
+        numpy calls, each slow after the compiled step has filled the caches, down from ~60 to
+        ~12.
+
+        One difference: while the coordinated task is off, its targets (the absolute/relative
+        frames, the costliest of the conversions) keep their last values. A task that is off
+        contributes zero rows whatever its parameters hold (``Task.build`` gates them with
+        ``if_else``), so the step is the same bit for bit; an ``extra`` that names a pose
+        task's parameter (it might switch the task on) sets them all as :meth:`params` does. A
+        non-finite target rotation is still refused while it is off: the tools' own
+        quaternions, from the same rotations, are checked on every call."""
+        if not self._plain(u):
+            self.hqp.set_params(self.params(u))
+            return
+        joint_move = u.joint_target is not None
+        single = not self.dual
+        coordinated = self.dual and u.coordinated and not joint_move
+        pos_r, quat_r = self._targets.pose("right", u.poses["right"])
+        check_quaternion("right_pose.quaternion", quat_r)  # as set_params checks them
+        rest = u.rest_target.tolist()
+        values = [1.0 if single and not joint_move else 0.0,
+                  1.0 if self.dual and not coordinated and not joint_move else 0.0,
+                  1.0 if coordinated else 0.0,
+                  1.0 if joint_move else 0.0,
+                  1.0,
+                  1.0 if single and not joint_move else 0.0]
+        values += u.joint_target.tolist() if joint_move else rest
+        values += u.joint_velocity.tolist() if joint_move and u.joint_velocity is not None \
+            else self._zeros
+        values += rest
+        values += u.rest_velocity.tolist() if u.rest_velocity is not None else self._zeros
+        values += u.zeta_prev.tolist()
+        if self.cfg.controller.use_swivel:
+            values += [float(u.swivel[s]) for s in SIDES]
+        twist_r = u.twists["right"].tolist()
+        values += pos_r
+        values += quat_r
+        values += twist_r
+        with_coordinated = False
+        if self.dual:
+            pos_l, quat_l = self._targets.pose("left", u.poses["left"])
+            check_quaternion("uncoordinated.left_quaternion", quat_l)
+            twist_l = u.twists["left"].tolist()
+            alpha = self.cfg.dual_arm.alpha
+            values.append(alpha)
+            values += pos_l
+            values += quat_l
+            values += twist_l
+            values += pos_r
+            values += quat_r
+            values += twist_r
+            with_coordinated = coordinated or (
+                bool(u.extra) and any(k.startswith(_POSE_TASKS) for k in u.extra))
+            if with_coordinated:
+                p_a, quat_a, p_rel, quat_rel = self._targets.coordinated(
+                    u.poses["left"], u.poses["right"], alpha)
+                check_quaternion("coordinated.abs_quaternion", quat_a)
+                check_quaternion("coordinated.rel_quaternion", quat_rel)
+                # α t_l + (1 − α) t_r and t_r − t_l element by element, as numpy forms them
+                values += p_a
+                values += quat_a
+                values += [alpha * a + (1 - alpha) * b for a, b in zip(twist_l, twist_r)]
+                values += p_rel
+                values += quat_rel
+                values += [b - a for a, b in zip(twist_l, twist_r)]
+        self.hqp.set_param_values(self._layout[with_coordinated], values)
+        if u.extra:
+            self.hqp.set_params(u.extra)
+
     # ---- stepping ---------------------------------------------------------------------------
     def step(self, q_d: np.ndarray, u: ControlInput) -> HqpResult:
         """One HQP step from the controller's state ``q_d`` with input ``u`` (no counting)."""
-        return self.hqp.step(q_d, self.params(u))
+        self._write_params(u)
+        return self.hqp.step(q_d)
 
     def count(self, result: HqpResult) -> None:
         """Count a step that is sent to the robot (best effort / fallback solves)."""
