@@ -327,6 +327,12 @@ def _solve_from(model, frames, goal, pos_only, seed, q_idx, z_idx, x0, lower, up
                     _limit_margin(model, q_idx, x), iterations, 1, c_min), iterations
 
 
+def load_lapack() -> None:
+    """Import the LAPACK solve the IK uses now (~0.3 s, once per process), so that the first
+    :func:`solve_ik` inside a timed loop (a harvest's first plan) does not pay for the import."""
+    _lapack_dposv()
+
+
 @functools.cache
 def _lapack_dposv() -> Callable:
     """scipy's LAPACK ``dposv`` (Cholesky solve), imported on first use: scipy.linalg takes ~0.3 s

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from control.ik import IkResult, solve_ik
+from control.ik import IkResult, load_lapack, solve_ik
 from control.spatial import rot_z
 from harvest_sim.exceptions import HarvestSimError
 from harvest_sim.planner import BoxTarget, HarvestPlanner, Pose, Waypoint
@@ -94,6 +94,7 @@ class HarvestPlanning:
         self._ik_idx = np.array([m.q_index(n) for n in self.ik_joints])
         self._constraints = {c: controller.safety_margins(c) for c in
                              (self.ik_cfg.clearance_m, self.ik_cfg.approach_clearance_m)}
+        load_lapack()  # while the episode is built, not in its first plan
 
     # ---- one IK solve -----------------------------------------------------------------------
     def constraints(self, box_side: bool) -> Callable[[np.ndarray], tuple]:
