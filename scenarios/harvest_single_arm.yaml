@@ -83,6 +83,9 @@ harvest:
   # a descent into the crate that the controller's rollout does not finish lets the bunch go from
   # the pre-release pose, 12 cm above the rim over the opening (project's choice; single-arm seed
   # 13: 11.7 s -> 8.1 s for the bunch whose descent needed a 3.6 s joint-space detour)
-  motion: {release_from_above_on_stall: true}
+  # while the fingers close on a stem and the blade cuts, the arm's redundancy is held (project's
+  # choice: a wrist roll spinning in the null space at its speed limit was kicked past it when
+  # the pads met the stem, dual-arm seed 814)
+  motion: {release_from_above_on_stall: true, hold_redundancy_at_stem: true}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}

@@ -163,6 +163,14 @@ class HarvestMotionConfig(StrictModel):
         "above the rim over the opening's centre, instead of after a joint-space motion to the "
         "release posture (which can be a reconfiguration of the whole arm: 3.6 s on single-arm "
         "seed 13); false: the joint-space motion.")
+    hold_redundancy_at_stem: bool = Field(
+        False,
+        description="While the fingers close on a stem and the blade cuts it, the arm's "
+        "redundancy is held where it is (the rest posture and swivel targets at the "
+        "controller's state: no null-space motion); false: the posture blend of the grasp "
+        "segment goes on. A wrist roll spinning in the null space at its speed limit when the "
+        "pads met the stem was kicked past that limit (the 3 N m joint 7, 1.03x for 2 ticks: "
+        "dual-arm seed 814).")
     joint_path_clearance_m: float | None = Field(
         None, ge=0.0, le=0.3,
         description="Joint-space moves planned on the robot's model (harvest_sim/harvest/"

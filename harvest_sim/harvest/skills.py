@@ -506,6 +506,8 @@ class Skills:
         between them, or closed), and read what they hold."""
         self.phase = "grasp"
         g = self.cfg.gripper
+        if self.cfg.motion.hold_redundancy_at_stem:
+            self.hold_redundancy()
         self.robot.close_fingers(side)
         gaps = [self.robot.gripper(side).gap_m]
 
@@ -516,6 +518,19 @@ class Skills:
 
         self.hold(2.0 * g.actuation_s, stopped)
         return self.robot.gripper(side)
+
+    def hold_redundancy(self) -> None:
+        """Hold the arms' redundancy where the controller is: the rest posture and swivel
+        targets at q_d, the reference blend of a segment still running in the background
+        dropped (its tool targets go on). The tools' tasks keep them where they are; the
+        posture and swivel levels then ask for no null-space motion."""
+        q_d = np.asarray(self.robot.q_d, float)
+        self.u.rest_target = q_d[self.ctl.joint_idx].copy()
+        self.u.rest_velocity = None
+        self.u.swivel = {s: self.ctl.swivel(s, q_d) for s in SIDES}
+        if self._background is not None:
+            seg, t0, sides = self._background
+            self._background = (Segment(seg.trajs, None, seg.duration), t0, sides)
 
     def open_fingers(self, side: str, wait: bool = True) -> None:
         self.robot.open_fingers(side, self.cfg.gripper.open_m)
