@@ -15,8 +15,10 @@ it we place safety thresholds σ_s = σ_m + safety (σ_M − safety) and activat
 σ_a = σ_s + activation (σ_M side mirrored). A row is inserted at its level as the equality
 J_σ ζ = K_s (σ_s − σ) when σ reaches its activation threshold, and removed when the solution
 computed without it, ζ̄, already moves σ back into the set (J_σ ζ̄ >= 0 at the lower bound,
-<= 0 at the upper). Bounds tasks without a set-based view act as follows: entries with
-lower = upper = 0 (DoF switching) zero the ζ columns; velocity limits scale ζ uniformly.
+<= 0 at the upper). The rows are tested one after the other; a removed row that the final
+solution (without the rows removed after it) drives outward again is put back. Bounds tasks
+without a set-based view act as follows: entries with lower = upper = 0 (DoF switching) zero
+the ζ columns; velocity limits scale ζ uniformly.
 
 Numerics are numpy; task rows come from one compiled CasADi Function of (q, parameters).
 """
@@ -214,6 +216,7 @@ class SetBasedClik:
             name: slot for items in self._layout for kind, name, slot, _m, _t in items
             if kind == "set"
         }
+        removed: dict[tuple[str, int], int] = {}
         for key, st in list(self.state.items()):
             if st == 0:
                 continue
@@ -221,7 +224,18 @@ class SetBasedClik:
             rate = float(vals[slots[key[0]] + 1][key[1]] @ zbar)
             if (st < 0 and rate >= 0.0) or (st > 0 and rate <= 0.0):
                 self.state[key] = 0
+                removed[key] = st
         zeta = self._tpik(self._levels(vals), cols)
+        # a row tested while a row removed after it was still active can be driven outward by
+        # the final solution: put such rows back and solve again (each row at most once)
+        for _ in range(len(removed)):
+            back = [key for key, st in removed.items() if self.state[key] == 0
+                    and st * float(vals[slots[key[0]] + 1][key[1]] @ zeta) > 0.0]
+            if not back:
+                break
+            for key in back:
+                self.state[key] = removed[key]
+            zeta = self._tpik(self._levels(vals), cols)
         # velocity limits: uniform scaling keeps the direction
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(zeta > 0, zeta / vhi, np.where(zeta < 0, zeta / vlo, 0.0))

@@ -101,8 +101,10 @@ harvest:
   # from the lift's top); the left arm out to its side (elbow 0.4 m left of the base, tool at
   # (0.21, 0.64, 1.14) m, clear of the right arm's paths: IK with the safety distances 6 cm above
   # their minima, then joint 6 opened to -1.5 rad, where the hand no longer touches the forearm
-  # in PyBullet, and joint 2 to -1.80 rad; safety distances >= 0.15 m above their minima)
-  ready_pose: {torso_lift_joint: 0.30,
+  # in PyBullet, and joint 2 to -1.80 rad); the lift at 0.36 m (project's choice, as
+  # movo_harvest_coordinated: at 0.30 m the right elbow sits inside the wall task's activation
+  # band and the ready and rescan moves stalled on it; at 0.36 m it is outside; head 1.42 m)
+  ready_pose: {torso_lift_joint: 0.36,
                arm_left_1_joint: -2.398, arm_left_2_joint: -1.80, arm_left_3_joint: 0.971,
                arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -1.5,
                arm_left_7_joint: 0.572,
@@ -127,8 +129,17 @@ harvest:
   gripper: {open_m: 0.03, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
-  # the second scan 10 cm lower (project's choice: 15 cm took the MOVO's low elbows to the wall)
-  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: -0.10}
+  # the second scan 6 cm higher (project's choice, as movo_harvest_coordinated: 10 cm lower put
+  # the right elbow in the wall task's band; 0.42 m stays below the lift's activation band,
+  # head 1.48 m, below the canes)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.06}
+  # a stalled descent into the crate lets the bunch go from the pre-release pose (as
+  # harvest_single_arm), and a joint-space move whose straight joint line swings the hand more
+  # than 5 cm nearer the row than both its ends goes through the ready pose (project's choices:
+  # on main seed 16's joint-space descent from the pre-release to the release posture swept the
+  # hand 0.62 m towards the row, through the trunk line, and the blade struck a trunk; seed 1's
+  # joint-space transport from the vine 0.19 m, a finger on a post, the bunch lost)
+  motion: {release_from_above_on_stall: true, max_tool_sweep_m: 0.05}
   # the IK's reference postures outside the CLIK's hold bands (they are held 0.04 m above the
   # safety minima, the lift 0.03 m and the arm joints 0.40 rad inside their limits)
   ik: {clearance_m: 0.05, approach_clearance_m: 0.05, lift_margin_m: 0.05, limit_margin_rad: 0.45}

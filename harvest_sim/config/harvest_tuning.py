@@ -170,6 +170,14 @@ class HarvestMotionConfig(StrictModel):
         "self-collision distances with this clearance above their minima [m]; one that passes "
         "below the minima themselves is made with the arms in sequence when that keeps them "
         "better. None: every joint-space move is one straight line.")
+    max_tool_sweep_m: float | None = Field(
+        None, ge=0.0, le=1.0,
+        description="A joint-space move to a posture other than the ready pose whose straight "
+        "joint line takes a tool more than this nearer the row (along the base's forward axis) "
+        "than at both of its ends is made through the ready pose instead, when that keeps "
+        "within it [m] (a straight line between two IK branches can swing the hand through the vine: "
+        "movo_harvest_single_arm seeds 1 and 16, a post and a trunk struck). None: never "
+        "checked.")
     recovery_timeout_s: float = Field(
         2.0, gt=0.0, le=60.0,
         description="A joint-space recovery gives up this long after its motion ends [s].")

@@ -85,3 +85,21 @@ def plan_joint_path(margins: Margins, start: np.ndarray, goal: np.ndarray,
         if deficit < best.deficit - 1e-6:
             best = JointPath([via, goal], order, deficit)
     return best
+
+
+def tool_sweep(tool_positions: Callable[[np.ndarray], np.ndarray], forward: np.ndarray,
+               start: np.ndarray, goal: np.ndarray, samples: int = PATH_SAMPLES) -> float:
+    """How far [m] the straight joint line ``start`` → ``goal`` (whole q each) takes any tool
+    beyond both of its ends along ``forward`` (the base's forward axis, towards the row): 0 when
+    no tool passes nearer the row than at the start or at the goal.
+
+    ``tool_positions(q)``: the tools' positions at ``q`` (k × 3, the model's frame)."""
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    forward = np.asarray(forward, float)
+    ends = max(float(np.max(tool_positions(start) @ forward)),
+               float(np.max(tool_positions(goal) @ forward)))
+    worst = 0.0
+    for s in np.linspace(0.0, 1.0, samples + 1)[1:-1]:
+        reach = float(np.max(tool_positions(start + s * (goal - start)) @ forward))
+        worst = max(worst, reach - ends)
+    return worst

@@ -23,7 +23,7 @@ from control.solution import HqpResult
 from control.spatial import matrix_to_quat, quat_error, wrap_angle
 from control.trajectory import CartesianTrajectory
 from harvest_sim.harvest.controller import SIDES, ControlInput
-from harvest_sim.harvest.joint_paths import plan_joint_path
+from harvest_sim.harvest.joint_paths import plan_joint_path, tool_sweep
 from harvest_sim.planner import Pose, Waypoint
 from harvest_sim.sensing import GripperState
 from harvest_sim.sim.runner import ControlStep, TickContext
@@ -112,6 +112,8 @@ class Skills:
         self.views: list[dict] = []
         #: the joint-space moves planned on the model (``motion.joint_path_clearance_m``)
         self.joint_paths: list[dict] = []
+        #: joint-space moves made through the ready pose (``motion.max_tool_sweep_m``)
+        self.sweep_detours = 0
         self._rollout: Rollout | None = None
         #: (segment, start time [s], sides): the rest of a segment whose move returned before
         #: these tools arrived (``move(..., lead=...)``); every tick samples it until it ends
@@ -400,7 +402,49 @@ class Skills:
 
         With ``motion.joint_path_clearance_m`` set, the move is planned on the robot's model
         first (:mod:`harvest_sim.harvest.joint_paths`): a straight line that passes inside the
-        safety clearance is replaced by the arms in sequence; each leg is one such move."""
+        safety clearance is replaced by the arms in sequence; each leg is one such move. With
+        ``motion.max_tool_sweep_m`` set, a line that swings a tool towards the row goes through
+        the ready pose (:meth:`sweep_legs`)."""
+        for leg in self.sweep_legs(q_goal, phase):
+            self._move_joints_planned(leg, phase, timeout_s, speed_fraction, trapezoid, watch)
+
+    def sweep_legs(self, q_goal: np.ndarray, phase: str) -> list[np.ndarray]:
+        """``[q_goal]``, or ``[ready, q_goal]`` when the straight joint line to ``q_goal`` takes
+        a tool more than ``motion.max_tool_sweep_m`` nearer the row than both its ends and the
+        way through the ready pose (torso and arms) keeps within it (model only: the tools'
+        positions along the line, :func:`~harvest_sim.harvest.joint_paths.tool_sweep`)."""
+        limit = self.cfg.motion.max_tool_sweep_m
+        goal = np.asarray(q_goal, float)
+        idx = self.ctl.joint_idx
+        if limit is None or np.allclose(goal[idx], self.ready_q[idx]):
+            return [goal]
+        self.finish_background()
+        start = np.asarray(self.robot.q_d, float).copy()
+        m = self.model
+        frames = [self.ctl.tcp[s] for s in SIDES]
+        forward = m.frame_pose(self.ctl.profile.base_frame, start)[:3, 0]
+
+        def tools(q: np.ndarray) -> np.ndarray:
+            return np.array([pose[:3, 3] for pose in m.frame_poses(frames, q)])
+
+        straight = tool_sweep(tools, forward, start, goal)
+        if straight <= limit:
+            return [goal]
+        via = start.copy()
+        via[idx] = self.ready_q[idx]
+        through = max(tool_sweep(tools, forward, start, via), tool_sweep(tools, forward, via, goal))
+        log.info("%s: the straight joint line takes a tool %.2f m towards the row; through the "
+                 "ready pose %.2f m%s", phase, straight, through,
+                 "" if through <= limit else " (kept straight)")
+        if through > limit:
+            return [goal]
+        self.sweep_detours += 1
+        return [via, goal]
+
+    def _move_joints_planned(self, q_goal: np.ndarray, phase: str, timeout_s: float,
+                             speed_fraction: float, trapezoid: bool,
+                             watch: Callable[[], str | None] | None) -> None:
+        """One joint-space move, planned with ``motion.joint_path_clearance_m`` when set."""
         clearance = self.cfg.motion.joint_path_clearance_m
         if clearance is None:
             self._move_joints_leg(q_goal, phase, timeout_s, speed_fraction, trapezoid, watch)

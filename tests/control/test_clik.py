@@ -11,6 +11,7 @@ from control.hqp import HqpController, Level
 from control.kinematics import RobotModel
 from control.spatial import log_so3, matrix_to_quat, rot_x
 from control.tasks import JointPositionLimits, JointVelocityLimits, PoseTask, VirtualWall
+from control.tasks.base import LinearTask
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +74,31 @@ def test_same_hierarchy_runs_in_hqp_and_clik(model):
     zc = clik.step(q, params).zeta
     jac = model.frame_jacobian(frame, q)
     np.testing.assert_allclose(jac @ zh, jac @ zc, atol=1e-4)
+
+
+def test_row_removed_against_a_row_removed_after_it_is_put_back(model):
+    """Two limit rows in their activation band: with row B held, the rest of the hierarchy moves
+    row A inward (A's deactivation test passes), but B is removed next and without both the
+    solution drives A outward. Checked one after the other, the rows both left and A ran past
+    its safety threshold (movo_harvest_single_arm seed 17: the torso lift 1.7 mm past its URDF
+    limit); the final solution must keep every band row off its safety threshold."""
+    ja, jb = "arm_right_1_joint", "arm_right_2_joint"
+    ia, ib = model.zeta_index(ja), model.zeta_index(jb)
+    # op: ζ_a + ζ_b = -0.5 and ζ_b = -1: with ζ_b held ≥ 0 it lowers A, free it raises A (+0.5)
+    a = np.zeros((2, model.nzeta))
+    a[0, [ia, ib]] = 1.0
+    a[1, ib] = 1.0
+    op = LinearTask("op", 2)
+    hier = [Level([JointPositionLimits("limits", joints=[ja, jb]), JointVelocityLimits()]), op]
+    th = Thresholds(0.05, 0.05)
+    clik = SetBasedClik(model, hier, thresholds={"limits": th})
+    q = model.home_q()
+    hi = {j: model.q_upper[model.q_index(j)] for j in (ja, jb)}
+    q[model.q_index(ja)] = hi[ja] - th.safety - 0.02  # both inside the activation band
+    q[model.q_index(jb)] = hi[jb] - th.safety - 0.02
+    res = clik.step(q, {"op.A": LinearTask.pack_matrix(a), "op.b": np.array([-0.5, -1.0])})
+    rate_a = float(res.zeta[ia])
+    # A active (pulled to its safety threshold at K_s) or at least not driven past it
+    assert rate_a <= clik.set_gain * 0.02 + 1e-9
+    assert "limits" in res.active_rows and 0 in list(res.active_rows["limits"])
+    assert float(res.zeta[ib]) < 0.0  # B leaves inward on its own: it stays removed
