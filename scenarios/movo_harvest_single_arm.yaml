@@ -97,13 +97,16 @@ control:
 harvest:
   mode: single_arm
   # project's choice: the right arm as the MOVO's home with joints 2 and 4 0.44 rad inside their
-  # limits (tool at (0.72, -0.24, 0.85) m, ahead of the base, pointing at the row) with the lift at 0.30 m (right tool 0.86 m high, head 1.36 m, below the canes; 0.17 m
-  # from the lift's top); the left arm out to its side (elbow 0.4 m left of the base, tool at
+  # limits (tool ahead of the base, pointing at the row; at the lift's 0.30 m it was 0.86 m
+  # high, head 1.36 m); the left arm out to its side (elbow 0.4 m left of the base, tool at
   # (0.21, 0.64, 1.14) m, clear of the right arm's paths: IK with the safety distances 6 cm above
   # their minima, then joint 6 opened to -1.5 rad, where the hand no longer touches the forearm
   # in PyBullet, and joint 2 to -1.80 rad); the lift at 0.36 m (project's choice, as
-  # movo_harvest_coordinated: at 0.30 m the right elbow sits inside the wall task's activation
-  # band and the ready and rescan moves stalled on it; at 0.36 m it is outside; head 1.42 m)
+  # movo_harvest_coordinated: at 0.30 m the right elbow is 0.02 m above its wall minimum, inside
+  # the CLIK's activation band, and on main seeds 0-19 the wall task was active on 86 % of the
+  # rescan moves' ticks, the ready moves of seeds 13 and 19 ran 75-76 s; at 0.36 m it is 0.08 m
+  # above, outside the band (seed 13: the wall active on 7 % of the rescan's ticks); head 0.06 m
+  # higher, the lift 0.11 m from its top)
   ready_pose: {torso_lift_joint: 0.36,
                arm_left_1_joint: -2.398, arm_left_2_joint: -1.80, arm_left_3_joint: 0.971,
                arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -1.5,
@@ -135,10 +138,12 @@ harvest:
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.06}
   # a stalled descent into the crate lets the bunch go from the pre-release pose (as
   # harvest_single_arm), and a joint-space move whose straight joint line swings the hand more
-  # than 5 cm nearer the row than both its ends goes through the ready pose (project's choices:
-  # on main seed 16's joint-space descent from the pre-release to the release posture swept the
-  # hand 0.62 m towards the row, through the trunk line, and the blade struck a trunk; seed 1's
-  # joint-space transport from the vine 0.19 m, a finger on a post, the bunch lost)
+  # than 5 cm nearer the row than both its ends goes through the ready pose, or a stalled
+  # transit is made Cartesian first (project's choices: on main seed 16's joint-space descent
+  # from the pre-release to the release posture swept the hand 0.62 m towards the row, through
+  # the trunk line, and the blade struck a trunk; seed 1's joint-space transport from the vine
+  # 0.20 m (0.19 m through the ready pose), a finger on a post, the bunch lost; made Cartesian,
+  # then on to the pre-release from where it stalled, seed 1 harvested 5/5 with no vine contact)
   motion: {release_from_above_on_stall: true, max_tool_sweep_m: 0.05}
   # the IK's reference postures outside the CLIK's hold bands (they are held 0.04 m above the
   # safety minima, the lift 0.03 m and the arm joints 0.40 rad inside their limits)

@@ -175,7 +175,10 @@ class HarvestMotionConfig(StrictModel):
         description="A joint-space move to a posture other than the ready pose whose straight "
         "joint line takes a tool more than this nearer the row (along the base's forward axis) "
         "than at both of its ends is made through the ready pose instead, when that keeps "
-        "within it [m] (a straight line between two IK branches can swing the hand through the vine: "
+        "within it; a transit whose rollout stalls and for which neither does is made as its "
+        "Cartesian segment first, then recovered in joint space from where it stops (the "
+        "transport, a pass-through, is not recovered when that would sweep too) [m] (a "
+        "straight line between two IK branches can swing the hand through the vine: "
         "movo_harvest_single_arm seeds 1 and 16, a post and a trunk struck). None: never "
         "checked.")
     recovery_timeout_s: float = Field(

@@ -114,6 +114,8 @@ class Skills:
         self.joint_paths: list[dict] = []
         #: joint-space moves made through the ready pose (``motion.max_tool_sweep_m``)
         self.sweep_detours = 0
+        #: stalled transits made Cartesian first since every joint-space way swept
+        self.sweep_cartesian = 0
         self._rollout: Rollout | None = None
         #: (segment, start time [s], sides): the rest of a segment whose move returned before
         #: these tools arrived (``move(..., lead=...)``); every tick samples it until it ends
@@ -367,12 +369,20 @@ class Skills:
             # seconds nearer (single-arm seed 13: 3.0 s to the planned release posture)
             goal = self.planning.recovery_posture(wp, ref, q_now) \
                 if motion.joint_space_from_here else ref
-            log.info("%s: the controller's rollout stalls; joint-space motion to an IK posture "
-                     "%.1f s away (the planned one: %.1f s)", wp.name,
-                     self.ctl.joint_time(q_now, goal), self.ctl.joint_time(q_now, ref))
-            self.move_joints(goal, f"{wp.name}_joint_space", motion.recovery_timeout_s,
-                             motion.recovery_speed_fraction, trapezoid=True, watch=watch)
-            return
+            legs = self.sweep_legs(goal, f"{wp.name}_joint_space")
+            if legs is not None:
+                log.info("%s: the controller's rollout stalls; joint-space motion to an IK "
+                         "posture %.1f s away (the planned one: %.1f s)", wp.name,
+                         self.ctl.joint_time(q_now, goal), self.ctl.joint_time(q_now, ref))
+                self.move_joints(goal, f"{wp.name}_joint_space", motion.recovery_timeout_s,
+                                 motion.recovery_speed_fraction, trapezoid=True, watch=watch,
+                                 legs=legs)
+                return
+            # every joint-space way swings a tool towards the row: the Cartesian segment as far
+            # as it goes (straight lines), then the recovery from where it stops
+            self.sweep_cartesian += 1
+            log.info("%s: the controller's rollout stalls, the joint-space motion would swing a "
+                     "tool towards the row: the Cartesian segment first", wp.name)
         self._rollout = rollout if self.regulator is None else None
         try:
             self.move(wp, ref, timeout_s=motion.transit_stall_s, watch=watch, lead=lead)
@@ -388,13 +398,22 @@ class Skills:
         goal = self.planning.recovery_posture(wp, ref, q_now)
         log.info("%s stalled (%s); joint-space recovery to a posture %.1f s away", wp.name,
                  reason, self.ctl.joint_time(q_now, goal))
+        legs = self.sweep_legs(goal, f"{wp.name}_recovery")
+        if legs is None and wp.name == "transport":
+            # the transport is a pass-through between the vine and the crate: the pre-release
+            # goes on from where the hand stopped rather than swinging it towards the row
+            self.sweep_cartesian += 1
+            log.info("%s: the recovery would swing a tool towards the row; on from here",
+                     wp.name)
+            return
         self.move_joints(goal, f"{wp.name}_recovery", motion.recovery_timeout_s,
-                         motion.recovery_speed_fraction, trapezoid=True, watch=watch)
+                         motion.recovery_speed_fraction, trapezoid=True, watch=watch, legs=legs)
 
     # ---- joint space ------------------------------------------------------------------------
     def move_joints(self, q_goal: np.ndarray, phase: str, timeout_s: float = 10.0,
                     speed_fraction: float = 0.5, trapezoid: bool = False,
-                    watch: Callable[[], str | None] | None = None) -> None:
+                    watch: Callable[[], str | None] | None = None,
+                    legs: list[np.ndarray] | None = None) -> None:
         """Torso and arms to ``q_goal`` in joint space (feed-forward + gain in the operational
         level), then Cartesian holding there. Every joint follows one time scaling: a quintic,
         or with ``trapezoid`` the shortest trapezoid with acceleration ≤ joint_accel_per_s ×
@@ -404,15 +423,19 @@ class Skills:
         first (:mod:`harvest_sim.harvest.joint_paths`): a straight line that passes inside the
         safety clearance is replaced by the arms in sequence; each leg is one such move. With
         ``motion.max_tool_sweep_m`` set, a line that swings a tool towards the row goes through
-        the ready pose (:meth:`sweep_legs`)."""
-        for leg in self.sweep_legs(q_goal, phase):
+        the ready pose when that keeps within it (:meth:`sweep_legs`; ``legs``: its answer,
+        when the caller has it already)."""
+        if legs is None:
+            legs = self.sweep_legs(q_goal, phase) or [np.asarray(q_goal, float)]
+        for leg in legs:
             self._move_joints_planned(leg, phase, timeout_s, speed_fraction, trapezoid, watch)
 
-    def sweep_legs(self, q_goal: np.ndarray, phase: str) -> list[np.ndarray]:
+    def sweep_legs(self, q_goal: np.ndarray, phase: str) -> list[np.ndarray] | None:
         """``[q_goal]``, or ``[ready, q_goal]`` when the straight joint line to ``q_goal`` takes
         a tool more than ``motion.max_tool_sweep_m`` nearer the row than both its ends and the
-        way through the ready pose (torso and arms) keeps within it (model only: the tools'
-        positions along the line, :func:`~harvest_sim.harvest.joint_paths.tool_sweep`)."""
+        way through the ready pose (torso and arms) keeps within it; None when neither does
+        (model only: the tools' positions along the lines,
+        :func:`~harvest_sim.harvest.joint_paths.tool_sweep`)."""
         limit = self.cfg.motion.max_tool_sweep_m
         goal = np.asarray(q_goal, float)
         idx = self.ctl.joint_idx
@@ -433,11 +456,10 @@ class Skills:
         via = start.copy()
         via[idx] = self.ready_q[idx]
         through = max(tool_sweep(tools, forward, start, via), tool_sweep(tools, forward, via, goal))
-        log.info("%s: the straight joint line takes a tool %.2f m towards the row; through the "
-                 "ready pose %.2f m%s", phase, straight, through,
-                 "" if through <= limit else " (kept straight)")
+        log.info("%s: the straight joint line takes a tool %.2f m towards the row, through the "
+                 "ready pose %.2f m", phase, straight, through)
         if through > limit:
-            return [goal]
+            return None
         self.sweep_detours += 1
         return [via, goal]
 

@@ -17,7 +17,7 @@ import pytest
 from control.kinematics import RobotModel
 from control.resources import robot_urdf
 from harvest_sim.harvest.clik_controller import build_harvest_controller
-from harvest_sim.harvest.joint_paths import leg_deficit, plan_joint_path
+from harvest_sim.harvest.joint_paths import leg_deficit, plan_joint_path, tool_sweep
 from harvest_sim.harvest.skills import quintic
 from harvest_sim.robot_profile import RobotProfile
 from harvest_sim.scenario import load_scenario
@@ -161,12 +161,12 @@ def hold_band_m(sc) -> float:
             + cc.wall_activation_margin_m)
 
 
-@pytest.mark.parametrize("name", ["movo_harvest_coordinated"])
+@pytest.mark.parametrize("name", ["movo_harvest_coordinated", "movo_harvest_single_arm"])
 def test_the_ready_and_rescan_postures_are_outside_the_clik_activation_band(name) -> None:
     """A ready pose inside a set-based task's band is one the CLIK does not hold: the task pushes
     the arm off it and every ready move runs to its timeout (measured at lift 0.30 m: the right
-    elbow 0.02 m above its wall minimum, ready moves of 13-23 s). movo_harvest_single_arm keeps
-    that ready pose (lift 0.30 m) for now: its 20-seed sweep measured it as it was."""
+    elbow 0.02 m above its wall minimum, ready moves of 13-23 s on the coordinated harvest; on
+    the single-arm one the wall task active on 86 % of the rescan moves' ticks, seeds 0-19)."""
     sc = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
     model = RobotModel.load("movo")
     ctl = build_harvest_controller(model, RobotProfile.load(model), sc.harvest, sc.control,
@@ -186,3 +186,81 @@ def test_the_ready_and_rescan_postures_are_outside_the_clik_activation_band(name
     old = ready.copy()
     old[lift] = 0.30
     assert float(np.min(at_minimum(old)[0])) < band
+
+
+#: movo_harvest_single_arm seed 16 on main: the controller's state at the start and the end of
+#: the joint-space descent from the pre-release to the release posture (over the crate both)
+RELEASE_START = {"torso_lift_joint": 0.253, "arm_right_1_joint": 1.255, "arm_right_2_joint": 0.604,
+                 "arm_right_3_joint": -2.206, "arm_right_4_joint": -1.838,
+                 "arm_right_5_joint": 2.34, "arm_right_6_joint": -2.157, "arm_right_7_joint": 1.643}
+RELEASE_GOAL = {"torso_lift_joint": 0.423, "arm_right_1_joint": -1.004, "arm_right_2_joint": 0.103,
+                "arm_right_3_joint": -1.039, "arm_right_4_joint": 2.01,
+                "arm_right_5_joint": -2.124, "arm_right_6_joint": 1.836, "arm_right_7_joint": 1.058}
+
+
+def test_tool_sweep_measures_the_swing_towards_the_row() -> None:
+    """The straight joint line of seed 16's descent into the crate swings the hand 0.6 m
+    towards the row (through the trunk line: the blade struck a trunk, measured on the
+    simulated robot); a short move near the ready pose does not swing it at all."""
+    sc = load_scenario(ROOT / "scenarios" / "movo_harvest_single_arm.yaml")
+    model = RobotModel.load("movo")
+    profile = RobotProfile.load(model)
+    left = {n: v for n, v in sc.harvest.ready_pose.items() if n.startswith("arm_left")}
+    start = posture(model, {**left, **RELEASE_START})
+    goal = posture(model, {**left, **RELEASE_GOAL})
+    frames = [model.tcp_frame(s) for s in ("left", "right")]
+
+    def tools(q):
+        return np.array([pose[:3, 3] for pose in model.frame_poses(frames, q)])
+
+    forward = model.frame_pose(profile.base_frame, start)[:3, 0]
+    ends = [float(tools(q)[1] @ forward) for q in (start, goal)]
+    assert abs(ends[0] - ends[1]) < 0.15  # both over the crate
+    assert tool_sweep(tools, forward, start, goal) > 0.5
+    ready = posture(model, sc.harvest.ready_pose)
+    near = ready.copy()
+    near[model.q_index("arm_right_1_joint")] += 0.1
+    assert tool_sweep(tools, forward, ready, near) == 0.0
+    motion = sc.harvest.motion
+    assert motion.max_tool_sweep_m is not None and motion.release_from_above_on_stall
+    # the section harvests and the coordinated MOVO harvest keep their joint-space moves
+    for name in ("harvest_single_arm", "harvest_dual_arm", "movo_harvest_coordinated"):
+        other = load_scenario(ROOT / "scenarios" / f"{name}.yaml").harvest.motion
+        assert other.max_tool_sweep_m is None
+
+
+def test_sweep_legs_go_straight_through_the_ready_pose_or_not_at_all() -> None:
+    """Skills.sweep_legs on seed 16's descent (straight 0.62 m towards the row, through the
+    ready pose 0.27 m): within a limit the straight line; above the straight sweep but not the
+    detour's, through the ready pose; above both, None (the caller makes the transit Cartesian
+    first); no limit set: always straight."""
+    from types import SimpleNamespace
+
+    from harvest_sim.harvest.skills import Skills
+
+    sc = load_scenario(ROOT / "scenarios" / "movo_harvest_single_arm.yaml")
+    model = RobotModel.load("movo")
+    profile = RobotProfile.load(model)
+    left = {n: v for n, v in sc.harvest.ready_pose.items() if n.startswith("arm_left")}
+    start = posture(model, {**left, **RELEASE_START})
+    goal = posture(model, {**left, **RELEASE_GOAL})
+    ready = posture(model, sc.harvest.ready_pose)
+    idx = [model.q_index(n) for n in sc.harvest.ready_pose]
+
+    def legs(limit):
+        fake = SimpleNamespace(
+            cfg=SimpleNamespace(motion=SimpleNamespace(max_tool_sweep_m=limit)),
+            ctl=SimpleNamespace(joint_idx=idx, profile=profile,
+                                tcp={s: model.tcp_frame(s) for s in ("left", "right")}),
+            ready_q=ready, robot=SimpleNamespace(q_d=start), model=model, sweep_detours=0,
+            finish_background=lambda: None)
+        return Skills.sweep_legs(fake, goal, "release_joint_space"), fake.sweep_detours
+
+    assert legs(None)[0][0] is not None and len(legs(None)[0]) == 1
+    straight, detours = legs(0.7)
+    assert len(straight) == 1 and np.array_equal(straight[0], goal) and detours == 0
+    through, detours = legs(0.3)
+    assert len(through) == 2 and detours == 1
+    np.testing.assert_allclose(through[0][idx], ready[idx])
+    assert np.array_equal(through[1], goal)
+    assert legs(0.05)[0] is None
