@@ -360,6 +360,17 @@ class Skills:
             self.releases_from_above += 1
             log.info("%s: the controller's rollout stalls; the bunch is let go from where the "
                      "hand is", wp.name)
+            if lead is not None and wp.left is not None and "left" not in lead:
+                # the supporting tool still leaves for its park pose, out from under the bunch
+                # (dual-arm seed 919: it stayed there and the released bunch fell on its blade,
+                # 50 N, kicking the left wrist to 1.5x its speed limit)
+                try:
+                    self.move(Waypoint("support_park", None, wp.left, False, wp.eps_position,
+                                       wp.eps_orientation), timeout_s=motion.transit_stall_s,
+                              lead=("left",))
+                except Abandon as exc:
+                    if exc.outcome != "timeout":
+                        raise
             return
         if stalls:
             self.stalls_predicted += 1
