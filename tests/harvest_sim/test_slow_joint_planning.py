@@ -254,3 +254,32 @@ def test_a_stalled_descent_lets_the_bunch_go_from_above(episode, monkeypatch) ->
     assert run(release, True) == []
     assert run(release, False) == ["release_joint_space"]
     assert run(transport, True) == ["transport_joint_space"]
+
+
+def test_a_dual_arm_release_from_above_still_parks_the_supporting_tool(episode, monkeypatch):
+    """Let go from above, the harvesting hand stays put but the supporting tool still goes to
+    its park pose, out from under the bunch (dual-arm seed 919: left under it, the released
+    bunch fell on its blade and kicked its wrist past the speed limit)."""
+    from harvest_sim.harvest.skills import Rollout
+    from harvest_sim.planner import Pose, Waypoint
+
+    skills = episode.skills
+    q_now = np.asarray(episode.robot.q_d, float).copy()
+    tool = episode.model.frame_pose(episode.controller.tcp["right"], q_now)
+    below = Pose.from_matrix(tool[:3, :3], tool[:3, 3] + [0.0, 0.0, -0.08])
+    park = Pose.from_matrix(tool[:3, :3], tool[:3, 3] + [0.0, 0.35, -0.3])
+    release = Waypoint("release", below, park, False, 0.01, 0.03, action="release")
+    moves: list[tuple] = []
+    monkeypatch.setattr(skills, "roll_out", lambda wp, ref, lead=None: Rollout(arrives=False))
+    monkeypatch.setattr(skills, "move_joints", lambda *a, **k: moves.append(("joints",)))
+    monkeypatch.setattr(skills, "move", lambda wp, *a, **k: moves.append((wp, k.get("lead"))))
+    motion = skills.cfg.motion.model_copy(update={"release_from_above_on_stall": True})
+    monkeypatch.setattr(skills, "cfg", skills.cfg.model_copy(update={"motion": motion}))
+    skills.move_or_recover(release, q_now, lead=("right",))
+    assert len(moves) == 1
+    wp, lead = moves[0]
+    assert wp.right is None and wp.left is park and wp.action is None and lead == ("left",)
+    moves.clear()
+    skills.move_or_recover(Waypoint("release", below, None, False, 0.01, 0.03,
+                                    action="release"), q_now, lead=("right",))
+    assert moves == []  # single arm: nothing moves
