@@ -54,11 +54,12 @@ camera:
   scan: {views: 5, span_m: 1.4, target_height_m: 1.40}
 # control and harvest sections: the harvest engineer (project's choices; units and sources in
 # harvest_sim/config/control.py and harvest_sim/config/harvest.py).
-# commands clipped at 94 % of each joint's speed limit: the velocity motors overshoot a
+# commands clipped at 92 % of each joint's speed limit: the velocity motors overshoot a
 # command at the limit by up to 6 % under a swinging bunch (at 97 %, 1-2 ticks above 1.01 x
-# the limit on dual seeds 11 and 13 with the faster accelerations)
+# the limit on dual seeds 11 and 13 with the faster accelerations), and the 3 N m wrist roll by
+# 7.5 % in a fast empty-hand transit (at 94 %, 1.011 x for a tick on unseen single seed 919)
 control: {rate_hz: 100.0, physics_substeps: 1, intermediate_gain: 5.0,
-          command_speed_fraction: 0.94}
+          command_speed_fraction: 0.92}
 harvest:
   mode: single_arm
   pregrasp_distance_m: 0.12
