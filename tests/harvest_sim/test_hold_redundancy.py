@@ -11,26 +11,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from one_bunch import one_bunch_scenario
 
 from harvest_sim.harvest.episode import HarvestEpisode
 from harvest_sim.scenario import load_scenario
 
-_SCENARIO = """schema: harvest-sim/scenario/1
-name: hold_redundancy
-robot: farming_robot
-world:
-  row: {canopy_height_m: [1.70, 1.80]}
-  box: {size_m: [0.30, 0.40, 0.16], offset_m: [0.62, -0.17]}
-  bunches: {count: [1, 1], span_m: 0.2, centre_offset_m: 0.15, lateral_offset_m: [-0.2, -0.16],
-            drop_m: [0.20, 0.32]}
-  leaves: {canopy_density_per_m2: 5.0, near_bunch: [0, 0]}
-  placement: {distance_from_row_m: 0.95, along_row_m: 0.0}
-camera: {width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
-         scan: {views: 1, span_m: 0.0, target_height_m: 1.40}}
-harvest:
+_SCENARIO = one_bunch_scenario("hold_redundancy", """\
   mode: single_arm
   motion: {hold_redundancy_at_stem: true}
-"""
+""")
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ import imageio.v2 as iio
 import numpy as np
 import pybullet as p
 import pytest
+from one_bunch import one_bunch_scenario
 
 from harvest_sim.cli import main
 from harvest_sim.harvest.episode import HarvestEpisode
@@ -26,26 +27,14 @@ from harvest_sim.scenario import load_scenario
 from harvest_sim.video import EpisodeVideo
 
 # one bunch, small images, one scan view, a short episode (stopped after the scan)
-_SMALL = """schema: harvest-sim/scenario/1
-name: small_render
-robot: farming_robot
-world:
-  row: {canopy_height_m: [1.70, 1.80]}
-  box: {size_m: [0.30, 0.40, 0.16], offset_m: [0.62, -0.17]}
-  bunches: {count: [1, 1], span_m: 0.2, centre_offset_m: 0.15, lateral_offset_m: [-0.2, -0.16],
-            drop_m: [0.20, 0.32]}
-  leaves: {canopy_density_per_m2: 5.0, near_bunch: [0, 0]}
-  placement: {distance_from_row_m: 0.95, along_row_m: 0.0}
-camera: {width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
-         scan: {views: 1, span_m: 0.0, target_height_m: 1.40}}
-harvest:
+_SMALL = one_bunch_scenario("small_render", """\
   prerelease_height_m: 0.12
   video:
     width: 320
     height: 180
     inset_width: 96
     views: {side: {distance_m: 3.0, yaw_deg: 60.0, pitch_deg: -15.0}}
-"""
+""")
 FRAMES_EVERY = 25
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from one_bunch import one_bunch_scenario
 
 from control.spatial import matrix_to_quat, quat_error
 from harvest_sim.harvest.episode import HarvestEpisode
@@ -21,22 +22,10 @@ from harvest_sim.harvest.planning import BOX_SIDE, PlanCache
 from harvest_sim.scenario import load_scenario
 
 # the single-arm scenario's geometry (robot placement, crate), one bunch, small images
-_SCENARIO = """schema: harvest-sim/scenario/1
-name: slow_joint
-robot: farming_robot
-world:
-  row: {canopy_height_m: [1.70, 1.80]}
-  box: {size_m: [0.30, 0.40, 0.16], offset_m: [0.62, -0.17]}
-  bunches: {count: [1, 1], span_m: 0.2, centre_offset_m: 0.15, lateral_offset_m: [-0.2, -0.16],
-            drop_m: [0.20, 0.32]}
-  leaves: {canopy_density_per_m2: 5.0, near_bunch: [0, 0]}
-  placement: {distance_from_row_m: 0.95, along_row_m: 0.0}
-camera: {width: 320, height: 240, vertical_fov_deg: 58.0, renderer: tiny,
-         scan: {views: 1, span_m: 0.0, target_height_m: 1.40}}
-harvest:
+_SCENARIO = one_bunch_scenario("slow_joint", """\
   mode: single_arm
   prerelease_height_m: 0.12
-"""
+""")
 #: the scan's estimate of single-arm seed 0's rightmost bunch (world) [m] and its length [m]
 FAR_CUT_POINT = np.array([0.758, -0.2018, 1.5071])
 FAR_LENGTH_M = 0.195
