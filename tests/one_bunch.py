@@ -4,6 +4,13 @@ scan view."""
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+
+from harvest_sim.harvest.episode import HarvestEpisode
+from harvest_sim.scenario import load_scenario
+
 _HEAD = """schema: harvest-sim/scenario/1
 name: {name}
 robot: farming_robot
@@ -24,3 +31,19 @@ def one_bunch_scenario(name: str, harvest: str) -> str:
     """The scenario's YAML text named ``name`` with ``harvest`` (indented lines) as its harvest
     section."""
     return _HEAD.format(name=name) + harvest
+
+
+@contextlib.contextmanager
+def one_bunch_episode(directory: Path, name: str, harvest: str,
+                      seed: int = 0) -> Iterator[HarvestEpisode]:
+    """A built (not run) episode of the one-bunch scenario on its own DIRECT client, without
+    recording; the scenario file is written into ``directory``."""
+    import pybullet as p
+
+    path = Path(directory) / f"{name}.yaml"
+    path.write_text(one_bunch_scenario(name, harvest))
+    client = p.connect(p.DIRECT)
+    try:
+        yield HarvestEpisode(load_scenario(path), seed, client, record=False)
+    finally:
+        p.disconnect(client)

@@ -7,32 +7,20 @@ stem, and the contact kicked it to 1.03x the limit. Held, the joints stay where 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from one_bunch import one_bunch_scenario
+from one_bunch import one_bunch_episode
 
-from harvest_sim.harvest.episode import HarvestEpisode
-from harvest_sim.scenario import load_scenario
-
-_SCENARIO = one_bunch_scenario("hold_redundancy", """\
+_HARVEST = """\
   mode: single_arm
   motion: {hold_redundancy_at_stem: true}
-""")
+"""
 
 
 @pytest.fixture(scope="module")
 def episode(tmp_path_factory):
-    import pybullet as p
-
-    path = Path(tmp_path_factory.mktemp("hold")) / "hold_redundancy.yaml"
-    path.write_text(_SCENARIO)
-    client = p.connect(p.DIRECT)
-    try:
-        yield HarvestEpisode(load_scenario(path), 0, client, record=False)
-    finally:
-        p.disconnect(client)
+    with one_bunch_episode(tmp_path_factory.mktemp("hold"), "hold_redundancy", _HARVEST) as ep:
+        yield ep
 
 
 def _pull_posture(episode) -> np.ndarray:

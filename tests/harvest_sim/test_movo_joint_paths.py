@@ -198,16 +198,22 @@ RELEASE_GOAL = {"torso_lift_joint": 0.423, "arm_right_1_joint": -1.004, "arm_rig
                 "arm_right_5_joint": -2.124, "arm_right_6_joint": 1.836, "arm_right_7_joint": 1.058}
 
 
-def test_tool_sweep_measures_the_swing_towards_the_row() -> None:
-    """The straight joint line of seed 16's descent into the crate swings the hand 0.6 m
-    towards the row (through the trunk line: the blade struck a trunk, measured on the
-    simulated robot); a short move near the ready pose does not swing it at all."""
+def _seed16_descent():
+    """The single-arm MOVO scenario, its model and profile, and the start and goal postures of
+    seed 16's joint-space descent into the crate (the left arm at its ready pose)."""
     sc = load_scenario(ROOT / "scenarios" / "movo_harvest_single_arm.yaml")
     model = RobotModel.load("movo")
     profile = RobotProfile.load(model)
     left = {n: v for n, v in sc.harvest.ready_pose.items() if n.startswith("arm_left")}
-    start = posture(model, {**left, **RELEASE_START})
-    goal = posture(model, {**left, **RELEASE_GOAL})
+    return (sc, model, profile, posture(model, {**left, **RELEASE_START}),
+            posture(model, {**left, **RELEASE_GOAL}))
+
+
+def test_tool_sweep_measures_the_swing_towards_the_row() -> None:
+    """The straight joint line of seed 16's descent into the crate swings the hand 0.6 m
+    towards the row (through the trunk line: the blade struck a trunk, measured on the
+    simulated robot); a short move near the ready pose does not swing it at all."""
+    sc, model, profile, start, goal = _seed16_descent()
     frames = [model.tcp_frame(s) for s in ("left", "right")]
 
     def tools(q):
@@ -238,12 +244,7 @@ def test_sweep_legs_go_straight_through_the_ready_pose_or_not_at_all() -> None:
 
     from harvest_sim.harvest.skills import Skills
 
-    sc = load_scenario(ROOT / "scenarios" / "movo_harvest_single_arm.yaml")
-    model = RobotModel.load("movo")
-    profile = RobotProfile.load(model)
-    left = {n: v for n, v in sc.harvest.ready_pose.items() if n.startswith("arm_left")}
-    start = posture(model, {**left, **RELEASE_START})
-    goal = posture(model, {**left, **RELEASE_GOAL})
+    sc, model, profile, start, goal = _seed16_descent()
     ready = posture(model, sc.harvest.ready_pose)
     idx = [model.q_index(n) for n in sc.harvest.ready_pose]
 

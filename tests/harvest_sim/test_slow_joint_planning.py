@@ -10,22 +10,18 @@ tests check postures and decisions, not times on a clock.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from one_bunch import one_bunch_scenario
+from one_bunch import one_bunch_episode
 
 from control.spatial import matrix_to_quat, quat_error
-from harvest_sim.harvest.episode import HarvestEpisode
 from harvest_sim.harvest.planning import BOX_SIDE, PlanCache
-from harvest_sim.scenario import load_scenario
 
 # the single-arm scenario's geometry (robot placement, crate), one bunch, small images
-_SCENARIO = one_bunch_scenario("slow_joint", """\
+_HARVEST = """\
   mode: single_arm
   prerelease_height_m: 0.12
-""")
+"""
 #: the scan's estimate of single-arm seed 0's rightmost bunch (world) [m] and its length [m]
 FAR_CUT_POINT = np.array([0.758, -0.2018, 1.5071])
 FAR_LENGTH_M = 0.195
@@ -36,15 +32,8 @@ START_LIFT_M = 0.011
 
 @pytest.fixture(scope="module")
 def episode(tmp_path_factory):
-    import pybullet as p
-
-    path = Path(tmp_path_factory.mktemp("slow")) / "slow_joint.yaml"
-    path.write_text(_SCENARIO)
-    client = p.connect(p.DIRECT)
-    try:
-        yield HarvestEpisode(load_scenario(path), 0, client, record=False)
-    finally:
-        p.disconnect(client)
+    with one_bunch_episode(tmp_path_factory.mktemp("slow"), "slow_joint", _HARVEST) as ep:
+        yield ep
 
 
 def _plan(episode, **ik):
