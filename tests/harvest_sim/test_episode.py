@@ -138,6 +138,8 @@ def test_bunch_ends_in_the_box_with_safety_held(tmp_path: Path, mode: str) -> No
     summ = report["summary"]
     assert summ["cpu_time_s"] > 0.0
     assert summ["real_time_factor_cpu"] == pytest.approx(summ["sim_time_s"] / summ["cpu_time_s"])
+    # no tool-sweep limit in this scenario: no joint-space move was rerouted for it
+    assert summ["tool_sweep_moves"] == {"through_ready": 0, "cartesian_first": 0}
     (cand,) = report["candidates"]
     assert cand["outcome"] == "released" and cand["matched_bunch"] == 0
     assert cand["bunches_held"] == [0] and cand["bunches_cut"] == [0]
