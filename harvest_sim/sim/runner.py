@@ -12,8 +12,8 @@ One control tick of period T (100 Hz by default):
 5. physics steps ``physics_substeps`` times (T / substeps each);
 6. q_d ← integrate(q_d, ζ, T) (exact unicycle or omnidirectional base step);
 7. the recorder stores the tick: the state measured at its start (with the safety monitor's
-   joint margins, speed ratios, wall and self-collision distances computed from PyBullet link
-   poses), the command it produced, and the self-contacts PyBullet found in the step.
+   joint margins, speed ratios, wall and self-collision distances of the measured q), the
+   command it produced, and the self-contacts PyBullet found in the step.
 
 Physics: the runner sets the client's constraint solver to
 :data:`harvest_sim.sim.robot.LOOP_SOLVER` (fewer iterations than the open-loop hold settings; the
@@ -33,6 +33,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import casadi as ca
 import numpy as np
 
 # numpy's einsum and clip without their Python wrappers (same arithmetic: the wrappers only
@@ -44,6 +45,7 @@ except ImportError:  # numpy 1.x
     from numpy.core.multiarray import c_einsum as _einsum
     from numpy.core.umath import clip as _clip
 
+from control.kinematics import _FastFunction
 from control.tasks.base import Midpoint, Point, SegmentPoint
 from harvest_sim.config.control import ControlConfig, check_rate_ratio
 from harvest_sim.exceptions import ScenarioError, SimulationError
@@ -238,6 +240,11 @@ _EMPTY = np.zeros(0)
 _ZERO_POSITION = np.zeros((1, 3))
 _IDENTITY_ROTATION = np.eye(3)[None]
 
+#: Largest difference allowed between the kinematic and the link-state distances [m] for the
+#: monitor to measure kinematically (PyBullet's link frames, from its centre-of-mass frames,
+#: agree with the URDF chain to ~1e-7 m; another robot's model or a moved root to centimetres).
+KINEMATIC_AGREEMENT_M = 1e-6
+
 #: Name of the identity frame of walls given in the world (not a link name: URDF names are
 #: printable, so it never collides with a robot's root link, often called "world").
 _WORLD = "\x00world"
@@ -245,12 +252,14 @@ _WORLD = "\x00world"
 
 class SafetyMonitor:
     """Measure joint margins, velocity ratios, wall and self-collision distances, self-contacts
-    on the SIMULATED robot (PyBullet link poses and encoders), never on q_d.
+    on the SIMULATED robot (its encoders and link poses), never on q_d.
 
-    The spec is compiled once into index arrays: each tick reads every needed link pose with one
-    batched query (``plant.link_poses`` when the plant has it, else ``link_pose`` per link) and
-    computes every wall and pair distance with vectorised numpy. :meth:`point` is the per-point
-    reference (same values to rounding).
+    The spec is compiled once: every wall and pair distance is one CasADi function of the
+    measured q through the model's URDF chain, when that agrees with the plant's link states
+    (:meth:`_kinematic_measure`); else each tick reads every needed link pose with one batched
+    query (``plant.link_frames_by_index`` when the plant has it, else ``link_pose`` per link)
+    and computes the distances with vectorised numpy. :meth:`point` is the per-point reference
+    from the link states (the same values within :data:`KINEMATIC_AGREEMENT_M`).
     """
 
     def __init__(self, plant: Plant, model: KinematicModel, spec: SafetySpec) -> None:
@@ -352,6 +361,59 @@ class SafetyMonitor:
             for pair in spec.pairs if isinstance(pair.b, SegmentPoint))
         self._pp_all = npp == len(spec.pairs)   # no reordering needed
         self._n_pairs = len(spec.pairs)
+        self._kinematic = self._kinematic_measure()
+
+    def _kinematic_measure(self) -> _FastFunction | None:
+        """Every wall and pair distance as one CasADi function of the measured q, through the
+        URDF kinematics of ``model`` (~10 µs a tick against ~85 µs for the batched link-state
+        query and its numpy; dual-arm harvest spec). The link poses of a fixed-base body are a
+        function of its encoders: the function is used when it agrees with the link-state
+        measurement at the plant's present state within :data:`KINEMATIC_AGREEMENT_M` (it does
+        not for another robot's model, or a root moved away from the world origin with a wall in
+        the world frame), else the monitor keeps the link-state query."""
+        model = self.model
+        if not self._weights.shape[0] or not hasattr(model, "pose_expr") \
+                or not hasattr(self.plant, "read_state"):
+            return None
+        q = ca.SX.sym("q", len(model.q_names))
+        pos, rot = [], []
+        for frame in self._frames:
+            p_f, r_f = model.pose_expr(frame, q)
+            pos.append(p_f)
+            rot.append(r_f)
+        if self._world_frame >= 0:   # the identity frame goes last, as in link_frames' use
+            pos.append(ca.SX.zeros(3, 1))
+            rot.append(ca.SX.eye(3))
+        base = [rot[f] @ ca.DM(off) + pos[f] for f, off in zip(self._base_frame.tolist(),
+                                                                self._base_offset.tolist())]
+        vec = []
+        for row in self._weights:
+            acc = ca.SX.zeros(3, 1)
+            for k in np.nonzero(row)[0].tolist():
+                acc = acc + float(row[k]) * base[k]
+            vec.append(acc)
+        nw, nw2, npp, nps, _ = self._slices
+        walls = [ca.dot(vec[nw + i], vec[i]) for i in range(nw)]
+        pairs: list[Any] = [None] * self._n_pairs
+        for i, r in enumerate(self._pp_rows.tolist()):
+            pairs[r] = ca.norm_2(vec[nw2 + i])
+        for i, r in enumerate(self._ps_rows.tolist()):
+            u, ab = vec[npp + i], vec[nps + i]   # point − s0, s1 − s0
+            denom = ca.dot(ab, ab)
+            short = denom < 1e-12   # a degenerate segment: its point
+            s = ca.if_else(short, 0.0, ca.fmin(ca.fmax(
+                ca.dot(u, ab) / ca.if_else(short, 1.0, denom), 0.0), 1.0))
+            pairs[r] = ca.norm_2(u - s * ab) - float(self._ps_radius[i])
+        fun = _FastFunction(ca.Function("safety_distances", [q], [ca.vertcat(*walls, *pairs)]))
+        q_now, _ = self.plant.read_state(list(model.q_names))
+        q_now = np.asarray(q_now, dtype=float)
+        got = fun(q_now)[0].ravel()
+        want = self._link_state_distances()
+        if got.shape != want.shape or not np.all(np.abs(got - want) <= KINEMATIC_AGREEMENT_M):
+            log.warning("the safety monitor's kinematic distances differ from the link states by "
+                        "%.3g m; it measures link states", float(np.max(np.abs(got - want))))
+            return None
+        return fun
 
     def link_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions (nframes, 3) [m] and rotations (nframes, 3, 3) of every link frame the
@@ -378,11 +440,32 @@ class SafetyMonitor:
         return _apply(self._pose(point.frame), point.offset)
 
     def measure(self, q: np.ndarray, qdot: np.ndarray) -> dict[str, np.ndarray]:
-        """One tick of measurements (arrays in the order of the ``*_names`` attributes)."""
+        """One tick of measurements (arrays in the order of the ``*_names`` attributes), from
+        the measured ``q`` and ``qdot`` (model.q_names order)."""
         self._pose_cache.clear()
         qj = q[self._jidx]
         margin = np.minimum(qj - self._lower, self._upper - qj)   # < 0: outside the limits
         ratio = np.abs(qdot[self._jidx]) * self._inv_vmax
+        walls = _EMPTY
+        pairs = _EMPTY
+        if self._kinematic is not None:
+            out = self._kinematic(q)[0][:, 0]
+            nw = self._slices[0]
+            walls, pairs = out[:nw], out[nw:]
+        elif self._weights.shape[0]:
+            distances = self._link_state_distances()
+            nw = self._slices[0]
+            walls, pairs = distances[:nw], distances[nw:]
+        return {
+            "joint_margin": margin,
+            "velocity_ratio": ratio,
+            "wall_distance": walls,
+            "self_collision_distance": pairs,
+        }
+
+    def _link_state_distances(self) -> np.ndarray:
+        """The wall distances then the pair distances [m] from the plant's link poses (one
+        batched query)."""
         walls = _EMPTY
         pairs = _EMPTY
         if self._weights.shape[0]:
@@ -415,12 +498,7 @@ class SafetyMonitor:
                     s = _clip(num / denom, 0.0, 1.0)
                 d = u - s[:, None] * ab
                 pairs[self._ps_rows] = np.sqrt(_einsum("ni,ni->n", d, d)) - self._ps_radius
-        return {
-            "joint_margin": margin,
-            "velocity_ratio": ratio,
-            "wall_distance": walls,
-            "self_collision_distance": pairs,
-        }
+        return np.concatenate((walls, pairs))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -19,7 +19,14 @@ from harvest_sim.config.control import ControlConfig
 from harvest_sim.exceptions import ScenarioError, SimulationError
 from harvest_sim.recording import Recorder
 from harvest_sim.sim.robot import SimRobot
-from harvest_sim.sim.runner import ControlStep, PairSpec, Runner, SafetySpec, WallSpec
+from harvest_sim.sim.runner import (
+    KINEMATIC_AGREEMENT_M,
+    ControlStep,
+    PairSpec,
+    Runner,
+    SafetySpec,
+    WallSpec,
+)
 
 ROBOT = "farming_robot"
 
@@ -301,18 +308,26 @@ def test_batched_safety_monitor_equals_the_per_point_reference(model, plant):
                PairSpec("tcp_torso", Point(tcp), torso, 0.1),
                PairSpec("tcps", Point(tcp), Point(model.tcp_frame("right")), 0.1)),
     )
-    worst = []
+    worst, worst_links = [], []
 
     def check(ctx):
-        got = ctx.runner.monitor.measure(ctx.q, ctx.qdot)
-        walls, pairs = _reference_measure(ctx.runner.monitor, spec)
+        monitor = ctx.runner.monitor
+        got = monitor.measure(ctx.q, ctx.qdot)
+        walls, pairs = _reference_measure(monitor, spec)
         worst.append(max(np.abs(got["wall_distance"] - walls).max(),
                          np.abs(got["self_collision_distance"] - pairs).max()))
+        # the batched link-state path (the fallback) against the same per-point formulas
+        links = monitor._link_state_distances()
+        worst_links.append(np.abs(links - np.concatenate((walls, pairs))).max())
 
     runner = Runner(plant, model, ControlConfig(), stand_in(model), safety=spec, on_tick=check)
+    # measured through the URDF chain from the encoders: PyBullet's link frames (from its
+    # centre-of-mass frames) agree to ~1e-7 m
+    assert runner.monitor._kinematic is not None
     runner.reset(model.home_q())
     runner.run(0.5)
-    assert len(worst) == 50 and max(worst) < 1e-9
+    assert len(worst) == 50 and max(worst) < KINEMATIC_AGREEMENT_M
+    assert max(worst_links) < 1e-9
     data = runner.recorder.arrays()
     assert data["wall_distance"].shape == (50, 4) and data["self_collision_distance"].shape == (
         50, 3)
@@ -362,3 +377,26 @@ def test_recorder_grows_and_keeps_rows_aligned():
     assert rec.get("x").shape == (n, 2) and rec.names("x") == ["x0", "x1"]
     with pytest.raises(SimulationError, match="3 values for 2 names"):
         rec.series("x", ["x0", "x1"], [1.0, 2.0, 3.0])
+
+
+def test_monitor_of_a_moved_body_measures_its_link_states(model, plant, caplog):
+    # the body's root 0.5 m away from the world origin: the URDF chain (rooted at the origin)
+    # puts the elbow 0.5 m off in the world, so with a wall in the world frame the monitor reads
+    # the body's link states; distances between links do not move with the root
+    p.resetBasePositionAndOrientation(plant.body_id, [0.5, 0.0, 0.0], [0, 0, 0, 1],
+                                      physicsClientId=plant.client)
+    elbow = Point(model.elbow_frame("left"))
+    wall = WallSpec("x", "world", (0, 0, 0), (1, 0, 0), {"elbow": elbow}, 0.0)
+    pair = PairSpec("elbows", elbow, Point(model.elbow_frame("right")), 0.0)
+    with caplog.at_level("WARNING"):
+        moved = Runner(plant, model, ControlConfig(), stand_in(model),
+                       safety=SafetySpec(walls=(wall,), pairs=(pair,)))
+    assert moved.monitor._kinematic is None and "link states" in caplog.text
+    q = np.asarray(plant.read_q(model.q_names))
+    got = moved.monitor.measure(q, np.zeros_like(q))
+    assert got["wall_distance"][0] == pytest.approx(plant.link_pose(elbow.frame)[0, 3], abs=1e-9)
+    pairs_only = Runner(plant, model, ControlConfig(), stand_in(model),
+                        safety=SafetySpec(pairs=(pair,)))
+    assert pairs_only.monitor._kinematic is not None
+    assert pairs_only.monitor.measure(q, np.zeros_like(q))["self_collision_distance"][0] == \
+        pytest.approx(got["self_collision_distance"][0], abs=KINEMATIC_AGREEMENT_M)
