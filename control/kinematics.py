@@ -566,6 +566,9 @@ class RobotModel:
             fun = self._get_jac_fun(frames[0])
         elif kind == "jacq":
             fun = self._get_jac_fun(frames[0], wrt="q")
+        elif kind == "multipose":   # several frames' poses, without their Jacobians
+            outs = [self._get_pose_fun(f)(self._q_sym) for f in frames]
+            fun = ca.Function(f"{kind}_" + "_".join(frames), [self._q_sym], outs)
         elif kind in ("multi", "multijac"):
             # several frames in one Function: (poses, then) Jacobians, each a separate output
             zero = ca.DM.zeros(3, 1)
@@ -635,8 +638,10 @@ class RobotModel:
         return self._get_fast(("multijac", *frames))(self._q_array(q))
 
     def frame_poses(self, frames: Sequence[str], q) -> list[np.ndarray]:
-        """Poses (4×4 ``frame_to_world``) of several frames in one compiled call."""
-        return self.frame_kinematics(frames, q)[0]
+        """Poses (4×4 ``frame_to_world``) of several frames in one compiled call (the same
+        values as :meth:`frame_kinematics`' poses, without computing the Jacobians)."""
+        frames = tuple(self._check_frame(f) for f in frames)
+        return self._get_fast(("multipose", *frames))(self._q_array(q))
 
     def zeta_to_qdot(self, q) -> np.ndarray:
         """(nq, nζ) map ``q̇ = S(q) ζ``: base model rows, identity on joints in ζ, 0 elsewhere.

@@ -15,6 +15,7 @@ controllers can build them into one compiled CasADi Function.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
@@ -28,9 +29,11 @@ __all__ = [
     "matrix_to_quat",
     "matrix_to_quat_expr",
     "matrix_to_rpy",
+    "pose_rows_to_quat",
     "quat_conjugate",
     "quat_error",
     "quat_error_expr",
+    "quat_error_scalars",
     "quat_multiply",
     "quat_multiply_expr",
     "quat_to_matrix",
@@ -269,14 +272,29 @@ def quat_error(quat_desired, quat_current) -> np.ndarray:
     flipped first if η η_d + ε_dᵀ ε < 0, so the error takes the short way round and does not
     change when Q_d → −Q_d.
     """
-    dx, dy, dz, dw = _quat(quat_desired, "desired quaternion").tolist()
-    cx, cy, cz, cw = _quat(quat_current, "current quaternion").tolist()
+    return np.array(quat_error_scalars(_quat(quat_desired, "desired quaternion").tolist(),
+                                       _quat(quat_current, "current quaternion").tolist()))
+
+
+def quat_error_scalars(quat_desired: Sequence[float],
+                       quat_current: Sequence[float]) -> tuple[float, float, float]:
+    """:func:`quat_error` of two quaternions [x, y, z, w] given as Python floats (unchecked:
+    for callers on a per-tick path)."""
+    dx, dy, dz, dw = quat_desired
+    cx, cy, cz, cw = quat_current
     if dx * cx + dy * cy + dz * cz + dw * cw < 0.0:
         dx, dy, dz, dw = -dx, -dy, -dz, -dw
     # η ε_d − η_d ε − ε_d × ε
-    return np.array([cw * dx - dw * cx - (dy * cz - dz * cy),
-                     cw * dy - dw * cy - (dz * cx - dx * cz),
-                     cw * dz - dw * cz - (dx * cy - dy * cx)])
+    return (cw * dx - dw * cx - (dy * cz - dz * cy),
+            cw * dy - dw * cy - (dz * cx - dx * cz),
+            cw * dz - dw * cz - (dx * cy - dy * cx))
+
+
+def pose_rows_to_quat(rows: Sequence[Sequence[float]]) -> tuple[float, float, float, float]:
+    """:func:`matrix_to_quat` of the rotation in the first three rows of a pose or rotation
+    given as nested lists of floats (``pose.tolist()``; unchecked, for per-tick callers)."""
+    (m00, m01, m02, *_), (m10, m11, m12, *_), (m20, m21, m22, *_) = rows[:3]
+    return _quat_scalars(m00, m01, m02, m10, m11, m12, m20, m21, m22)
 
 
 def transform(rot=None, pos=None) -> np.ndarray:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from control.spatial import matrix_to_quat, quat_error
+from control.spatial import pose_rows_to_quat, quat_error_scalars
 from harvest_sim.harvest.controller import SIDES
 
 _XYZ, _XYZW, _ON = ("x", "y", "z"), ("x", "y", "z", "w"), ("on",)   # column names
@@ -36,16 +36,22 @@ class TargetSeries:
         series = rec.series
         cartesian = u.joint_target is None
         for side in self.sides:
-            target, pose = u.poses[side], skills.tool_pose(side)
-            qd, qa = matrix_to_quat(target[:3, :3]), matrix_to_quat(pose[:3, :3])
-            e_p = target[:3, 3] - pose[:3, 3] if cartesian else _NO_ERROR
-            e_o = quat_error(qd, qa) if cartesian else _NO_ERROR
+            # as Python floats: matrix_to_quat and quat_error's arithmetic without their
+            # per-call array checks and conversions (the same numbers)
+            target, pose = u.poses[side].tolist(), skills.tool_pose(side).tolist()
+            p_d = (target[0][3], target[1][3], target[2][3])
+            p_a = (pose[0][3], pose[1][3], pose[2][3])
+            qd, qa = pose_rows_to_quat(target), pose_rows_to_quat(pose)
             k_desired, k_quat, k_position, k_error, k_orientation = self._keys[side]
-            series(k_desired, _XYZ, target[:3, 3])
+            series(k_desired, _XYZ, p_d)
             series(k_quat, _XYZW, qd)
-            series(k_position, _XYZ, pose[:3, 3])
-            series(k_error, _XYZ, e_p)
-            series(k_orientation, _XYZ, e_o)
+            series(k_position, _XYZ, p_a)
+            if cartesian:
+                series(k_error, _XYZ, (p_d[0] - p_a[0], p_d[1] - p_a[1], p_d[2] - p_a[2]))
+                series(k_orientation, _XYZ, quat_error_scalars(qd, qa))
+            else:
+                series(k_error, _XYZ, _NO_ERROR)
+                series(k_orientation, _XYZ, _NO_ERROR)
         series("coordinated", _ON, (1.0 if u.coordinated and cartesian else 0.0,))
 
 

@@ -159,6 +159,9 @@ def test_frame_kinematics_returns_poses_and_jacobians_in_one_call() -> None:
     for frame, pose, jac in zip(frames, poses, jacs):
         np.testing.assert_array_equal(pose, model.frame_pose(frame, q))
         np.testing.assert_allclose(jac, model.frame_jacobian(frame, q), atol=1e-15)
+    # the poses alone (no Jacobians computed) are the same numbers bit for bit
+    for pose, alone in zip(poses, model.frame_poses(frames, q)):
+        np.testing.assert_array_equal(alone, pose)
     # returned arrays are copies: a later call does not overwrite them
     before = jacs[0].copy()
     model.frame_jacobians(frames, random_q(model, np.random.default_rng(5)))

@@ -113,3 +113,19 @@ def test_bad_shapes_raise() -> None:
         spatial.quat_to_matrix([0, 0, 1])
     with pytest.raises(ControlError, match="3x3"):
         spatial.matrix_to_quat(np.eye(4))
+
+
+def test_scalar_forms_are_the_array_functions_bit_for_bit() -> None:
+    from control.spatial import (matrix_to_quat, pose_rows_to_quat, quat_error,
+                                 quat_error_scalars, rpy_to_matrix)
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        pose_d, pose_a = np.eye(4), np.eye(4)
+        pose_d[:3, :3] = rpy_to_matrix(rng.uniform(-np.pi, np.pi, 3))
+        pose_a[:3, :3] = rpy_to_matrix(rng.uniform(-np.pi, np.pi, 3))
+        q_d = pose_rows_to_quat(pose_d.tolist())
+        q_a = pose_rows_to_quat(pose_a[:3, :3].tolist())
+        assert q_d == tuple(matrix_to_quat(pose_d[:3, :3]).tolist())
+        assert q_a == tuple(matrix_to_quat(pose_a[:3, :3]).tolist())
+        assert quat_error_scalars(q_d, q_a) == tuple(quat_error(q_d, q_a).tolist())
