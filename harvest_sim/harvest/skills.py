@@ -37,6 +37,7 @@ RECOVERABLE_WAYPOINTS = ("pre_grasp", "transport", "pre_release", "release")
 #: FINGER_STOP_TICKS ticks (project's choice: 0.2 mm in 0.05 s; they close at 0.1 m/s).
 FINGER_STOP_M = 2e-4
 FINGER_STOP_TICKS = 5
+_EYE4 = np.eye(4)
 #: Samples of the head's path checked against its self-collision distances [-].
 HEAD_PATH_SAMPLES = 12
 
@@ -57,19 +58,36 @@ class Segment:
     trajs: dict[str, CartesianTrajectory]
     follow: Callable[[ControlInput, float, float], None] | None
     duration: float
+    #: per side, the target past its trajectory's end (made on first use)
+    _held: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def apply(self, u: ControlInput, tau: float, sides: tuple[str, ...] | None = None) -> None:
         """Set ``u``'s tool targets (of ``sides``, default all) and reference blend at ``tau``
-        [s] into the segment."""
+        [s] into the segment. Past a trajectory's end its target is the same every tick: one
+        pose and zero twist are made once and set again (the same numbers; nothing changes a
+        target in place, the support regulator sets a copy)."""
         for side in self.trajs if sides is None else sides:
             tr = self.trajs[side]
+            if tau >= tr.duration:
+                held = self._held.get(side)
+                if held is None:
+                    held = self._held[side] = (self._pose(tr, tau), np.zeros(6))
+                u.poses[side], u.twists[side] = held
+                continue
             p, rot, v, w = tr.sample(tau)
-            pose = np.eye(4)
+            pose = _EYE4.copy()
             pose[:3, :3], pose[:3, 3] = rot, p
             u.poses[side] = pose
-            u.twists[side] = np.concatenate((v, w)) if tau < tr.duration else np.zeros(6)
+            u.twists[side] = np.concatenate((v, w))
         if self.follow is not None:
             self.follow(u, tau, self.duration)
+
+    @staticmethod
+    def _pose(tr: CartesianTrajectory, tau: float) -> np.ndarray:
+        p, rot, _, _ = tr.sample(tau)
+        pose = _EYE4.copy()
+        pose[:3, :3], pose[:3, 3] = rot, p
+        return pose
 
 
 @dataclass
