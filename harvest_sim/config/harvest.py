@@ -199,6 +199,21 @@ class DualArmConfig(StrictModel):
         description="Rate at which the supporting tool rises while its wrist feels nothing [m/s] "
         "(project's choice).",
     )
+    support_max_weight_share: float | None = Field(
+        None, gt=0.0, le=10.0,
+        description="A force cap on the supporting tool: while its wrist load exceeds this "
+        "multiple of the bunch's weight (the harvesting wrist's load just after the cut), its "
+        "height drops at support_retreat_mps instead of following the admittance [-] (null: no "
+        "cap). The admittance is slow on purpose (support_admittance_m_per_ns), so a bunch "
+        "swinging onto the support in a fast transport is squeezed between the tools: dual-arm "
+        "seed 963 pushed a 7.3 N bunch with 17.8 N into the right hand, and the right wrist ran "
+        "4 % over its speed limit for 0.1 s.",
+    )
+    support_retreat_mps: float = Field(
+        0.05, ge=0.0, le=0.5,
+        description="Rate at which the supporting tool's height drops while its wrist load is "
+        "above the cap of support_max_weight_share [m/s] (project's choice).",
+    )
     support_drop_m: float = Field(
         0.06, ge=0.0, le=0.3,
         description="Over the crate the supporting tool first drops this far straight down, "

@@ -324,7 +324,7 @@ class HarvestPolicy:
                           f"({state.wrist_load_n:.2f} N < {cfg.sensing.min_load_n} N)")
         watch = self._lost_watch()
         if self.s.ctl.dual:
-            s.regulator = self._support_regulator()
+            s.regulator = self._support_regulator(state.wrist_load_n)
         s.carrying = True
         try:
             self._carry(plan, watch)
@@ -385,12 +385,15 @@ class HarvestPolicy:
         finally:
             s.regulator = regulator
 
-    def _support_regulator(self):
+    def _support_regulator(self, weight_n: float):
         """``f(u)``: while both tools carry the bunch (coordinated), the supporting tool's height
         follows its wrist load towards ``dual_arm.support_share`` of the load of both hands (it
-        carries part of the weight without pushing the bunch out of the pinch)."""
+        carries part of the weight without pushing the bunch out of the pinch); with
+        ``dual_arm.support_max_weight_share`` set, it drops away while its load is above that
+        multiple of ``weight_n`` (the harvesting wrist's load after the cut [N])."""
         d, robot, dt = self.cfg.dual_arm, self.s.robot, self.s.dt
         lo, hi = d.support_travel_m
+        cap = None if d.support_max_weight_share is None else d.support_max_weight_share * weight_n
         state = {"dz": 0.0, "applied": 0.0, "pose": None, "touched": False}
 
         def regulate(u) -> None:
@@ -401,6 +404,8 @@ class HarvestPolicy:
             state["touched"] |= left >= self.cfg.sensing.min_touch_force_n
             if not state["touched"]:  # not under the bunch yet: rise until it feels it
                 rate = d.support_approach_mps
+            elif cap is not None and left > cap:  # squeezing the bunch: away, fast
+                rate = -d.support_retreat_mps
             else:
                 rate = -d.support_admittance_m_per_ns * (left - d.support_share * total)
             state["dz"] = float(np.clip(state["dz"] + rate * dt, lo, hi))
