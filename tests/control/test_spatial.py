@@ -116,8 +116,7 @@ def test_bad_shapes_raise() -> None:
 
 
 def test_scalar_forms_are_the_array_functions_bit_for_bit() -> None:
-    from control.spatial import (matrix_to_quat, pose_rows_to_quat, quat_error,
-                                 quat_error_scalars, rpy_to_matrix)
+    from control.spatial import matrix_to_quat, pose_rows_to_quat, quat_error, quat_error_scalars, rpy_to_matrix
 
     rng = np.random.default_rng(11)
     for _ in range(200):
