@@ -96,22 +96,27 @@ control:
   damping: {epsilon: 0.05, lambda_max: 0.05}
 harvest:
   mode: single_arm
-  # project's choice: the right arm as the MOVO's home with joints 2 and 4 0.44 rad inside their
-  # limits (tool ahead of the base, pointing at the row; at the lift's 0.30 m it was 0.86 m
-  # high, head 1.36 m); the left arm out to its side (elbow 0.4 m left of the base, tool at
+  # project's choice: the right arm as the MOVO's home with joint 4 0.46 rad inside its limit and
+  # joint 2 at -1.75 rad, 0.49 rad inside it, outside the CLIK's 0.40-0.45 rad joint-limit band
+  # (the home's -1.80 rad is in it; tool ahead of the base, pointing at the row, 0.86 m high,
+  # head 1.36 m); the left arm out to its side (elbow 0.4 m left of the base, tool at
   # (0.21, 0.64, 1.14) m, clear of the right arm's paths: IK with the safety distances 6 cm above
   # their minima, then joint 6 opened to -1.5 rad, where the hand no longer touches the forearm
-  # in PyBullet, and joint 2 to -1.80 rad); the lift at 0.36 m (project's choice, as
-  # movo_harvest_coordinated: at 0.30 m the right elbow is 0.02 m above its wall minimum, inside
-  # the CLIK's activation band, and on main seeds 0-19 the wall task was active on 86 % of the
-  # rescan moves' ticks, the ready moves of seeds 13 and 19 ran 75-76 s; at 0.36 m it is 0.08 m
-  # above, outside the band (seed 13: the wall active on 7 % of the rescan's ticks); head 0.06 m
-  # higher, the lift 0.11 m from its top)
-  ready_pose: {torso_lift_joint: 0.36,
+  # in PyBullet, and joint 2 to -1.80 rad; locked in this mode); the lift at 0.30 m. Measured,
+  # seeds 0-19: at 0.36 m (the right elbow 0.08 m above its wall minimum, out of the wall task's
+  # band) 78 of 94 bunches in the crate, seeds 4, 8, 9 and 10 losing bunches (8-10 with the
+  # right upper arm wedged between torso and left arm), 5/5 each at 0.30 m; at 0.30 m with joint 2 at
+  # -1.75 rad 92 of 94 (two never detected), no violation, cycle median 9.1 s. The known cost:
+  # at 0.30 m the right elbow is 0.016 m above its wall minimum, inside the wall task's 0.07 m
+  # band, so the ready moves end at their timeout (the wall active on 97 % of their ticks,
+  # 21.6-34.1 s of ready moves an episode). An IK-raised right elbow (0.08 m above, same tool
+  # pose: ready moves 2-5 s) slowed the cycles (per-seed medians up to 15.1 s, seeds 0-9) and
+  # seed 5 broke self-collision limits (7,846 violation ticks): not taken
+  ready_pose: {torso_lift_joint: 0.30,
                arm_left_1_joint: -2.398, arm_left_2_joint: -1.80, arm_left_3_joint: 0.971,
                arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -1.5,
                arm_left_7_joint: 0.572,
-               arm_right_1_joint: -1.017, arm_right_2_joint: -1.80, arm_right_3_joint: 0.135,
+               arm_right_1_joint: -1.017, arm_right_2_joint: -1.75, arm_right_3_joint: 0.135,
                arm_right_4_joint: -2.35, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
                arm_right_7_joint: -0.701}
   pregrasp_distance_m: 0.12
@@ -133,8 +138,8 @@ harvest:
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
   # the second scan 6 cm higher (project's choice, as movo_harvest_coordinated: 10 cm lower put
-  # the right elbow in the wall task's band; 0.42 m stays below the lift's activation band,
-  # head 1.48 m, below the canes)
+  # the right elbow in the wall task's band; at 0.36 m it is 0.076 m above its minimum, out of
+  # the band, head 1.42 m, below the canes)
   recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.06}
   # a stalled descent into the crate lets the bunch go from the pre-release pose (as
   # harvest_single_arm), and a joint-space move whose straight joint line swings the hand more

@@ -161,12 +161,23 @@ def hold_band_m(sc) -> float:
             + cc.wall_activation_margin_m)
 
 
+def limit_band_rad(sc) -> float:
+    """How far inside its URDF limits an arm joint must be for the CLIK's set-based joint-limit
+    task to stay inactive [rad]: the safety margin and the activation band."""
+    cc = sc.control.clik
+    return cc.joint_limit_safety_margin_rad + cc.joint_limit_activation_margin_rad
+
+
 @pytest.mark.parametrize("name", ["movo_harvest_coordinated", "movo_harvest_single_arm"])
 def test_the_ready_and_rescan_postures_are_outside_the_clik_activation_band(name) -> None:
     """A ready pose inside a set-based task's band is one the CLIK does not hold: the task pushes
     the arm off it and every ready move runs to its timeout (measured at lift 0.30 m: the right
     elbow 0.02 m above its wall minimum, ready moves of 13-23 s on the coordinated harvest; on
-    the single-arm one the wall task active on 86 % of the rescan moves' ticks, seeds 0-19)."""
+    the single-arm one the wall task active on 86 % of the rescan moves' ticks, seeds 0-19).
+    The single-arm harvest keeps its ready lift at 0.30 m all the same (measured, seeds 0-19:
+    92 of 94 bunches in the crate against 78 at 0.36 m; the wall task active on 97 % of the
+    ready moves' ticks): there only the rescan posture is out of the wall band, and the right
+    arm's joints are out of the joint-limit band."""
     sc = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
     model = RobotModel.load("movo")
     ctl = build_harvest_controller(model, RobotProfile.load(model), sc.harvest, sc.control,
@@ -174,7 +185,9 @@ def test_the_ready_and_rescan_postures_are_outside_the_clik_activation_band(name
     at_minimum = ctl.safety_margins(0.0)
     ready = posture(model, sc.harvest.ready_pose)
     band = hold_band_m(sc)
-    assert float(np.min(at_minimum(ready)[0])) > band
+    single = sc.harvest.mode == "single_arm"
+    # the single arm's ready lift is in the band by choice (the test can fail: at 0.36 m it is not)
+    assert (float(np.min(at_minimum(ready)[0])) > band) != single
     rescan = ready.copy()
     lift = model.q_index("torso_lift_joint")
     rescan[lift] += sc.harvest.recovery.rescan_lift_m
@@ -186,6 +199,16 @@ def test_the_ready_and_rescan_postures_are_outside_the_clik_activation_band(name
     old = ready.copy()
     old[lift] = 0.30
     assert float(np.min(at_minimum(old)[0])) < band
+    if not single:
+        return
+    # the harvesting right arm's bounded joints out of the joint-limit task's band (the home's
+    # joint 2 at -1.80 rad was 0.438 rad inside its limit, in the band: the test can fail)
+    j2 = model.q_index("arm_right_2_joint")
+    gaps = [min(ready[i] - model.q_lower[i], model.q_upper[i] - ready[i])
+            for i in (model.q_index(n) for n in sc.harvest.ready_pose if n.startswith("arm_right"))
+            if np.isfinite(model.q_lower[i])]
+    assert min(gaps) > limit_band_rad(sc)
+    assert -1.80 - model.q_lower[j2] < limit_band_rad(sc)
 
 
 #: movo_harvest_single_arm seed 16 on main: the controller's state at the start and the end of
