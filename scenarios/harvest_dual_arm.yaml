@@ -70,8 +70,7 @@ harvest:
   # the support never squeezes the bunch with more than its weight (project's choice; dual seed
   # 963: 17.8 N on a 7.3 N bunch in a fast transport, the right wrist 4 % over its speed limit)
   dual_arm: {alpha: 0.5, support_extra_m: 0.03, support_offset_m: 0.0,
-             left_park_offset: [0.0, 0.35, 0.0], support_max_weight_share: 1.0,
-             support_retreat_mps: 0.2}
+             left_park_offset: [0.0, 0.35, 0.0], support_max_weight_share: 1.0}
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each). Like the

@@ -210,9 +210,10 @@ class DualArmConfig(StrictModel):
         "4 % over its speed limit for 0.1 s.",
     )
     support_retreat_mps: float = Field(
-        0.05, ge=0.0, le=0.5,
+        0.2, ge=0.0, le=0.5,
         description="Rate at which the supporting tool's height drops while its wrist load is "
-        "above the cap of support_max_weight_share [m/s] (project's choice).",
+        "above the cap of support_max_weight_share [m/s] (project's choice: on dual-arm seed 963 "
+        "0.05 m/s still left the wrist at 1.03x its limit for 4 ticks, 0.2 m/s none).",
     )
     support_drop_m: float = Field(
         0.06, ge=0.0, le=0.3,

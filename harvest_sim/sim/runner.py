@@ -409,9 +409,12 @@ class SafetyMonitor:
         q_now = np.asarray(q_now, dtype=float)
         got = fun(q_now)[0].ravel()
         want = self._link_state_distances()
-        if got.shape != want.shape or not np.all(np.abs(got - want) <= KINEMATIC_AGREEMENT_M):
+        if got.shape != want.shape:   # pragma: no cover - both list every wall and pair
+            return None
+        gap = float(np.max(np.abs(got - want), initial=0.0))
+        if not gap <= KINEMATIC_AGREEMENT_M:
             log.warning("the safety monitor's kinematic distances differ from the link states by "
-                        "%.3g m; it measures link states", float(np.max(np.abs(got - want))))
+                        "%.3g m; it measures link states", gap)
             return None
         return fun
 

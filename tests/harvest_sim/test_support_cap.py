@@ -18,7 +18,7 @@ from one_bunch import one_bunch_episode
 
 _HARVEST = """\
   mode: single_arm
-  dual_arm: {support_max_weight_share: 1.0, support_retreat_mps: 0.2}
+  dual_arm: {support_max_weight_share: 1.0}
 """
 WEIGHT_N = 7.3   # the harvesting wrist's load after the cut
 
