@@ -71,23 +71,22 @@ class Segment:
             if tau >= tr.duration:
                 held = self._held.get(side)
                 if held is None:
-                    held = self._held[side] = (self._pose(tr, tau), np.zeros(6))
+                    p, rot, _, _ = tr.sample(tau)
+                    held = self._held[side] = (_pose_matrix(p, rot), np.zeros(6))
                 u.poses[side], u.twists[side] = held
                 continue
             p, rot, v, w = tr.sample(tau)
-            pose = _EYE4.copy()
-            pose[:3, :3], pose[:3, 3] = rot, p
-            u.poses[side] = pose
+            u.poses[side] = _pose_matrix(p, rot)
             u.twists[side] = np.concatenate((v, w))
         if self.follow is not None:
             self.follow(u, tau, self.duration)
 
-    @staticmethod
-    def _pose(tr: CartesianTrajectory, tau: float) -> np.ndarray:
-        p, rot, _, _ = tr.sample(tau)
-        pose = _EYE4.copy()
-        pose[:3, :3], pose[:3, 3] = rot, p
-        return pose
+
+def _pose_matrix(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """The 4×4 pose of a world position [m] and rotation."""
+    pose = _EYE4.copy()
+    pose[:3, :3], pose[:3, 3] = rotation, position
+    return pose
 
 
 @dataclass
