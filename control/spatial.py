@@ -29,11 +29,13 @@ __all__ = [
     "matrix_to_quat",
     "matrix_to_quat_expr",
     "matrix_to_rpy",
+    "matrices_to_quats",
     "pose_rows_to_quat",
     "quat_conjugate",
     "quat_error",
     "quat_error_expr",
     "quat_error_scalars",
+    "quat_errors",
     "quat_multiply",
     "quat_multiply_expr",
     "quat_to_matrix",
@@ -288,6 +290,60 @@ def quat_error_scalars(quat_desired: Sequence[float],
     return (cw * dx - dw * cx - (dy * cz - dz * cy),
             cw * dy - dw * cy - (dz * cx - dx * cz),
             cw * dz - dw * cz - (dx * cy - dy * cx))
+
+
+def matrices_to_quats(rot: np.ndarray) -> np.ndarray:
+    """:func:`matrix_to_quat` of each rotation in ``rot`` (n, 3, 3) [or of the rotation block of
+    (n, 4, 4) poses], as (n, 4) ``[x, y, z, w]``: the same branches and the same IEEE operations
+    in the same order, so each row equals the scalar function's answer bit for bit (rows with
+    NaN give NaN). Unchecked: for recordings converted after the run."""
+    m = np.asarray(rot, dtype=float)[:, :3, :3]
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    tr = m00 + m11 + m22
+    # Python's max(a, b, c) for non-NaN floats; a NaN element makes every output NaN anyway
+    by_trace = tr >= np.maximum(np.maximum(m00, m11), m22)
+    by_x = ~by_trace & (m00 >= m11) & (m00 >= m22)
+    by_y = ~by_trace & ~by_x & (m11 >= m22)
+    by_z = ~(by_trace | by_x | by_y)
+    out = np.full((m.shape[0], 4), np.nan)
+    with np.errstate(invalid="ignore"):
+        i = by_trace
+        s = 2.0 * np.sqrt(1.0 + tr[i])
+        out[i] = np.stack([(m21[i] - m12[i]) / s, (m02[i] - m20[i]) / s, (m10[i] - m01[i]) / s,
+                           0.25 * s], axis=1)
+        i = by_x
+        s = 2.0 * np.sqrt(1.0 + m00[i] - m11[i] - m22[i])
+        out[i] = np.stack([0.25 * s, (m01[i] + m10[i]) / s, (m02[i] + m20[i]) / s,
+                           (m21[i] - m12[i]) / s], axis=1)
+        i = by_y
+        s = 2.0 * np.sqrt(1.0 + m11[i] - m00[i] - m22[i])
+        out[i] = np.stack([(m01[i] + m10[i]) / s, 0.25 * s, (m12[i] + m21[i]) / s,
+                           (m02[i] - m20[i]) / s], axis=1)
+        i = by_z
+        s = 2.0 * np.sqrt(1.0 + m22[i] - m00[i] - m11[i])
+        out[i] = np.stack([(m02[i] + m20[i]) / s, (m12[i] + m21[i]) / s, 0.25 * s,
+                           (m10[i] - m01[i]) / s], axis=1)
+        x, y, z, w = out.T
+        norm = np.sqrt(x * x + y * y + z * z + w * w)
+        norm = np.where(w < 0.0, -norm, norm)
+        return out / norm[:, None]
+
+
+def quat_errors(quat_desired: np.ndarray, quat_current: np.ndarray) -> np.ndarray:
+    """:func:`quat_error` row by row of (n, 4) quaternions ``[x, y, z, w]``, as (n, 3): the same
+    operations in the same order as :func:`quat_error_scalars` (bit for bit). Unchecked."""
+    d = np.array(quat_desired, dtype=float)
+    c = np.asarray(quat_current, dtype=float)
+    dx, dy, dz, dw = d.T
+    cx, cy, cz, cw = c.T
+    flip = dx * cx + dy * cy + dz * cz + dw * cw < 0.0
+    d[flip] = -d[flip]
+    dx, dy, dz, dw = d.T
+    return np.stack([cw * dx - dw * cx - (dy * cz - dz * cy),
+                     cw * dy - dw * cy - (dz * cx - dx * cz),
+                     cw * dz - dw * cz - (dx * cy - dy * cx)], axis=1)
 
 
 def pose_rows_to_quat(rows: Sequence[Sequence[float]]) -> tuple[float, float, float, float]:

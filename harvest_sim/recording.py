@@ -9,7 +9,7 @@ tick; earlier ticks are filled with NaN so every array has one row per tick.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +62,7 @@ class Recorder:
         self._labels: dict[str, list[str]] = {}
         self._slack_names: dict[int, tuple[str, ...]] = {}
         self._open = False
+        self._derived: list[Callable[[dict[str, np.ndarray]], None]] = []
 
     # -- ticks ---------------------------------------------------------------------------------
     def begin_tick(self, t: float) -> None:
@@ -161,6 +162,12 @@ class Recorder:
         if not self._open:
             raise SimulationError("recorder: call begin_tick(t) before recording values")
 
+    def derive(self, convert: Callable[[dict[str, np.ndarray]], None]) -> None:
+        """Register ``convert(arrays)``, called on every :meth:`arrays` after the buffers are
+        copied: it replaces raw columns recorded per tick by the series computed from them
+        (work moved off the tick, done once per output for the whole run)."""
+        self._derived.append(convert)
+
     # -- output --------------------------------------------------------------------------------
     def _labels_array(self, key: str) -> np.ndarray:
         labels = self._labels[key]
@@ -177,13 +184,15 @@ class Recorder:
             out[f"{key}_names"] = np.asarray(s.names, dtype=str)
         for key in self._labels:
             out[key] = self._labels_array(key)
+        for convert in self._derived:
+            convert(out)
         return out
 
     def get(self, key: str) -> np.ndarray:
         """One buffered series as an (n, m) array (or labels as (n,), or ``t``)."""
         if key == "t":
             return self._t[: self._n].copy()
-        if key in self._series:
+        if key in self._series and not self._derived:
             return self._series[key].buffer[: self._n].copy()
         if key in self._labels:
             return self._labels_array(key)

@@ -10,49 +10,67 @@ from pathlib import Path
 
 import numpy as np
 
-from control.spatial import pose_rows_to_quat, quat_error_scalars
+from control.spatial import matrices_to_quats, quat_errors
 from harvest_sim.harvest.controller import SIDES
 
 _XYZ, _XYZW, _ON = ("x", "y", "z"), ("x", "y", "z", "w"), ("on",)   # column names
-#: the errors of a tick without a Cartesian target (the recorder copies the row)
-_NO_ERROR = np.full(3, np.nan)
 
 
 class TargetSeries:
     """Records each active tool's desired and measured pose and their errors.
 
     The errors are NaN while no Cartesian target is active (joint-space moves), so the plots show
-    tracking errors only where a tool pose is commanded."""
+    tracking errors only where a tool pose is commanded. A tick stores the two 4x4 poses as they
+    are; the quaternions and errors are computed for the whole run when the recorder writes
+    (:meth:`convert`, the same numbers as per tick, bit for bit)."""
+
+    #: the raw columns of one 4x4 pose (row-major)
+    _POSE_COLUMNS = tuple(f"m{i}{j}" for i in range(4) for j in range(4))
 
     def __init__(self, recorder, sides) -> None:
         self.rec, self.sides = recorder, tuple(sides)
-        # per side: the keys of its five series
-        self._keys = {side: tuple(f"tcp_{side}_{name}" for name in (
-            "desired_position", "desired_quaternion", "position", "position_error",
-            "orientation_error")) for side in self.sides}
+        self._raw = {side: (f"_tcp_{side}_target_pose", f"_tcp_{side}_pose") for side in self.sides}
+        self._cartesian_key = "_tcp_cartesian"
+        recorder.derive(self.convert)
 
     def __call__(self, skills, ctx) -> None:
         rec, u = self.rec, skills.u
-        series = rec.series
-        cartesian = u.joint_target is None
+        series, columns = rec.series, self._POSE_COLUMNS
         for side in self.sides:
-            # as Python floats: matrix_to_quat and quat_error's arithmetic without their
-            # per-call array checks and conversions (the same numbers)
-            target, pose = u.poses[side].tolist(), skills.tool_pose(side).tolist()
-            p_d = (target[0][3], target[1][3], target[2][3])
-            p_a = (pose[0][3], pose[1][3], pose[2][3])
-            qd, qa = pose_rows_to_quat(target), pose_rows_to_quat(pose)
-            k_desired, k_quat, k_position, k_error, k_orientation = self._keys[side]
-            series(k_desired, _XYZ, p_d)
-            series(k_quat, _XYZW, qd)
-            series(k_position, _XYZ, p_a)
-            if cartesian:
-                series(k_error, _XYZ, (p_d[0] - p_a[0], p_d[1] - p_a[1], p_d[2] - p_a[2]))
-                series(k_orientation, _XYZ, quat_error_scalars(qd, qa))
-            else:
-                series(k_error, _XYZ, _NO_ERROR)
-                series(k_orientation, _XYZ, _NO_ERROR)
+            k_target, k_pose = self._raw[side]
+            series(k_target, columns, u.poses[side])
+            series(k_pose, columns, skills.tool_pose(side))
+        cartesian = u.joint_target is None
+        series(self._cartesian_key, _ON, (1.0 if cartesian else 0.0,))
         series("coordinated", _ON, (1.0 if u.coordinated and cartesian else 0.0,))
+
+    def convert(self, arrays: dict[str, np.ndarray]) -> None:
+        """Replace the raw poses in ``arrays`` by the series of each side: ``tcp_<side>_``
+        ``desired_position``, ``desired_quaternion``, ``position`` [m, world frame],
+        ``position_error`` [m] and ``orientation_error`` [-] (quaternion error, math.md §B.3)."""
+        if self._cartesian_key not in arrays:
+            return
+        cartesian = arrays.pop(self._cartesian_key)[:, 0] == 1.0
+        arrays.pop(f"{self._cartesian_key}_names")
+        for side in self.sides:
+            k_target, k_pose = self._raw[side]
+            target = arrays.pop(k_target).reshape(-1, 4, 4)
+            pose = arrays.pop(k_pose).reshape(-1, 4, 4)
+            arrays.pop(f"{k_target}_names")
+            arrays.pop(f"{k_pose}_names")
+            p_d, p_a = target[:, :3, 3].copy(), pose[:, :3, 3].copy()
+            q_d = matrices_to_quats(target)
+            error_p = np.full_like(p_d, np.nan)
+            error_o = np.full_like(p_d, np.nan)
+            error_p[cartesian] = p_d[cartesian] - p_a[cartesian]
+            error_o[cartesian] = quat_errors(q_d[cartesian], matrices_to_quats(pose[cartesian]))
+            for name, values, columns in (("desired_position", p_d, _XYZ),
+                                          ("desired_quaternion", q_d, _XYZW),
+                                          ("position", p_a, _XYZ),
+                                          ("position_error", error_p, _XYZ),
+                                          ("orientation_error", error_o, _XYZ)):
+                arrays[f"tcp_{side}_{name}"] = values
+                arrays[f"tcp_{side}_{name}_names"] = np.asarray(columns, dtype=str)
 
 
 class SetActivity:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from harvest_sim.harvest.planning import PlanCache, Unreachable
-from harvest_sim.harvest.skills import Abandon
+from harvest_sim.harvest.skills import Abandon, InputRegulator
 from harvest_sim.planner import BoxTarget, Pose, Waypoint
 from harvest_sim.sensing import is_holding
 
@@ -385,8 +385,8 @@ class HarvestPolicy:
         finally:
             s.regulator = regulator
 
-    def _support_regulator(self, weight_n: float):
-        """``f(u)``: while both tools carry the bunch (coordinated), the supporting tool's height
+    def _support_regulator(self, weight_n: float) -> InputRegulator:
+        """While both tools carry the bunch (coordinated), the supporting tool's height
         follows its wrist load towards ``dual_arm.support_share`` of the load of both hands (it
         carries part of the weight without pushing the bunch out of the pinch); with
         ``dual_arm.support_max_weight_share`` set, it drops away while its load is above that
@@ -416,7 +416,7 @@ class HarvestPolicy:
             u.poses["left"] = state["pose"] = pose
             state["applied"] = state["dz"]
 
-        return regulate
+        return InputRegulator(regulate, coordinated_only=True)
 
     def _wait_steady_load(self) -> None:
         """Hold over the crate until the wrist load is steady (a swinging bunch pulls on the

@@ -99,6 +99,25 @@ class Rollout:
     used: int = 0
 
 
+@dataclass(frozen=True)
+class InputRegulator:
+    """A per-tick change of the control input made from the robot's senses (the dual arm's
+    support following its wrist load), applied after the segment has set the targets.
+
+    ``coordinated_only``: it leaves the input alone while the tools move uncoordinated, so a
+    rollout of such a move is exactly what the robot then does and is replayed."""
+
+    apply: Callable[[ControlInput], None]
+    coordinated_only: bool = False
+
+    def __call__(self, u: ControlInput) -> None:
+        self.apply(u)
+
+    def acts_on(self, wp: Waypoint) -> bool:
+        """Whether it may change the input on the way to ``wp``."""
+        return bool(wp.coordinated) or not self.coordinated_only
+
+
 class Skills:
     """The skills of one episode (see the module docstring).
 
@@ -142,9 +161,9 @@ class Skills:
         self._tool_poses: dict[str, np.ndarray] | None = None
         #: called after every tick with (skills, ctx): recording, video, observers
         self.observers: list[Callable[[Skills, TickContext], None]] = []
-        #: while set, ``f(u)`` adjusts the input before every step (force-following skills);
-        #: the transits then step live (a rollout cannot know the forces ahead)
-        self.regulator: Callable[[ControlInput], None] | None = None
+        #: while set, it adjusts the input before every step (force-following skills); the
+        #: transits it acts on then step live (a rollout cannot know the forces ahead)
+        self.regulator: InputRegulator | None = None
         #: called with (rgb, detections) after every head view (video inset, recordings)
         self.view_observers: list[Callable[[np.ndarray, list], None]] = []
 
@@ -365,10 +384,11 @@ class Skills:
             self.move(wp, ref, watch=watch, lead=lead)
             return
         motion = self.cfg.motion
-        # with a regulator (the dual arm's support following its wrist load) the rollout cannot
-        # be replayed, but without it it still says whether the harvesting tool gets there
+        # with a regulator acting (the dual arm's support following its wrist load) the rollout
+        # cannot be replayed, but without it it still says whether the harvesting tool gets there
+        regulated = self.regulator is not None and self.regulator.acts_on(wp)
         rollout = self.roll_out(wp, ref, lead) \
-            if self.regulator is None or motion.predict_regulated_stalls else None
+            if not regulated or motion.predict_regulated_stalls else None
         stalls = rollout is not None and not rollout.arrives
         if stalls and wp.action == "release" and motion.release_from_above_on_stall:
             # the hand is over the crate at its pre-release pose: the bunch is let go from
@@ -411,7 +431,7 @@ class Skills:
             self.sweep_cartesian += 1
             log.info("%s: the controller's rollout stalls, the joint-space motion would swing a "
                      "tool towards the row: the Cartesian segment first", wp.name)
-        self._rollout = rollout if self.regulator is None else None
+        self._rollout = None if regulated else rollout
         try:
             self.move(wp, ref, timeout_s=motion.transit_stall_s, watch=watch, lead=lead)
             return

@@ -128,3 +128,33 @@ def test_scalar_forms_are_the_array_functions_bit_for_bit() -> None:
         assert q_d == tuple(matrix_to_quat(pose_d[:3, :3]).tolist())
         assert q_a == tuple(matrix_to_quat(pose_a[:3, :3]).tolist())
         assert quat_error_scalars(q_d, q_a) == tuple(quat_error(q_d, q_a).tolist())
+
+
+def test_the_row_wise_forms_are_the_scalar_functions_bit_for_bit() -> None:
+    """matrices_to_quats and quat_errors (a recording converted after the run) give each row
+    exactly what matrix_to_quat and quat_error give it: random rotations, rotations by π about
+    each axis (every branch of Shepperd's pivot), nearly opposite quaternions (the flip), and a
+    NaN row (NaN out, the other rows untouched)."""
+    from control.spatial import (matrices_to_quats, matrix_to_quat, quat_error, quat_errors,
+                                 rot_x, rot_y, rot_z, rpy_to_matrix)
+
+    rng = np.random.default_rng(12)
+    rots = [rpy_to_matrix(rng.uniform(-np.pi, np.pi, 3)) for _ in range(300)]
+    rots += [rot(np.pi - eps) for rot in (rot_x, rot_y, rot_z) for eps in (0.0, 1e-9, 0.3)]
+    poses = np.tile(np.eye(4), (len(rots) + 1, 1, 1))
+    poses[: len(rots), :3, :3] = rots
+    poses[-1, 1, 2] = np.nan
+    quats = matrices_to_quats(poses)
+    branches = set()
+    for rot, quat in zip(rots, quats[:-1]):
+        expected = matrix_to_quat(rot)
+        assert quat.tolist() == expected.tolist()
+        branches.add(int(np.argmax([np.trace(rot), rot[0, 0], rot[1, 1], rot[2, 2]])))
+    assert branches == {0, 1, 2, 3}
+    assert np.isnan(quats[-1]).all()
+    desired = quats[:-1]
+    current = np.roll(desired, 1, axis=0)
+    current[::7] = -desired[::7] + 1e-3   # nearly opposite: the error takes the short way round
+    errors = quat_errors(desired, current)
+    for e, q_d, q_a in zip(errors, desired, current):
+        assert e.tolist() == quat_error(q_d, q_a).tolist()

@@ -178,7 +178,7 @@ def test_a_regulated_transit_is_rolled_out_and_a_predicted_stall_goes_in_joint_s
     """Dual arm, carrying: the support follows its wrist load (a regulator), so the rollout is
     not replayed, but a stall it predicts still sends the transit into joint space at once
     instead of after the stalled segment and ``motion.transit_stall_s``."""
-    from harvest_sim.harvest.skills import Rollout
+    from harvest_sim.harvest.skills import InputRegulator, Rollout
     from harvest_sim.planner import Pose, Waypoint
 
     skills = episode.skills
@@ -187,7 +187,7 @@ def test_a_regulated_transit_is_rolled_out_and_a_predicted_stall_goes_in_joint_s
     wp = Waypoint("transport", Pose.from_matrix(tool[:3, :3], tool[:3, 3] + [0.0, 0.0, -0.03]),
                   None, False, 0.02, 0.05)
     calls: list[str] = []
-    monkeypatch.setattr(skills, "regulator", lambda u: None)
+    monkeypatch.setattr(skills, "regulator", InputRegulator(lambda u: None))
     monkeypatch.setattr(skills, "roll_out",
                         lambda wp, ref, lead=None: calls.append("roll_out") or Rollout(arrives=False))
     monkeypatch.setattr(skills, "move_joints", lambda goal, phase, *a, **k: calls.append(phase))
@@ -200,6 +200,32 @@ def test_a_regulated_transit_is_rolled_out_and_a_predicted_stall_goes_in_joint_s
         "motion": motion.model_copy(update={"predict_regulated_stalls": False})}))
     skills.move_or_recover(wp, q_now)
     assert calls == ["move"]
+
+
+def test_a_regulator_that_leaves_the_move_alone_lets_its_rollout_be_replayed(
+        episode, monkeypatch) -> None:
+    """The support regulator acts only while the tools move coordinated: on an uncoordinated
+    transit (the release, the support parking) the rollout is what the robot will do, so the
+    move replays it; on a coordinated one it steps live."""
+    from harvest_sim.harvest.skills import InputRegulator, Rollout
+    from harvest_sim.planner import Pose, Waypoint
+
+    skills = episode.skills
+    q_now = np.asarray(episode.robot.q_d, float).copy()
+    tool = episode.model.frame_pose(episode.controller.tcp["right"], q_now)
+    pose = Pose.from_matrix(tool[:3, :3], tool[:3, 3] + [0.0, 0.0, -0.03])
+    rollout = Rollout(arrives=True)
+    replayed: list[object] = []
+    monkeypatch.setattr(skills, "regulator", InputRegulator(lambda u: None, coordinated_only=True))
+    monkeypatch.setattr(skills, "roll_out", lambda wp, ref, lead=None: rollout)
+    monkeypatch.setattr(skills, "move", lambda *a, **k: replayed.append(skills._rollout))
+    for coordinated, expected in ((False, rollout), (True, None)):
+        replayed.clear()
+        skills.move_or_recover(Waypoint("transport", pose, None, coordinated, 0.02, 0.05), q_now)
+        assert replayed == [expected]
+    # a regulator that is not coordinated-only acts on every move
+    assert InputRegulator(lambda u: None).acts_on(
+        Waypoint("transport", pose, None, False, 0.02, 0.05))
 
 
 def test_a_stalled_descent_lets_the_bunch_go_from_above(episode, monkeypatch) -> None:
