@@ -135,8 +135,16 @@ def test_the_row_wise_forms_are_the_scalar_functions_bit_for_bit() -> None:
     exactly what matrix_to_quat and quat_error give it: random rotations, rotations by π about
     each axis (every branch of Shepperd's pivot), nearly opposite quaternions (the flip), and a
     NaN row (NaN out, the other rows untouched)."""
-    from control.spatial import (matrices_to_quats, matrix_to_quat, quat_error, quat_errors,
-                                 rot_x, rot_y, rot_z, rpy_to_matrix)
+    from control.spatial import (
+        matrices_to_quats,
+        matrix_to_quat,
+        quat_error,
+        quat_errors,
+        rot_x,
+        rot_y,
+        rot_z,
+        rpy_to_matrix,
+    )
 
     rng = np.random.default_rng(12)
     rots = [rpy_to_matrix(rng.uniform(-np.pi, np.pi, 3)) for _ in range(300)]
