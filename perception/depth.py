@@ -35,6 +35,12 @@ def _k_params(k: CameraIntrinsics | np.ndarray) -> tuple[float, float, float, fl
     return float(m[0, 0]), float(m[1, 1]), float(m[0, 2]), float(m[1, 2])
 
 
+def _finite_range(d: np.ndarray) -> tuple[float, float]:
+    """(min, max) of the finite values of ``d`` ((inf, -inf) when there is none)."""
+    finite = d[np.isfinite(d)]
+    return (float(finite.min()), float(finite.max())) if finite.size else (np.inf, -np.inf)
+
+
 def linearize_depth(zbuffer: np.ndarray | float, near: float, far: float) -> np.ndarray:
     """Metric planar depth from an OpenGL / PyBullet z-buffer.
 
@@ -56,10 +62,12 @@ def linearize_depth(zbuffer: np.ndarray | float, near: float, far: float) -> np.
             "(near = 0 makes the z-buffer degenerate, bullet3#4394)"
         )
     d = np.asarray(zbuffer, dtype=np.float64)
-    finite = d[np.isfinite(d)]
-    if finite.size and (finite.min() < 0.0 or finite.max() > 1.0):
+    # min and max ignore NaN only when there is one (a rendered z-buffer has none)
+    low, high = (np.min(d, initial=np.inf), np.max(d, initial=-np.inf)) \
+        if np.isfinite(d).all() else _finite_range(d)
+    if low < 0.0 or high > 1.0:
         raise InvalidFrameError(
-            f"z-buffer values must be in [0, 1]; got range [{finite.min()}, {finite.max()}] "
+            f"z-buffer values must be in [0, 1]; got range [{low}, {high}] "
             "(is this already metric depth?)"
         )
     z = far_f * near_f / (far_f - (far_f - near_f) * d)

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 import pybullet as p
 
@@ -123,10 +124,14 @@ def decode_segmentation(seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``value = uid + ((link + 1) << 24)`` for rendered pixels, -1 for background (bullet3#1631).
     Background gives body -1 and link -1; a base link gives link -1.
     """
-    s = np.asarray(seg, dtype=np.int64)
+    s = np.asarray(seg)
+    if s.dtype != np.int32:
+        s = s.astype(np.int64)
     background = s < 0
-    body = np.where(background, -1, s & ((1 << 24) - 1)).astype(np.int32)
-    link = np.where(background, -1, (s >> 24) - 1).astype(np.int32)
+    body = (s & ((1 << 24) - 1)).astype(np.int32, copy=False)
+    body[background] = -1
+    link = ((s >> 24) - 1).astype(np.int32, copy=False)
+    link[background] = -1
     return body, link
 
 
@@ -165,27 +170,38 @@ def apply_depth_noise(depth: np.ndarray, cfg: DepthNoiseConfig,
     missing pixels at depth discontinuities (each edge pixel drops with ``edge_dropout``), random
     dropout, and nothing beyond ``max_range_m``.
     """
+    # in place where the arithmetic allows: the same operations on the same values as
+    # z + N·c·z², round(z/q)·q (the draws in the same order), without the temporaries
     z = np.array(depth, dtype=np.float64, copy=True)
     valid = np.isfinite(z)
-    sigma = cfg.sigma_z2_per_m * np.square(np.where(valid, z, 0.0))
-    z = z + rng.standard_normal(z.shape) * sigma
+    sigma = np.where(valid, z, 0.0)
+    np.square(sigma, out=sigma)
+    sigma *= cfg.sigma_z2_per_m
+    noise = rng.standard_normal(z.shape)
+    noise *= sigma
+    z += noise
     if cfg.quantization_m > 0.0:
-        z = np.round(z / cfg.quantization_m) * cfg.quantization_m
+        z /= cfg.quantization_m
+        np.round(z, out=z)
+        z *= cfg.quantization_m
     ref = np.where(valid, depth, np.inf)
     edge = np.zeros(z.shape, dtype=bool)
     for axis in (0, 1):
-        with np.errstate(invalid="ignore"):  # inf - inf between two missing pixels
-            jump = np.abs(np.diff(ref, axis=axis))
-        jump = np.where(np.isnan(jump), 0.0, jump) > cfg.edge_threshold_m
+        with np.errstate(invalid="ignore"):  # inf - inf between two missing pixels: NaN, no edge
+            jump = np.abs(np.diff(ref, axis=axis)) > cfg.edge_threshold_m
         if axis == 0:
             edge[1:, :] |= jump
             edge[:-1, :] |= jump
         else:
             edge[:, 1:] |= jump
             edge[:, :-1] |= jump
-    drop = (edge & (rng.random(z.shape) < cfg.edge_dropout)) | (rng.random(z.shape) <
-                                                                 cfg.random_dropout)
-    z[drop | ~valid | (z > cfg.max_range_m) | (z <= 0.0)] = np.nan
+    drop = edge & (rng.random(z.shape) < cfg.edge_dropout)
+    drop |= rng.random(z.shape) < cfg.random_dropout
+    drop |= ~valid
+    with np.errstate(invalid="ignore"):
+        drop |= z > cfg.max_range_m
+        drop |= z <= 0.0
+    z[drop] = np.nan
     return z.astype(np.float32)
 
 
@@ -434,7 +450,9 @@ class HeadCamera:
                 self._show_ground(fill, visible=True)
         rgba = np.asarray(out[2], dtype=np.uint8).reshape(h, w, 4)
         zbuf = np.asarray(out[3], dtype=np.float64).reshape(h, w)
-        seg = np.asarray(out[4], dtype=np.int64).reshape(h, w)
+        seg = np.asarray(out[4]).reshape(h, w)
+        if seg.dtype != np.int32:
+            seg = seg.astype(np.int64)
         if fill is not None:
             ground, ground_fill = fill
             mask, z_ground = ground_fill.mask(view, zbuf, w, h, self.cfg.vertical_fov_deg)
@@ -444,7 +462,7 @@ class HeadCamera:
         if not np.any(zbuf < FAR_PLANE_ZBUFFER) and np.all(seg < 0):
             logger.debug("render saw nothing (all pixels at the far plane)")
         depth = linearize_depth(np.clip(zbuf, 0.0, 1.0), self.cfg.near_m, self.cfg.far_m)
-        depth = np.where(zbuf >= FAR_PLANE_ZBUFFER, np.nan, depth).astype(np.float32)
+        depth[zbuf >= FAR_PLANE_ZBUFFER] = np.nan
         body, link = decode_segmentation(seg)
         if self.no_depth_bodies:
             depth[np.isin(body, self.no_depth_bodies)] = np.nan
@@ -456,7 +474,7 @@ class HeadCamera:
             raise SimulationError("rendered depth has no valid pixel; is the camera inside a body "
                                   "or looking at empty space?")
         frame = CameraFrame(
-            rgb=np.ascontiguousarray(rgba[..., :3]), depth=noisy, depth_clean=depth,
+            rgb=cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB), depth=noisy, depth_clean=depth,
             seg_body=body, seg_link=link, intrinsics=self.intrinsics, cam_to_world=pose,
             render_time_s=elapsed, renderer=self.renderer_name, head=self.head_angles(),
         )
