@@ -302,8 +302,9 @@ class HqpController:
         solver_options: extra options merged into the plugin options.
         best_effort_from: index of the first level that is best effort: when it or a level
             below it fails (and every level above is solved), the step returns the solution of
-            the last solved level (it meets every task above) instead of a safe stop, and the
-            fallback solver is not tried. ``None`` (default): every level must be solved.
+            the last solved level (it meets every task above) instead of a safe stop. The
+            fallback solver is tried first: when it solves every level, its solution is taken.
+            ``None`` (default): every level must be solved.
         native: compile the problem function (kinematics and every task: most of the step's
             arithmetic) and :meth:`task_value_and_jacobian`'s functions to native code, cached on
             disk (:mod:`control.native`; ~5 s once per machine and hierarchy, then ~5× faster
@@ -908,19 +909,29 @@ class HqpController:
                 _evaluate(self._interp_eval)
         elapsed = time.perf_counter() - t0
         result = self._unpack(self._out_buf, elapsed, warn=self._fallback_eval is None)
-        if result.ok or self._fallback_eval is None:
+        if result.failed_level is None or self._fallback_eval is None:
             return result
+        # a level failed: the fallback backend takes the whole step again (qpOASES solves the
+        # degenerate level QPs on which the bundled DAQP fails: every one of the 24 swivel-level
+        # failures of harvest_dual_arm seed 1304). A best-effort step is replaced only when the
+        # fallback solves every level; a safe stop whenever the fallback's step is usable.
+        best_effort_steps = self.best_effort_steps
         self._fallback_out[:] = np.nan
         with _quiet_stdout():  # a level of the fallback may run for the first time
             _evaluate(self._fallback_eval)
         elapsed = time.perf_counter() - t0
-        retry = self._unpack(self._fallback_out, elapsed)
-        if retry.ok:
+        retry = self._unpack(self._fallback_out, elapsed, warn=False)
+        if retry.ok and (retry.failed_level is None or not result.ok):
             self.fallback_steps += 1
+            if result.ok:  # the best-effort answer is not used
+                self.best_effort_steps = best_effort_steps - 1
             log.debug("HQP %s; solved with the fallback %s", result.status, self.fallback_solver)
             return HqpResult(retry.zeta, retry.level_slack_norms, retry.active_rows,
                              f"ok ({self.fallback_solver} fallback)", True, elapsed,
                              self.level_names, retry.failed_level)
+        self.best_effort_steps = best_effort_steps
+        if result.ok:  # best effort: the fallback did not solve every level either
+            return result
         status = f"{result.status} (the {self.fallback_solver} fallback failed too)"
         log.warning("HQP %s", status)
         return HqpResult(result.zeta, result.level_slack_norms, result.active_rows, status, False,

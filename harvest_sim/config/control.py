@@ -160,9 +160,10 @@ class ControlConfig(StrictModel):
         "qpoases",
         description="Backend that re-solves a control step when qp_solver fails a level (null: "
         "none; the step is then a safe stop). Project's choice: qpOASES, which solves the "
-        "degenerate frozen-row QPs on which casadi's DAQP build occasionally fails. Harvesting "
-        "episodes do not re-solve for the swivel and posture levels: they are best effort (a "
-        "failed one keeps the operational level's solution).",
+        "degenerate frozen-row QPs on which casadi's DAQP build occasionally fails. In "
+        "harvesting episodes the swivel and posture levels are best effort: when the fallback "
+        "does not solve every level either, a failed one keeps the operational level's "
+        "solution.",
     )
     qp_regularization: float = Field(
         1e-6, gt=0.0, le=1.0,

@@ -68,11 +68,12 @@ def test_every_level_is_solved_where_daqp_used_to_fail_one(model, mode):
     data = np.load(DATA)
     names = [str(n) for n in data[f"{mode}:param_names"]]
     states = data[f"{mode}:q_d"]
+    # DAQP alone (no fallback backend re-solving what it fails)
     ctrl = HqpController(model, harvest_hierarchy(model, mode == "dual"), band=1e-7,
-                         best_effort_from=4)
+                         best_effort_from=4, fallback_solver=None)
     assert ctrl.param_names == names
     plain = HqpController(model, harvest_hierarchy(model, mode == "dual"), band=1e-7,
-                          best_effort_from=4, prox=0.0)
+                          best_effort_from=4, prox=0.0, fallback_solver=None)
     failed_plain = 0
     for k, q_d in enumerate(states):
         params = {n: data[f"{mode}:p:{n}"][k] for n in names}
@@ -90,3 +91,18 @@ def test_every_level_is_solved_where_daqp_used_to_fail_one(model, mode):
     # without the proximal term (fixed columns eliminated and bands nested all the same) DAQP
     # still misses a level on some of these states: the fixture keeps covering the problem
     assert failed_plain > 0
+
+
+@pytest.mark.parametrize("mode", ["single", "dual"])
+def test_the_fallback_backend_solves_the_levels_daqp_misses(model, mode):
+    """Without the proximal term DAQP misses a level on some of these harvest states; with the
+    qpOASES fallback (the default) every step solves every level, and the fallback counts them."""
+    data = np.load(DATA)
+    names = [str(n) for n in data[f"{mode}:param_names"]]
+    ctrl = HqpController(model, harvest_hierarchy(model, mode == "dual"), band=1e-7,
+                         best_effort_from=4, prox=0.0)
+    for k, q_d in enumerate(data[f"{mode}:q_d"]):
+        res = ctrl.step(q_d, {n: data[f"{mode}:p:{n}"][k] for n in names})
+        assert res.ok and res.failed_level is None, (k, res.status)
+    assert not ctrl.level_failures.any() and ctrl.best_effort_steps == 0
+    assert ctrl.fallback_steps > 0

@@ -116,3 +116,44 @@ def test_failed_primary_and_fallback_print_nothing_on_stdout(capfd) -> None:
     res = hqp.step(np.zeros(0))
     assert not res.ok and "safe stop" in res.status
     assert capfd.readouterr().out == ""
+
+
+def _crippled_osqp_cascade(fallback: str | None) -> HqpController:
+    """Limits-free three-level cascade whose primary backend (OSQP stopped after 3 iterations)
+    fails the last level's constraint check; levels from 1 on are best effort."""
+    tasks = [Level([LinearTask("t0", 2, "inequality")], name="l0"),
+             Level([LinearTask("t1", 2)], name="l1"), Level([LinearTask("t2", N)], name="l2")]
+    hqp = HqpController(None, Hierarchy(tasks), nzeta=N, solver="osqp",
+                        solver_options={"osqp": {"max_iter": 3, "verbose": False}},
+                        fallback_solver=fallback, best_effort_from=1)
+    rng = np.random.default_rng(3)
+    hqp.set_params({"t0.A": LinearTask.pack_matrix(np.eye(N)[:2]), "t0.b": np.full(2, 0.3),
+                    "t1.A": LinearTask.pack_matrix(rng.normal(size=(2, N))), "t1.b": np.ones(2),
+                    "t2.A": LinearTask.pack_matrix(np.eye(N)), "t2.b": np.ones(N)})
+    return hqp
+
+
+def test_a_best_effort_level_is_solved_by_the_fallback_when_it_can() -> None:
+    """A best-effort level the primary backend fails is re-solved by the fallback: when that
+    solves every level, its step (the fallback backend's own cascade) replaces the
+    upper level's answer, and the step counts as a fallback, not a best effort."""
+    alone = _crippled_osqp_cascade(None)
+    kept = alone.step(np.zeros(0))
+    assert kept.ok and kept.failed_level == 2 and "best effort" in kept.status
+    assert alone.best_effort_steps == 1 and alone.level_failures[2] == 1
+
+    rescued = _crippled_osqp_cascade("qpoases")
+    res = rescued.step(np.zeros(0))
+    assert res.ok and res.failed_level is None and "qpoases fallback" in res.status
+    assert rescued.best_effort_steps == 0 and rescued.fallback_steps == 1
+    assert rescued.level_failures[2] == 0
+    tasks = [Level([LinearTask("t0", 2, "inequality")], name="l0"),
+             Level([LinearTask("t1", 2)], name="l1"), Level([LinearTask("t2", N)], name="l2")]
+    reference = HqpController(None, Hierarchy(tasks), nzeta=N, solver="qpoases",
+                              fallback_solver=None, best_effort_from=1)
+    reference.set_params({k: rescued.get_param(k) for k in ("t0.A", "t0.b", "t1.A", "t1.b",
+                                                              "t2.A", "t2.b")})
+    np.testing.assert_allclose(res.zeta, reference.step(np.zeros(0)).zeta, rtol=0.0, atol=1e-6)
+    # the answer differs from the best-effort one: level 2 is met (ζ ≈ t2.b where the levels
+    # above leave it free)
+    assert not np.allclose(res.zeta, kept.zeta, atol=1e-3)
