@@ -82,7 +82,13 @@ harvest_dual_arm seeds 0-4: before them DAQP failed the swivel or posture level 
 The whole step — kinematics from q_d, every task, every level, all QP solves — is ONE
 ``casadi.Function`` (``casadi.conic`` plugins called inside an MX graph), built once, called once
 per tick with preallocated buffers. A level whose solution is non-finite or violates its own
-constraints by more than ``fail_tol`` makes the step a safe stop (ζ = 0) and the status names it.
+constraints by more than ``fail_tol`` makes the step a safe stop (ζ = 0) and the status names it,
+unless the fallback backend (``fallback_solver``, qpOASES by default: a primal active-set method
+that does not work with the inverse Hessian) takes the whole step again and solves it; a
+best-effort level (``best_effort_from``) that the fallback cannot solve either keeps the answer of
+the level above. On the unseen harvest_dual_arm seeds 1300-1319, DAQP alone failed the swivel or
+posture level on 156 of 141,085 ticks (0.11 %); qpOASES solved each of the 24 such steps of
+seed 1304.
 :meth:`HqpController.step_per_level_calls` runs the same math with one conic call per level from
 Python (for the benchmark and as a cross-check).
 """
