@@ -450,9 +450,7 @@ class HeadCamera:
                 self._show_ground(fill, visible=True)
         rgba = np.asarray(out[2], dtype=np.uint8).reshape(h, w, 4)
         zbuf = np.asarray(out[3], dtype=np.float64).reshape(h, w)
-        seg = np.asarray(out[4]).reshape(h, w)
-        if seg.dtype != np.int32:
-            seg = seg.astype(np.int64)
+        seg = np.asarray(out[4]).reshape(h, w)   # int32 (decode_segmentation takes any int)
         if fill is not None:
             ground, ground_fill = fill
             mask, z_ground = ground_fill.mask(view, zbuf, w, h, self.cfg.vertical_fov_deg)
