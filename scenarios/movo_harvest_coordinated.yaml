@@ -41,16 +41,26 @@ world:
     varieties: [white, red, black]
   leaves: {canopy_density_per_m2: 28.0, near_bunch: [0, 1], size_m: [0.10, 0.17]}
   # project's choice: the MOVO has no tray; the seed's experiment "simulates the presence of a
-  # box" near the base: a 30 x 40 x 16 cm crate at deck height just ahead of the base, in front
-  # of the base's middle, where the right tool holds the bunch over it and the left one stays
-  # beneath it without the arms crossing (IK-checked with the safety constraints, control.ik)
-  box: {size_m: [0.30, 0.40, 0.16], wall_m: 0.008, offset_m: [0.58, 0.0]}
+  # box" near the base: a 30 x 40 x 16 cm crate at deck height just ahead of the base, 0.12 m
+  # right of its middle, where the right tool holds the bunch over it and the left one stays
+  # beneath it (IK-checked with the safety constraints, control.ik). In the base's middle the
+  # left elbow of the release posture (left tool parked) hung 0.74 m high over the crate's left
+  # half and bunches let go there fell on it and off the crate (seeds 0 and 1, 3 of 13 bunches
+  # of seeds 0-2); 0.12 m to the right it is 0.4 m left of the crate
+  box: {size_m: [0.30, 0.40, 0.16], wall_m: 0.008, offset_m: [0.58, -0.12]}
   lighting: {azimuth_deg: [-180, 180], elevation_deg: [35, 80], ambient: [0.55, 0.70],
              diffuse: [0.35, 0.55]}
   depth_noise: {enabled: true, sigma_z2_per_m: 0.001, quantization_m: 0.001}
-  # project's choice: 0.90 m from the trunk line puts the cut points 0.35-0.5 m ahead of the
-  # shoulders, inside the Jaco arm's reach, while the head camera still sees the bunches
-  placement: {distance_from_row_m: 0.90, along_row_m: 0.0}
+  # project's choice: 1.12 m from the trunk line (the cut points 0.88-1.00 m ahead of the base
+  # origin). Measured with the controller's own rollouts (no physics) of every waypoint of a
+  # candidate from the ready pose: at 0.90 m (the value before) 1 of 5 test points went through
+  # (the pre-grasps stalled against the lift's upper limit, the right elbow's limit and the
+  # arms' mutual sets, and their joint-space recoveries swept the arms through the vine and each
+  # other); at 1.06 m 12 of 20 points (0.5 m left to 0.5 m right, 1.25-1.45 m high), the near
+  # high ones (0.83 m ahead, 1.38 m) 4 cm short; at 1.12 m those went through. IK plans of a
+  # 54-point grid (0.6 m left to 0.6 m right, 1.25-1.45 m high, 0.12-0.24 m before the trunks):
+  # 30 at 0.90 m, 43 at 1.12 m (every point 0.45 m left to 0.45 m right but one)
+  placement: {distance_from_row_m: 1.12, along_row_m: 0.0}
 camera:
   width: 640
   height: 480
@@ -82,27 +92,32 @@ control:
   damping: {epsilon: 0.05, lambda_max: 0.05}
 harvest:
   mode: dual_arm
-  # project's choice: the right arm as the MOVO's home with joints 2 and 4 0.44 rad inside their
-  # limits (tool at (0.72, -0.24, 0.85) m, ahead of the base, pointing at the row) with the lift at 0.30 m (right tool 0.86 m high, head 1.32 m, below the canes; 0.17 m
-  # from the lift's top); the left arm out to its side (elbow 0.4 m left of the base, tool at
-  # (0.21, 0.64, 1.14) m, clear of the right arm's paths: IK with the safety distances 6 cm above
-  # their minima, then joint 6 opened to -1.5 rad, where the hand no longer touches the forearm
-  # in PyBullet, and joint 2 to -1.80 rad); the lift at 0.36 m (project's choice, measured:
-  # at 0.30 m the right elbow is 0.02 m above its wall minimum, inside the CLIK's 0.04 m hold
-  # band, so the wall task held it off the ready pose and every ready move ran to its 10 s
-  # timeout; at 0.36 m it is 0.08 m above, outside the 0.07 m activation band; head 1.38 m)
-  ready_pose: {torso_lift_joint: 0.36,
-               arm_left_1_joint: -2.398, arm_left_2_joint: -1.80, arm_left_3_joint: 0.971,
-               arm_left_4_joint: -2.132, arm_left_5_joint: -1.171, arm_left_6_joint: -1.5,
-               arm_left_7_joint: 0.572,
-               arm_right_1_joint: -1.017, arm_right_2_joint: -1.80, arm_right_3_joint: 0.135,
-               arm_right_4_joint: -2.35, arm_right_5_joint: 0.245, arm_right_6_joint: -0.522,
-               arm_right_7_joint: -0.701}
+  # project's choice: the ready pose is a coordinated posture over the front of the deck, the
+  # right tool 0.58 m ahead of the base on its centre line, 1.07 m high, pointing at the row, the
+  # left one 0.28 m under it (a planned pre-release posture 8 cm lower, IK with the wall and
+  # self-collision distances 9 cm above their minima, out of the CLIK's 7 cm band, and the arm
+  # joints 0.5 rad inside their limits; head 1.39 m, below the canes; the arms below the head
+  # camera's view of the bunches). The ready pose before, the right tool low ahead of the base
+  # and the left arm out to its side, left every first pre-grasp 1-1.2 m away: its Cartesian
+  # rollout stalled on all 10 test points at 1.12 m and the joint-space moves swept the arms
+  # through the vine (seed 1: trunk and post contacts up to 1.8 kN, 2,420 self-collision ticks)
+  ready_pose: {torso_lift_joint: 0.372,
+               arm_left_1_joint: -0.985, arm_left_2_joint: -1.501, arm_left_3_joint: -0.511,
+               arm_left_4_joint: -1.268, arm_left_5_joint: -2.018, arm_left_6_joint: -2.093,
+               arm_left_7_joint: 0.461,
+               arm_right_1_joint: -0.046, arm_right_2_joint: -1.258, arm_right_3_joint: 0.232,
+               arm_right_4_joint: -2.240, arm_right_5_joint: -0.046, arm_right_6_joint: 0.587,
+               arm_right_7_joint: 0.258}
   pregrasp_distance_m: 0.12
   retreat_m: 0.04
-  prerelease_height_m: 0.18
+  # project's choice: the bunch 0.25 m above the rim at pre-release (0.18 m before: IK plans for
+  # 30 of 54 grid points at 0.90 m, 37 at 0.25 m, the crate side the one that failed)
+  prerelease_height_m: 0.25
+  # the supporting tool goes all the way to its park pose (0.30 m to the left) before the right
+  # tool descends 0.21 m to let go (project's choice: it left during the descent after its 6 cm
+  # drop, the bunch came down on it and it carried the bunch off the crate, seed 0)
   dual_arm: {alpha: 0.5, support_extra_m: 0.03, support_offset_m: 0.0,
-             left_park_offset: [0.0, 0.30, 0.0]}
+             left_park_offset: [0.0, 0.30, 0.0], park_before_release: true}
   release_height_m: 0.04
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
   # the upper-arm capsules against the other arm's points (as movo_harvest_single_arm)
@@ -113,17 +128,24 @@ harvest:
   gripper: {open_m: 0.03, actuation_s: 0.35}
   # a refined cut point more than 3 cm from the scan estimate is another object, not a better
   # estimate (the scan localizes to a few mm)
-  # the second scan 6 cm higher (project's choice: 10 cm lower took the right elbow 8 cm below
-  # its wall minimum, and the wall task stopped the lift after 2 cm, 12 s to the move's
-  # timeout; 0.42 m stays below the lift's activation band, head 1.44 m, below the canes)
-  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.06}
-  # joint-space moves: one straight joint line each, the CLIK's set-based wall and
-  # self-collision tasks deflecting it (seeds 0-2: no self-collision tick on the simulated
-  # robot). Planned with the arms in sequence (motion.joint_path_clearance_m: 0.05) seed 0's
-  # pre-release move took 13.1 s instead of 5.6 s and its ready move 19.9 s instead of 13.7 s,
-  # with no tick nearer the minima either way: not used here
+  # the second scan 4 cm higher (project's choice: the lift at 0.412 m, below its activation
+  # band from 0.42 m; head 1.43 m, below the canes)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.04}
   # the IK's reference postures outside the CLIK's hold bands (they are held 0.04 m above the
-  # safety minima, the lift 0.03 m and the arm joints 0.40 rad inside their limits)
+  # safety minima, the lift 0.03 m and the arm joints 0.40 rad inside their limits).
+  # Transits (project's choices, as movo_harvest_single_arm: a stalled descent into the crate
+  # lets go from the pre-release pose; a joint-space move that swings a tool more than 5 cm
+  # towards the row goes through the ready pose or is made Cartesian first). Measured on seeds
+  # 0-4: a pre-grasp whose controller rollout stopped 2-24 cm short, made in joint space (or
+  # Cartesian first, then in joint space from 4 cm short), crossed the arms and every later
+  # grasp and ready move of the episode timed out; given up before the robot moves (more than
+  # 2 cm short, after the other approach turns) the episodes ran clean. The ready moves go
+  # Cartesian first (a straight joint line brought the tools inside their pair set and stopped
+  # there for 15-36 s). Joint-space moves stay one straight line each (planned with the arms in
+  # sequence, motion.joint_path_clearance_m: 0.05, seeds 0-2 harvested the same 7 of 13 with
+  # rescan and ready moves as long, 12-22 s: not used)
+  motion: {release_from_above_on_stall: true, hold_redundancy_at_stem: true, max_tool_sweep_m: 0.05,
+           ready_cartesian_first: true, pre_grasp_stall_abandon_m: 0.02}
   ik: {clearance_m: 0.05, approach_clearance_m: 0.05, lift_margin_m: 0.05, limit_margin_rad: 0.45}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}

@@ -221,6 +221,15 @@ class DualArmConfig(StrictModel):
         "away from the bunch, before it leaves for its park pose [m] (leaving sideways from "
         "under the bunch it dragged it out of the pinch; project's choice).",
     )
+    park_before_release: bool = Field(
+        False,
+        description="Over the crate the supporting tool goes all the way to its park pose "
+        "(after support_drop_m) before the harvesting tool descends to let go; false: it "
+        "leaves while the harvesting tool descends. A descent longer than support_drop_m "
+        "lowers the bunch onto a supporting tool still under it, and the tool leaving for its "
+        "park pose carries the bunch off the crate (movo_harvest_coordinated seed 0, a 0.21 m "
+        "descent after a 0.06 m drop; project's choice).",
+    )
     left_park_offset: vector(3, -1.5, 1.5) = Field(
         (0.0, 0.35, 0.0),
         description="Where the left TCP goes while the right releases, from its pre-release "

@@ -189,6 +189,24 @@ class HarvestMotionConfig(StrictModel):
         "straight line between two IK branches can swing the hand through the vine: "
         "movo_harvest_single_arm seeds 1 and 16, a post and a trunk struck). None: never "
         "checked.")
+    pre_grasp_stall_abandon_m: float | None = Field(
+        None, gt=0.0, le=1.0,
+        description="A candidate whose pre-grasp transit the controller's rollout stops more "
+        "than this short of [m] is given up before the robot moves (outcome timeout): the "
+        "joint-space way there is a straight joint line from an unrelated posture, which for "
+        "two arms working one above the other can cross them and leave them tangled in the "
+        "safety level's sets for the candidates after it (movo_harvest_coordinated seed 0: a "
+        "pre-grasp stalled 4 cm short, every later grasp and ready move timed out). None: "
+        "every stalled pre-grasp is made in joint space.")
+    ready_cartesian_first: bool = Field(
+        False,
+        description="Every move to the ready posture first takes the tools to their ready poses "
+        "as a Cartesian transit (when the controller's rollout of it arrives), then finishes "
+        "in joint space; false: one straight joint-space line. From a posture with the "
+        "supporting tool under the harvesting one the joint line can bring the tools closer "
+        "than their safety distance on the way, and the safety level then holds the move "
+        "short of the ready pose until its timeout (movo_harvest_coordinated seed 0: ready "
+        "moves of 15-21 s stuck at the tool pair's set).")
     recovery_timeout_s: float = Field(
         2.0, gt=0.0, le=60.0,
         description="A joint-space recovery gives up this long after its motion ends [s].")

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from harvest_sim.harvest.planning import PlanCache, Unreachable
-from harvest_sim.harvest.skills import Abandon
+from harvest_sim.harvest.skills import Abandon, StallPredicted
 from harvest_sim.planner import BoxTarget, Pose, Waypoint
 from harvest_sim.sensing import is_holding
 
@@ -280,7 +280,9 @@ class HarvestPolicy:
             cand.outcome = exc.outcome if isinstance(exc, Abandon) else "unreachable"
             cand.reason = exc.reason
             log.info("candidate %d: %s (%s)", cand.index, cand.outcome, cand.reason)
-            self._clean_up(at_vine=s.phase in VINE_PHASES)
+            # a pre-grasp given up before the robot moved leaves nothing to clean up
+            if not isinstance(exc, StallPredicted):
+                self._clean_up(at_vine=s.phase in VINE_PHASES)
         cand.t_end_s = s.t
         cand.phase_times_s = {ph: v - before.get(ph, 0.0) for ph, v in s.phase_time.items()
                               if v - before.get(ph, 0.0) > 0}
@@ -293,8 +295,7 @@ class HarvestPolicy:
     def _harvest(self, cand: Candidate) -> None:
         s, cfg, side = self.s, self.cfg, self.side
         estimate, length = cand.estimate, cand.length_m
-        plan = self._plan(estimate, length)
-        s.move_or_recover(plan.waypoints[0], plan.postures[0])
+        plan = self._to_pre_grasp(self._plan(estimate, length), estimate, length)
         seen = self.look_again(estimate)
         if seen is not None:
             plan, estimate, length = self._refine(cand, plan, seen)
@@ -331,6 +332,33 @@ class HarvestPolicy:
         finally:
             s.regulator, s.carrying = None, False
 
+    def _to_pre_grasp(self, plan, estimate: np.ndarray, length: float | None):
+        """To ``plan``'s pre-grasp; when the controller's rollout stops far short of it
+        (:class:`~harvest_sim.harvest.skills.StallPredicted`, nothing moved), the plans of the
+        other approach turns (``ik.approach_yaw_offsets_deg``) are tried the same way. Returns
+        the plan whose pre-grasp the tools reached."""
+        try:
+            self.s.move_or_recover(plan.waypoints[0], plan.postures[0])
+            return plan
+        except StallPredicted as exc:
+            stall = exc
+        for deg in self.cfg.ik.approach_yaw_offsets_deg:
+            if abs(deg - plan.approach_deg) < 1e-9:
+                continue
+            try:
+                other = self._plan(estimate, length, approach_deg=deg)
+            except Unreachable:
+                continue
+            if abs(other.approach_deg - deg) > 1e-9:  # that turn had no plan
+                continue
+            try:
+                self.s.move_or_recover(other.waypoints[0], other.postures[0])
+                log.info("pre-grasp reached with the approach turned %.0f deg", deg)
+                return other
+            except StallPredicted as exc:
+                stall = exc
+        raise stall
+
     def _refine(self, cand: Candidate, plan, seen) -> tuple:
         """Re-plan ``cand`` from a look again's ``seen`` (estimate, length), keeping the approach
         turn and starting the IK from the previous plan's postures, then go to its pre-grasp;
@@ -348,6 +376,8 @@ class HarvestPolicy:
         for wp, ref in zip(plan.waypoints[2:], plan.postures[2:]):
             if wp.action == "release" and s.ctl.dual:
                 self._support_away()
+                if cfg.dual_arm.park_before_release:
+                    self._support_park(wp)
             # over the crate the hand lets go once it is there; the supporting tool goes on to
             # its park pose meanwhile (it carries nothing)
             lead = (side,) if wp.action == "release" else None
@@ -379,6 +409,21 @@ class HarvestPolicy:
         try:
             s.move(Waypoint("support_away", None, below, False, 3 * th.transit_position_m,
                             th.transit_orientation), timeout_s=self.cfg.motion.transit_stall_s)
+        except Abandon as exc:
+            if exc.outcome != "timeout":
+                raise
+        finally:
+            s.regulator = regulator
+
+    def _support_park(self, release: Waypoint) -> None:
+        """Dual arm, over the crate, after :meth:`_support_away`: the supporting tool goes on
+        to its park pose (``release``'s left pose) while the harvesting one holds the bunch
+        where it is, so the descent into the crate no longer lowers the bunch onto it."""
+        s = self.s
+        regulator, s.regulator = s.regulator, None
+        try:
+            s.move(Waypoint("support_park", None, release.left, False, release.eps_position,
+                            release.eps_orientation), timeout_s=self.cfg.motion.transit_stall_s)
         except Abandon as exc:
             if exc.outcome != "timeout":
                 raise

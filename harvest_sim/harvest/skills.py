@@ -50,6 +50,15 @@ class Abandon(Exception):  # noqa: N818 (control flow inside one candidate, not 
         self.outcome, self.reason = outcome, reason
 
 
+class StallPredicted(Abandon):
+    """A transit given up before the robot moved: the controller's rollout of it stops farther
+    short than ``motion.pre_grasp_stall_abandon_m`` (outcome ``timeout``); another plan may
+    still get there."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__("timeout", reason)
+
+
 @dataclass
 class Segment:
     """The Ruckig segments of one waypoint (side → trajectory), the reference blend and the
@@ -355,6 +364,21 @@ class Skills:
             q = m.integrate(q, res.zeta, dt)  # as the runner does (head, fingers held)
         return out
 
+    def _rollout_shortfall(self, rollout: Rollout, wp: Waypoint, reference: np.ndarray,
+                           lead: tuple[str, ...] | None) -> float:
+        """How far [m] the tools (``lead``, default all of ``wp``'s) are from ``wp``'s targets at
+        the end of ``rollout`` (the controller's own state, the model's kinematics)."""
+        if not rollout.results:
+            return 0.0
+        q_end = self.model.integrate(rollout.q_d[-1], rollout.results[-1].zeta, self.dt)
+        end = self.u.copy()
+        seg = self.segment(wp, reference)
+        seg.apply(end, seg.duration)
+        sides = [s for s in seg.trajs if lead is None or s in lead]
+        poses = self.model.frame_poses([self.ctl.tcp[s] for s in sides], q_end)
+        return max((float(np.linalg.norm(end.poses[s][:3, 3] - pose[:3, 3]))
+                    for s, pose in zip(sides, poses)), default=0.0)
+
     def move_or_recover(self, wp: Waypoint, ref: np.ndarray,
                         watch: Callable[[], str | None] | None = None,
                         lead: tuple[str, ...] | None = None) -> None:
@@ -370,6 +394,15 @@ class Skills:
         rollout = self.roll_out(wp, ref, lead) \
             if self.regulator is None or motion.predict_regulated_stalls else None
         stalls = rollout is not None and not rollout.arrives
+        cartesian_first = False
+        if stalls and wp.name == "pre_grasp" and motion.pre_grasp_stall_abandon_m is not None:
+            short = self._rollout_shortfall(rollout, wp, ref, lead)
+            if short > motion.pre_grasp_stall_abandon_m:
+                raise StallPredicted(f"pre_grasp: the controller's rollout stops {short:.3f} m "
+                                     f"short of it (limit {motion.pre_grasp_stall_abandon_m} "
+                                     "m); not tried")
+            # near it: along the segment as far as it goes, the rest in joint space from there
+            cartesian_first = True
         if stalls and wp.action == "release" and motion.release_from_above_on_stall:
             # the hand is over the crate at its pre-release pose: the bunch is let go from
             # there instead of after a joint-space detour (single-arm seed 13: a 3.6 s
@@ -389,7 +422,7 @@ class Skills:
                     if exc.outcome != "timeout":
                         raise
             return
-        if stalls:
+        if stalls and not cartesian_first:
             self.stalls_predicted += 1
             q_now = np.asarray(self.robot.q_d, float)
             # the arm may have left the planned branch on the way here (the HQP moves the
@@ -561,8 +594,45 @@ class Skills:
         self.u.rest_velocity = None
 
     def move_ready(self) -> None:
-        """Joint-space motion to the ready posture (the start, and after every candidate)."""
+        """Joint-space motion to the ready posture (the start, and after every candidate).
+
+        With ``motion.ready_cartesian_first`` the tools first go to their ready poses (the
+        model's forward kinematics of the ready posture, world) as a Cartesian transit, when
+        the controller's rollout of it arrives; the joint-space move then only finishes the
+        posture (a straight joint line from a posture far from the ready one can run into the
+        safety level's sets and stall there until its timeout)."""
+        if self.cfg.motion.ready_cartesian_first:
+            self._ready_transit()
         self.move_joints(self.ready_q, "ready")
+
+    def _ready_transit(self) -> None:
+        """The tools to their ready poses as one uncoordinated Cartesian transit with the
+        posture blended towards the ready posture; nothing when the rollout stalls (a stall on
+        the way ends the transit, the joint-space move goes on from there)."""
+        self.finish_background()
+        frames = [self.ctl.tcp[s] for s in self.ctl.active_sides]
+        goals = dict(zip(self.ctl.active_sides, self.model.frame_poses(frames, self.ready_q)))
+        th, motion = self.cfg.thresholds, self.cfg.motion
+
+        def pose(side: str) -> Pose | None:
+            goal = goals.get(side)
+            return None if goal is None else Pose.from_matrix(goal[:3, :3], goal[:3, 3])
+
+        wp = Waypoint("ready_transit", pose("right"), pose("left"), False,
+                      th.transit_position_m, th.transit_orientation)
+        rollout = self.roll_out(wp, self.ready_q)
+        if not rollout.arrives:
+            log.info("t = %.2f s: the Cartesian transit to the ready poses stalls in the "
+                     "controller's rollout; joint space only", self.t)
+            return
+        self._rollout = rollout
+        try:
+            self.move(wp, self.ready_q, timeout_s=motion.transit_stall_s)
+        except Abandon as exc:
+            if exc.outcome != "timeout":
+                raise
+        finally:
+            self._rollout = None
 
     def hold(self, duration_s: float, until: Callable[[TickContext], bool] | None = None) -> bool:
         """Tick with the targets held for ``duration_s`` [s] (or until ``until(ctx)``)."""

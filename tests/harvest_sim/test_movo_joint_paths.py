@@ -152,6 +152,16 @@ def test_the_planned_two_arm_move_keeps_the_minima_on_the_simulated_robot(coordi
     assert error < 0.02  # at the goal, within the skills' ready tolerance [rad, m]
 
 
+#: movo_harvest_coordinated's ready pose before the coordinated one over the crate, at the lift
+#: that put the right elbow 0.02 m above its wall minimum
+OLD_COORDINATED_READY = {
+    "torso_lift_joint": 0.30, "arm_left_1_joint": -2.398, "arm_left_2_joint": -1.80,
+    "arm_left_3_joint": 0.971, "arm_left_4_joint": -2.132, "arm_left_5_joint": -1.171,
+    "arm_left_6_joint": -1.5, "arm_left_7_joint": 0.572, "arm_right_1_joint": -1.017,
+    "arm_right_2_joint": -1.80, "arm_right_3_joint": 0.135, "arm_right_4_joint": -2.35,
+    "arm_right_5_joint": 0.245, "arm_right_6_joint": -0.522, "arm_right_7_joint": -0.701}
+
+
 def hold_band_m(sc) -> float:
     """How far above its checked minimum a wall or self-collision distance must be for the
     CLIK's set-based task to stay inactive [m]: the controller's margin, the safety threshold
@@ -195,12 +205,16 @@ def test_the_ready_and_rescan_postures_are_outside_the_clik_activation_band(name
     # and the lift itself stays below its own activation band
     cc = sc.control.clik
     assert rescan[lift] < model.q_upper[lift] - cc.lift_safety_margin_m - cc.lift_activation_margin_m
+    if not single:
+        # the coordinated ready pose before this one (the home's right arm, the left arm out to
+        # its side, lift 0.30 m) was in the wall band: the test can fail
+        old = posture(model, OLD_COORDINATED_READY)
+        assert float(np.min(at_minimum(old)[0])) < band
+        return
     # the old ready lift fails the same check (the test can fail)
     old = ready.copy()
     old[lift] = 0.30
     assert float(np.min(at_minimum(old)[0])) < band
-    if not single:
-        return
     # the harvesting right arm's bounded joints out of the joint-limit task's band (the home's
     # joint 2 at -1.80 rad was 0.438 rad inside its limit, in the band: the test can fail)
     j2 = model.q_index("arm_right_2_joint")
@@ -252,10 +266,13 @@ def test_tool_sweep_measures_the_swing_towards_the_row() -> None:
     assert tool_sweep(tools, forward, ready, near) == 0.0
     motion = sc.harvest.motion
     assert motion.max_tool_sweep_m is not None and motion.release_from_above_on_stall
-    # the section harvests and the coordinated MOVO harvest keep their joint-space moves
-    for name in ("harvest_single_arm", "harvest_dual_arm", "movo_harvest_coordinated"):
+    # the section harvests keep their joint-space moves; the coordinated MOVO harvest checks
+    # them too
+    for name in ("harvest_single_arm", "harvest_dual_arm"):
         other = load_scenario(ROOT / "scenarios" / f"{name}.yaml").harvest.motion
         assert other.max_tool_sweep_m is None
+    coordinated = load_scenario(ROOT / "scenarios" / "movo_harvest_coordinated.yaml")
+    assert coordinated.harvest.motion.max_tool_sweep_m is not None
 
 
 def test_sweep_legs_go_straight_through_the_ready_pose_or_not_at_all() -> None:
