@@ -264,6 +264,14 @@ class RecoveryConfig(StrictModel):
         "estimate 3-4 cm off misses; a later view often sees the stem within 2 mm); 0: a "
         "detection near any earlier candidate is that bunch again.",
     )
+    retry_stalled_from_ready: bool = Field(
+        False,
+        description="After the candidates of a scan, each one given up before the robot moved "
+        "(its pre-grasp rollout stopped short, motion.pre_grasp_stall_abandon_m) is tried once "
+        "more from the ready posture (project's choice where set: from the release posture of "
+        "the bunch before, the arms' start differs from the ready one the plans are solved "
+        "from).",
+    )
     retry_radius_m: float = Field(
         0.01, gt=0.0, le=0.1,
         description="A detection this close to an estimate that failed is that estimate again "

@@ -58,6 +58,8 @@ class Candidate:
     refined: int = 0
     #: the blade closed on this candidate (the robot's own action): its bunch may be gone
     cut_tried: bool = False
+    #: given up before the robot moved: the controller's rollout stopped short of the pre-grasp
+    stalled: bool = False
     t_start_s: float | None = None
     t_end_s: float | None = None
     phase_times_s: dict[str, float] = field(default_factory=dict)
@@ -254,6 +256,22 @@ class HarvestPolicy:
             self.on_progress("candidate", {"index": cand.index, "k": k})
             self._attempt(cand)
             self.on_progress("candidate_done", {"index": cand.index, "outcome": cand.outcome})
+        if self.cfg.recovery.retry_stalled_from_ready:
+            self._retry_stalled([by_index[int(key)] for key, _ in order])
+
+    def _retry_stalled(self, candidates: list[Candidate]) -> None:
+        """Each candidate given up before the robot moved (its pre-grasp rollout stalled from
+        where the arms were, often the release posture of the bunch before) is tried once more
+        from the ready posture; its time counts from the move there."""
+        s = self.s
+        for cand in (c for c in candidates if c.stalled):
+            if s.t > self.cfg.timeouts.episode_s:
+                break
+            t0 = s.t
+            cand.stalled = False
+            s.move_ready()
+            self._attempt(cand)
+            cand.t_start_s = t0
 
     def rescan(self, lift: str, offset_m: float) -> list[Candidate]:
         """Scan again with the torso lift ``offset_m`` [m] from the ready pose; the candidates
@@ -281,7 +299,8 @@ class HarvestPolicy:
             cand.reason = exc.reason
             log.info("candidate %d: %s (%s)", cand.index, cand.outcome, cand.reason)
             # a pre-grasp given up before the robot moved leaves nothing to clean up
-            if not isinstance(exc, StallPredicted):
+            cand.stalled = isinstance(exc, StallPredicted)
+            if not cand.stalled:
                 self._clean_up(at_vine=s.phase in VINE_PHASES)
         cand.t_end_s = s.t
         cand.phase_times_s = {ph: v - before.get(ph, 0.0) for ph, v in s.phase_time.items()
