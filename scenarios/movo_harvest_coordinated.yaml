@@ -130,7 +130,11 @@ harvest:
   # estimate (the scan localizes to a few mm)
   # the second scan 4 cm higher (project's choice: the lift at 0.412 m, below its activation
   # band from 0.42 m; head 1.43 m, below the canes)
-  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.04}
+  # a candidate given up before the robot moved is tried once more from the ready pose
+  # (project's choice: seeds 0-4, 15 of 23 bunches in the crate against 12 without, no
+  # violation; the 0-19 sweep of 640aca5 without it: 49 of 93)
+  recovery: {grasp_retries: 1, look_again: 1, refine_radius_m: 0.03, rescan_lift_m: 0.04,
+             retry_stalled_from_ready: true}
   # the IK's reference postures outside the CLIK's hold bands (they are held 0.04 m above the
   # safety minima, the lift 0.03 m and the arm joints 0.40 rad inside their limits).
   # Transits (project's choices, as movo_harvest_single_arm: a stalled descent into the crate
