@@ -221,6 +221,15 @@ class DualArmConfig(StrictModel):
         "away from the bunch, before it leaves for its park pose [m] (leaving sideways from "
         "under the bunch it dragged it out of the pinch; project's choice).",
     )
+    park_before_release: bool = Field(
+        False,
+        description="Over the crate the supporting tool goes all the way to its park pose "
+        "(after support_drop_m) before the harvesting tool descends to let go; false: it "
+        "leaves while the harvesting tool descends. A descent longer than support_drop_m "
+        "lowers the bunch onto a supporting tool still under it, and the tool leaving for its "
+        "park pose carries the bunch off the crate (movo_harvest_coordinated seed 0, a 0.21 m "
+        "descent after a 0.06 m drop; project's choice).",
+    )
     left_park_offset: vector(3, -1.5, 1.5) = Field(
         (0.0, 0.35, 0.0),
         description="Where the left TCP goes while the right releases, from its pre-release "
@@ -254,6 +263,14 @@ class RecoveryConfig(StrictModel):
         "it was tried at, is a new candidate, at most this many times there [-] (a first "
         "estimate 3-4 cm off misses; a later view often sees the stem within 2 mm); 0: a "
         "detection near any earlier candidate is that bunch again.",
+    )
+    retry_stalled_from_ready: bool = Field(
+        False,
+        description="After the candidates of a scan, each one given up before the robot moved "
+        "(its pre-grasp rollout stopped short, motion.pre_grasp_stall_abandon_m) is tried once "
+        "more from the ready posture (project's choice where set: from the release posture of "
+        "the bunch before, the arms' start differs from the ready one the plans are solved "
+        "from).",
     )
     retry_radius_m: float = Field(
         0.01, gt=0.0, le=0.1,
