@@ -424,25 +424,24 @@ class HarvestPolicy:
         th = self.cfg.thresholds
         pose = s.tool_pose("left")
         below = Pose.from_matrix(pose[:3, :3], pose[:3, 3] - [0.0, 0.0, self.cfg.dual_arm.support_drop_m])
-        regulator, s.regulator = s.regulator, None
-        try:
-            s.move(Waypoint("support_away", None, below, False, 3 * th.transit_position_m,
-                            th.transit_orientation), timeout_s=self.cfg.motion.transit_stall_s)
-        except Abandon as exc:
-            if exc.outcome != "timeout":
-                raise
-        finally:
-            s.regulator = regulator
+        self._move_support(Waypoint("support_away", None, below, False, 3 * th.transit_position_m,
+                                    th.transit_orientation))
 
     def _support_park(self, release: Waypoint) -> None:
         """Dual arm, over the crate, after :meth:`_support_away`: the supporting tool goes on
         to its park pose (``release``'s left pose) while the harvesting one holds the bunch
         where it is, so the descent into the crate no longer lowers the bunch onto it."""
+        self._move_support(Waypoint("support_park", None, release.left, False,
+                                    release.eps_position, release.eps_orientation))
+
+    def _move_support(self, wp: Waypoint) -> None:
+        """The supporting tool alone to ``wp`` with the support regulator off (it would move the
+        target the tool follows); a timeout (``motion.transit_stall_s``) leaves it where it
+        stopped."""
         s = self.s
         regulator, s.regulator = s.regulator, None
         try:
-            s.move(Waypoint("support_park", None, release.left, False, release.eps_position,
-                            release.eps_orientation), timeout_s=self.cfg.motion.transit_stall_s)
+            s.move(wp, timeout_s=self.cfg.motion.transit_stall_s)
         except Abandon as exc:
             if exc.outcome != "timeout":
                 raise
