@@ -106,6 +106,9 @@ class Rollout:
     results: list[HqpResult] = field(default_factory=list)
     arrives: bool = False
     used: int = 0
+    #: how far [m] the arriving tools are from their targets where a stalled rollout ends (the
+    #: controller's own state, the model's kinematics); 0 when it arrives
+    shortfall_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -374,6 +377,9 @@ class Skills:
                 out.arrives = True
                 break
             if k == n_steps:
+                out.shortfall_m = max((float(np.linalg.norm(goal[:3, 3] - pose[:3, 3]))
+                                       for goal, pose in zip(goals, m.frame_poses(frames, q))),
+                                      default=0.0)
                 break
             seg.apply(u, tau)
             res = self.ctl.step(q, u)
@@ -382,21 +388,6 @@ class Skills:
             self.ctl.next_input(u, res)
             q = m.integrate(q, res.zeta, dt)  # as the runner does (head, fingers held)
         return out
-
-    def _rollout_shortfall(self, rollout: Rollout, wp: Waypoint, reference: np.ndarray,
-                           lead: tuple[str, ...] | None) -> float:
-        """How far [m] the tools (``lead``, default all of ``wp``'s) are from ``wp``'s targets at
-        the end of ``rollout`` (the controller's own state, the model's kinematics)."""
-        if not rollout.results:
-            return 0.0
-        q_end = self.model.integrate(rollout.q_d[-1], rollout.results[-1].zeta, self.dt)
-        end = self.u.copy()
-        seg = self.segment(wp, reference)
-        seg.apply(end, seg.duration)
-        sides = [s for s in seg.trajs if lead is None or s in lead]
-        poses = self.model.frame_poses([self.ctl.tcp[s] for s in sides], q_end)
-        return max((float(np.linalg.norm(end.poses[s][:3, 3] - pose[:3, 3]))
-                    for s, pose in zip(sides, poses)), default=0.0)
 
     def move_or_recover(self, wp: Waypoint, ref: np.ndarray,
                         watch: Callable[[], str | None] | None = None,
@@ -416,7 +407,7 @@ class Skills:
         stalls = rollout is not None and not rollout.arrives
         cartesian_first = False
         if stalls and wp.name == "pre_grasp" and motion.pre_grasp_stall_abandon_m is not None:
-            short = self._rollout_shortfall(rollout, wp, ref, lead)
+            short = rollout.shortfall_m
             if short > motion.pre_grasp_stall_abandon_m:
                 raise StallPredicted(f"pre_grasp: the controller's rollout stops {short:.3f} m "
                                      f"short of it (limit {motion.pre_grasp_stall_abandon_m} "
