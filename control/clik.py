@@ -25,6 +25,7 @@ Numerics are numpy; task rows come from one compiled CasADi Function of (q, para
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass
 
@@ -41,6 +42,9 @@ __all__ = ["SetBasedClik", "Thresholds"]
 
 DEFAULT_SET_GAIN = 5.0  # K_s [1/s] pulling an active set task to its safety threshold; our choice
 _PINV_RCOND = 1e-10  # rank cut of the exact pseudo-inverse used for null-space projectors
+#: Largest number of set rows in their activation bands whose modes are searched for one with
+#: fewer active rows (2^n hierarchy solves at most; our choice, ~30 at five rows)
+MODE_SEARCH_MAX_ROWS = 5
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,7 @@ class SetBasedClik:
         self._p = self.ctx.params.defaults()
         # set-task state per (task, row): 0 inactive, -1 active at lower, +1 active at upper
         self.state: dict[tuple[str, int], int] = {}
+        self._band: dict[tuple[str, int], int] = {}
 
     # parameters: same API as the HQP
     @property
@@ -174,6 +179,34 @@ class SetBasedClik:
                 levels.append((np.vstack(js), np.concatenate(bs)))
         return levels
 
+    def _fewer_active(self, vals, cols: np.ndarray, slots: dict, zeta: np.ndarray) -> np.ndarray:
+        """The solution of the smallest mode of the set rows in their activation bands in which
+        every row left out moves inward (Moe et al. 2016, math.md §B.7, "Alternative"), when it
+        has fewer active rows than the one-by-one deactivation tests found; else ``zeta``.
+
+        The tests remove rows one at a time against the others still active, so an active row
+        pulling its σ down to its safety threshold can keep another one active that the
+        solution without both would move inward (MOVO coordinated ready move: the posture held
+        still for 12 s, 0.29 rad short, where the solution with no set row active moved all
+        five of them inward). Modes are tried by size, then in priority order; only bands of at
+        most ``MODE_SEARCH_MAX_ROWS`` rows are searched (2^n solves)."""
+        band = [key for key in self.state if self.state[key] != 0 or key in self._band]
+        chosen = [key for key in band if self.state[key] != 0]
+        if not chosen or len(band) > MODE_SEARCH_MAX_ROWS:
+            return zeta
+        sides = {key: self.state[key] or self._band[key] for key in band}
+        keep = dict(self.state)
+        for size in range(len(chosen)):
+            for mode in itertools.combinations(band, size):
+                for key in band:
+                    self.state[key] = sides[key] if key in mode else 0
+                trial = self._tpik(self._levels(vals), cols)
+                if all(sides[key] * float(vals[slots[key[0]] + 1][key[1]] @ trial) <= 0.0
+                       for key in band if key not in mode):
+                    return trial
+        self.state.update(keep)
+        return zeta
+
     # --------------------------------------------------------------------------------- step
 
     def step(self, q_d, params: dict | None = None, **kwargs) -> HqpResult:
@@ -197,7 +230,8 @@ class SetBasedClik:
                     if lo[r] == 0.0 and hi[r] == 0.0:
                         cols[i] = False
                     vlo[i], vhi[i] = max(vlo[i], lo[r]), min(vhi[i], hi[r])
-        # activation
+        # activation; _band: every row inside its activation band, with its side
+        self._band = {}
         for items in self._layout:
             for kind, name, slot, m, th in items:
                 if kind != "set":
@@ -205,12 +239,14 @@ class SetBasedClik:
                 sigma = vals[slot].ravel()
                 lo, hi = vals[slot + 2].ravel(), vals[slot + 3].ravel()
                 for r in range(m):
-                    if self.state.get((name, r), 0) != 0:
-                        continue
                     if np.isfinite(lo[r]) and sigma[r] <= lo[r] + th.safety + th.activation:
-                        self.state[(name, r)] = -1
+                        self._band[(name, r)] = -1
                     elif np.isfinite(hi[r]) and sigma[r] >= hi[r] - th.safety - th.activation:
-                        self.state[(name, r)] = 1
+                        self._band[(name, r)] = 1
+                    else:
+                        continue
+                    if self.state.get((name, r), 0) == 0:
+                        self.state[(name, r)] = self._band[(name, r)]
         # deactivation: the solution without the task already moves σ back inside
         slots = {
             name: slot for items in self._layout for kind, name, slot, _m, _t in items
@@ -236,6 +272,7 @@ class SetBasedClik:
             for key in back:
                 self.state[key] = removed[key]
             zeta = self._tpik(self._levels(vals), cols)
+        zeta = self._fewer_active(vals, cols, slots, zeta)
         # velocity limits: uniform scaling keeps the direction
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(zeta > 0, zeta / vhi, np.where(zeta < 0, zeta / vlo, 0.0))

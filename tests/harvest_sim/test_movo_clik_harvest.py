@@ -125,3 +125,76 @@ def test_clik_harvest_controller_reaches_towards_a_target_with_the_joint_limit_h
     k = list(data["q_names"]).index("arm_right_2_joint")
     assert float(np.min(data["q"][:, k])) > model.q_lower[j2] + 0.5 * th.joint_limit_safety_margin_rad
     assert STATE_KEY in u.extra
+
+
+#: The controller's posture at the start of a stalled ready move (movo_harvest_coordinated seed 4,
+#: t = 59.26 s, after a Cartesian transit to the ready poses): the left wrist (joint 6) at its
+#: safety threshold, the two tools inside their self-collision pair's activation band.
+STUCK_BEFORE_READY = {
+    "torso_lift_joint": 0.3392, "arm_left_1_joint": -1.1429, "arm_left_2_joint": -1.2908,
+    "arm_left_3_joint": -0.9559, "arm_left_4_joint": -1.4362, "arm_left_5_joint": -1.9561,
+    "arm_left_6_joint": -2.38, "arm_left_7_joint": 0.0036, "arm_right_1_joint": 0.0197,
+    "arm_right_2_joint": -1.2414, "arm_right_3_joint": 0.3118, "arm_right_4_joint": -2.2424,
+    "arm_right_5_joint": -0.2446, "arm_right_6_joint": 0.6025, "arm_right_7_joint": 0.4998,
+}
+
+
+def _ready_rollout(ctl, model, sc, q0: np.ndarray, seconds: float):
+    """The controller's joint-space move from ``q0`` to the ready posture (a quintic over 2.4 s,
+    then held), integrated on the model; returns (final error [rad], smallest margin of every
+    set row to its safety threshold over the move [task units])."""
+    from harvest_sim.harvest.skills import quintic
+
+    ready = q0.copy()
+    for name, value in sc.harvest.ready_pose.items():
+        ready[model.q_index(name)] = value
+    idx = ctl.joint_idx
+    start, delta = q0[idx].copy(), ready[idx] - q0[idx]
+    duration, dt = 2.4, sc.control.dt
+    u = ctl.holding_input(q0)
+    q = q0.copy()
+    clik = ctl.clik
+    worst = np.inf
+    for k in range(int(round(seconds / dt))):
+        x = min(k * dt / duration, 1.0)
+        pos, slope = quintic(x)
+        u.joint_target = start + pos * delta
+        u.joint_velocity = (slope / duration if x < 1.0 else 0.0) * delta
+        res = ctl.step(q, u)
+        ctl.next_input(u, res)
+        q = model.integrate(q, res.zeta, dt)
+        vals = [np.asarray(v) for v in clik._fun.call([q, clik._p])]
+        for items in clik._layout:
+            for kind, name, slot, m, th in items:
+                if kind != "set":
+                    continue
+                sigma, lo, hi = (vals[slot + i].ravel() for i in (0, 2, 3))
+                worst = min(worst, float(np.min(np.minimum(sigma - lo, hi - sigma) - th.safety)))
+    return float(np.max(np.abs(q[idx] - ready[idx]))), worst
+
+
+def test_set_rows_left_out_when_no_row_is_needed_the_ready_move_arrives(monkeypatch) -> None:
+    """Removing the active set rows one at a time left a mode in which the posture stood still
+    0.29 rad short of the ready posture (a row pulling its σ to its threshold kept another one
+    active); the smallest mode in which every row left out moves inward is taken instead
+    (math.md §B.7), and the move arrives without a set row passing its safety threshold."""
+    import control.clik as clik_module
+
+    sc = load_scenario(ROOT / "scenarios" / "movo_harvest_coordinated.yaml")
+    model = RobotModel.load("movo")
+    q0 = model.home_q()
+    q0[model.q_index("base_y")] = -sc.world.placement.distance_from_row_m
+    q0[model.q_index("base_yaw")] = np.pi / 2
+    for name, value in STUCK_BEFORE_READY.items():
+        q0[model.q_index(name)] = value
+
+    def controller():
+        return build_harvest_controller(model, RobotProfile.load(model), sc.harvest, sc.control,
+                                        0.284, sc.world.box.size_m[2])
+
+    err, worst = _ready_rollout(controller(), model, sc, q0, 4.0)
+    assert err < 0.01, err
+    assert worst > -0.005, worst  # the safety thresholds held (to the 100 Hz step)
+    monkeypatch.setattr(clik_module, "MODE_SEARCH_MAX_ROWS", 0)  # the one-by-one tests only
+    err_greedy, _ = _ready_rollout(controller(), model, sc, q0, 4.0)
+    assert err_greedy > 0.2, err_greedy
