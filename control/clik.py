@@ -16,7 +16,10 @@ it we place safety thresholds σ_s = σ_m + safety (σ_M − safety) and activat
 J_σ ζ = K_s (σ_s − σ) when σ reaches its activation threshold, and removed when the solution
 computed without it, ζ̄, already moves σ back into the set (J_σ ζ̄ >= 0 at the lower bound,
 <= 0 at the upper). The rows are tested one after the other; a removed row that the final
-solution (without the rows removed after it) drives outward again is put back. Bounds tasks
+solution (without the rows removed after it) drives outward again is put back. When that
+leaves rows active, the modes with fewer active rows among those inside their activation bands
+are searched (Moe et al. 2016's enumeration, math.md §B.7, by size then priority) for one in
+which every row left out moves inward; the first one found is taken. Bounds tasks
 without a set-based view act as follows: entries with lower = upper = 0 (DoF switching) zero
 the ζ columns; velocity limits scale ζ uniformly.
 
