@@ -148,8 +148,12 @@ harvest:
   # there for 15-36 s). Joint-space moves stay one straight line each (planned with the arms in
   # sequence, motion.joint_path_clearance_m: 0.05, seeds 0-2 harvested the same 7 of 13 with
   # rescan and ready moves as long, 12-22 s: not used)
+  # A joint-space recovery with the bunch in the hand at 0.4 of the speed limits (project's
+  # choice: at 0.8 the wrist roll turned it at 0.81 of its limit and the fingers let it go,
+  # seeds 2, 3 and 8 of the 0-19 sweep)
   motion: {release_from_above_on_stall: true, hold_redundancy_at_stem: true, max_tool_sweep_m: 0.05,
-           ready_cartesian_first: true, pre_grasp_stall_abandon_m: 0.02}
+           ready_cartesian_first: true, pre_grasp_stall_abandon_m: 0.02,
+           carrying_recovery_speed_fraction: 0.4}
   ik: {clearance_m: 0.05, approach_clearance_m: 0.05, lift_margin_m: 0.05, limit_margin_rad: 0.45}
   timeouts: {segment_s: 8.0, bunch_s: 60.0, episode_s: 900.0, settle_s: 3.0}
   video: {fps: 30, width: 960, height: 540, inset_width: 320}

@@ -143,6 +143,12 @@ class HarvestMotionConfig(StrictModel):
     recovery_speed_fraction: float = Field(
         0.8, gt=0.0, le=1.0,
         description="A joint-space recovery moves at up to this fraction of the speed limits.")
+    carrying_recovery_speed_fraction: float | None = Field(
+        None, gt=0.0, le=1.0,
+        description="A joint-space recovery with a cut bunch in the hand moves at up to this "
+        "fraction of the speed limits; null: recovery_speed_fraction. At 0.8 the MOVO's wrist "
+        "roll (joint 7) turned a held bunch at 0.81 of its limit and the fingers let it go "
+        "(movo_harvest_coordinated seeds 2, 3 and 8).")
     joint_space_from_here: bool = Field(
         True,
         description="A transit the controller's rollout does not reach is made in joint space "

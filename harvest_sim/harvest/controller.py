@@ -40,6 +40,7 @@ from control.tasks import (
     seed_self_collision_pairs,
     swivel_angle,
     uncoordinated_targets,
+    upper_arm_capsule,
     upper_arm_pairs,
 )
 from control.tasks.self_collision import DEFAULT_COLLISION_DMIN
@@ -140,6 +141,13 @@ class HarvestController:
             pair_d_min.append(safety.palm_pair_d_min_m)
         if safety.upper_arm_radius_m is not None:
             extra = upper_arm_pairs(model, safety.upper_arm_radius_m)
+            if self.dual:
+                # each palm against the other arm's upper arm: the seed's points and the
+                # capsules' partners miss it (movo_harvest_coordinated seed 5: the left palm
+                # pressed on the right upper arm through a joint-space move, 3,861 contact ticks)
+                extra += [(Point(model.flange_frame(s), profile.hands[s].palm_centre_in_flange_m),
+                           upper_arm_capsule(model, other, safety.upper_arm_radius_m))
+                          for s, other in (("left", "right"), ("right", "left"))]
             pairs += extra
             pair_d_min += [DEFAULT_COLLISION_DMIN] * len(extra)
         pair_d_min = np.array(pair_d_min)

@@ -447,7 +447,7 @@ class Skills:
                          "posture %.1f s away (the planned one: %.1f s)", wp.name,
                          self.ctl.joint_time(q_now, goal), self.ctl.joint_time(q_now, ref))
                 self.move_joints(goal, f"{wp.name}_joint_space", motion.recovery_timeout_s,
-                                 motion.recovery_speed_fraction, trapezoid=True, watch=watch,
+                                 self._recovery_speed(), trapezoid=True, watch=watch,
                                  legs=legs)
                 return
             # every joint-space way swings a tool towards the row: the Cartesian segment as far
@@ -479,7 +479,15 @@ class Skills:
                      wp.name)
             return
         self.move_joints(goal, f"{wp.name}_recovery", motion.recovery_timeout_s,
-                         motion.recovery_speed_fraction, trapezoid=True, watch=watch, legs=legs)
+                         self._recovery_speed(), trapezoid=True, watch=watch, legs=legs)
+
+    def _recovery_speed(self) -> float:
+        """The peak speed of a joint-space recovery as a fraction of the speed limits (slower
+        with a cut bunch in the hand when ``motion.carrying_recovery_speed_fraction`` is set)."""
+        motion = self.cfg.motion
+        if self.carrying and motion.carrying_recovery_speed_fraction is not None:
+            return motion.carrying_recovery_speed_fraction
+        return motion.recovery_speed_fraction
 
     # ---- joint space ------------------------------------------------------------------------
     def move_joints(self, q_goal: np.ndarray, phase: str, timeout_s: float = 10.0,
