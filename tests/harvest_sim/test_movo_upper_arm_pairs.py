@@ -203,3 +203,55 @@ def test_the_scenarios_solver_keeps_joint_1_on_its_command_through_the_alignment
     _, travel_default, _ = joint1_motion(None, stall, STALL_START, 0.3)
     # 60 iterations: it does not follow (in the episode it stalled; here it drifts back)
     assert abs(travel_default - 0.0213) > 0.01, travel_default
+
+
+#: Postures in contact on the coordinated MOVO (movo_harvest_coordinated, measured q): seed 5,
+#: t = 55.0 s, the left palm on the right upper arm; seed 14, t = 40.0 s, the right palm on the
+#: left elbow's end of the left upper arm. Lift [m], joints [rad]; the touching links.
+PALM_CONTACTS = {
+    "left palm on the right upper arm": (
+        {"torso_lift_joint": 0.0344, "arm_left_1_joint": -0.1674, "arm_left_2_joint": -0.8037,
+         "arm_left_3_joint": -0.921, "arm_left_4_joint": -2.409, "arm_left_5_joint": 1.2286,
+         "arm_left_6_joint": -2.1765, "arm_left_7_joint": -0.6826, "arm_right_1_joint": 1.7825,
+         "arm_right_2_joint": -1.118, "arm_right_3_joint": -1.1256, "arm_right_4_joint": -1.6189,
+         "arm_right_5_joint": -2.0804, "arm_right_6_joint": -2.3789, "arm_right_7_joint": -0.688},
+        [("arm_left_tool_link", f"arm_right_{k}_link") for k in (2, 3)],
+        "arm_left_tool_link+(0.045, 0.0, 0.0)|upper_arm_right"),
+    "right palm on the left elbow": (
+        {"torso_lift_joint": 0.0344, "arm_left_1_joint": -2.2976, "arm_left_2_joint": 1.0628,
+         "arm_left_3_joint": -1.9487, "arm_left_4_joint": -1.6819, "arm_left_5_joint": 2.3874,
+         "arm_left_6_joint": -2.0945, "arm_left_7_joint": 1.8321, "arm_right_1_joint": 0.5513,
+         "arm_right_2_joint": -1.3941, "arm_right_3_joint": -0.5833, "arm_right_4_joint": -1.9111,
+         "arm_right_5_joint": -0.4867, "arm_right_6_joint": 0.7949, "arm_right_7_joint": -0.278},
+        [("arm_right_tool_link", "arm_left_4_link")],
+        "arm_right_tool_link+(0.045, 0.0, 0.0)|upper_arm_left"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PALM_CONTACTS))
+def test_the_dual_arm_palm_pairs_see_a_palm_on_the_other_upper_arm(case: str) -> None:
+    """Every other pair of the coordinated MOVO reads clear where PyBullet has a palm on the
+    other arm's upper arm; the palm-to-capsule pair (dual arm only) reads it inside its minimum."""
+    posture, touching, pair = PALM_CONTACTS[case]
+    sc = load_scenario(ROOT / "scenarios" / "movo_harvest_coordinated.yaml")
+    model = RobotModel.load("movo")
+    q = model.home_q()
+    for name, value in posture.items():
+        q[model.q_index(name)] = value
+    client = p.connect(p.DIRECT)
+    try:
+        robot = SimRobot(robot_urdf("movo"), client)
+        robot.reset(q, names=model.q_names)
+        gap = min(robot.closest_distance(a, b) for a, b in touching)
+    finally:
+        p.disconnect(physicsClientId=client)
+    assert gap < 0.005
+    profile = RobotProfile.load(model)
+    margins = build_harvest_controller(model, profile, sc.harvest, sc.control, 0.284,
+                                       sc.world.box.size_m[2]).self_collision_margins(q)
+    assert min(v for k, v in margins.items() if k != pair) > 0.0, \
+        min(margins.items(), key=lambda kv: kv[1] if kv[0] != pair else np.inf)
+    assert margins[pair] < -0.01
+    single = build_harvest_controller(model, profile, load_scenario(SCENARIO).harvest,
+                                      sc.control, 0.284, sc.world.box.size_m[2])
+    assert pair not in single.self_collision_margins(q)  # the single arm keeps its pairs
