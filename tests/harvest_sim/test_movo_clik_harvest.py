@@ -165,7 +165,7 @@ def _ready_rollout(ctl, model, sc, q0: np.ndarray, seconds: float):
         q = model.integrate(q, res.zeta, dt)
         vals = [np.asarray(v) for v in clik._fun.call([q, clik._p])]
         for items in clik._layout:
-            for kind, name, slot, m, th in items:
+            for kind, _name, slot, _m, th in items:
                 if kind != "set":
                     continue
                 sigma, lo, hi = (vals[slot + i].ravel() for i in (0, 2, 3))

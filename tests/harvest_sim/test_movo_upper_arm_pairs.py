@@ -46,6 +46,17 @@ def crossed_q(model, sc) -> np.ndarray:
     return q
 
 
+def pybullet_gap(model, q: np.ndarray, links: list[tuple[str, str]]) -> float:
+    """The smallest PyBullet distance between the link pairs ``links`` of the MOVO at ``q`` [m]."""
+    client = p.connect(p.DIRECT)
+    try:
+        robot = SimRobot(robot_urdf("movo"), client)
+        robot.reset(q, names=model.q_names)
+        return min(robot.closest_distance(a, b) for a, b in links)
+    finally:
+        p.disconnect(physicsClientId=client)
+
+
 def test_upper_arm_capsule_ends_at_the_elbow() -> None:
     model = RobotModel.load("movo")
     q = model.home_q()
@@ -62,14 +73,7 @@ def test_the_capsules_see_the_contact_the_seed_points_miss() -> None:
     sc = load_scenario(SCENARIO)
     model = RobotModel.load("movo")
     q = crossed_q(model, sc)
-    client = p.connect(p.DIRECT)
-    try:
-        robot = SimRobot(robot_urdf("movo"), client)
-        robot.reset(q, names=model.q_names)
-        gap = min(robot.closest_distance(a, b) for a, b in TOUCHING)
-    finally:
-        p.disconnect(physicsClientId=client)
-    assert gap < 0.005  # PyBullet: the two upper arms touch
+    assert pybullet_gap(model, q, TOUCHING) < 0.005  # PyBullet: the two upper arms touch
     ctl = build_harvest_controller(model, RobotProfile.load(model), sc.harvest, sc.control,
                                    0.284, sc.world.box.size_m[2])
     margins = ctl.self_collision_margins(q)
@@ -238,14 +242,7 @@ def test_the_dual_arm_palm_pairs_see_a_palm_on_the_other_upper_arm(case: str) ->
     q = model.home_q()
     for name, value in posture.items():
         q[model.q_index(name)] = value
-    client = p.connect(p.DIRECT)
-    try:
-        robot = SimRobot(robot_urdf("movo"), client)
-        robot.reset(q, names=model.q_names)
-        gap = min(robot.closest_distance(a, b) for a, b in touching)
-    finally:
-        p.disconnect(physicsClientId=client)
-    assert gap < 0.005
+    assert pybullet_gap(model, q, touching) < 0.005
     profile = RobotProfile.load(model)
     margins = build_harvest_controller(model, profile, sc.harvest, sc.control, 0.284,
                                        sc.world.box.size_m[2]).self_collision_margins(q)

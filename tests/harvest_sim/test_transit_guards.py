@@ -82,43 +82,45 @@ def test_a_pre_grasp_far_beyond_the_rollout_is_given_up_before_the_robot_moves(e
     assert s.t == t_before  # no tick: the robot never moved
 
 
+def _recovery_peak(episode, carrying: bool) -> tuple[float, float]:
+    """(the recovery speed fraction, the peak |q̇_d|/q̇_max) of a joint-space recovery from the
+    ready posture to :func:`_away`, with or without a bunch in the hand."""
+    s = episode.skills
+    m, idx = episode.model, episode.controller.joint_idx
+    s.move_ready()
+    s.carrying = carrying
+    steps = [np.asarray(s.robot.q_d, float).copy()]
+    orig_tick = s.tick
+
+    def tick(*args, **kwargs):
+        ctx = orig_tick(*args, **kwargs)
+        steps.append(np.asarray(s.robot.q_d, float).copy())
+        return ctx
+
+    s.tick = tick
+    try:
+        frac = s._recovery_speed()
+        s.move_joints(_away(episode), "away_recovery", 5.0, frac, trapezoid=True)
+    finally:
+        s.tick = orig_tick
+        s.carrying = False
+    rates = np.abs(np.diff(np.array(steps)[:, idx], axis=0)) / s.dt / m.qdot_max[idx]
+    return frac, float(rates.max())
+
+
 def test_a_recovery_with_a_bunch_in_the_hand_moves_at_its_own_speed(episode):
     """``motion.carrying_recovery_speed_fraction``: a joint-space recovery while carrying peaks at
     that fraction of the speed limits, an empty-handed one at ``recovery_speed_fraction``."""
     s = episode.skills
-    m, idx = episode.model, episode.controller.joint_idx
     cfg = s.cfg
     s.cfg = cfg.model_copy(update={"motion": cfg.motion.model_copy(
         update={"carrying_recovery_speed_fraction": 0.3})})
-    peaks = {}
     try:
-        for carrying in (True, False):
-            s.move_ready()
-            s.carrying = carrying
-            q_prev, peak = np.asarray(s.robot.q_d, float).copy(), 0.0
-            frac = s._recovery_speed()
-            goal = _away(episode)
-            steps = []
-            orig_tick = s.tick
-
-            def tick(*a, **k):
-                ctx = orig_tick(*a, **k)
-                steps.append(np.asarray(s.robot.q_d, float).copy())
-                return ctx
-            s.tick = tick
-            try:
-                s.move_joints(goal, "away_recovery", 5.0, frac, trapezoid=True)
-            finally:
-                s.tick = orig_tick
-                s.carrying = False
-            for q in steps:
-                peak = max(peak, float(np.max(np.abs(q - q_prev)[idx] / s.dt / m.qdot_max[idx])))
-                q_prev = q
-            peaks[carrying] = (frac, peak)
+        carrying, empty = _recovery_peak(episode, True), _recovery_peak(episode, False)
     finally:
         s.cfg = cfg
-    assert peaks[True][0] == 0.3 and peaks[False][0] == cfg.motion.recovery_speed_fraction
-    assert peaks[True][1] == pytest.approx(0.3, abs=0.03)
+    assert carrying[0] == 0.3 and empty[0] == cfg.motion.recovery_speed_fraction
+    assert carrying[1] == pytest.approx(0.3, abs=0.03)
     # the empty-handed one is faster (its 0.8 is not reached on this short move: the trapezoid's
     # acceleration limit)
-    assert peaks[False][1] > 1.5 * peaks[True][1]
+    assert empty[1] > 1.5 * carrying[1]
