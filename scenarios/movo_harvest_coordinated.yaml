@@ -120,7 +120,8 @@ harvest:
              left_park_offset: [0.0, 0.30, 0.0], park_before_release: true}
   release_height_m: 0.04
   thresholds: {position_m: 0.01, orientation: 0.03, grasp_position_m: 0.005}
-  # the upper-arm capsules against the other arm's points (as movo_harvest_single_arm)
+  # the upper-arm capsules against the other arm's points (as movo_harvest_single_arm); in the
+  # dual arm each palm against the other upper arm too (seeds 5, 9 and 14: a palm pressed on it)
   safety: {upper_arm_radius_m: 0.04}
   # project's choice: the tool turns at up to 1.2 rad/s (at 0.7 rad/s the 2-3 rad turns from the
   # ready pose and between the vine and the crate were the slowest segments, 4-5 s each)
