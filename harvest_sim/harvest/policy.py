@@ -441,10 +441,7 @@ class HarvestPolicy:
         s = self.s
         regulator, s.regulator = s.regulator, None
         try:
-            s.move(wp, timeout_s=self.cfg.motion.transit_stall_s)
-        except Abandon as exc:
-            if exc.outcome != "timeout":
-                raise
+            s.move_or_stop(wp)
         finally:
             s.regulator = regulator
 

@@ -425,13 +425,8 @@ class Skills:
                 # the supporting tool still leaves for its park pose, out from under the bunch
                 # (dual-arm seed 919: it stayed there and the released bunch fell on its blade,
                 # 50 N, kicking the left wrist to 1.5x its speed limit)
-                try:
-                    self.move(Waypoint("support_park", None, wp.left, False, wp.eps_position,
-                                       wp.eps_orientation), timeout_s=motion.transit_stall_s,
-                              lead=("left",))
-                except Abandon as exc:
-                    if exc.outcome != "timeout":
-                        raise
+                self.move_or_stop(Waypoint("support_park", None, wp.left, False,
+                                           wp.eps_position, wp.eps_orientation), lead=("left",))
             return
         if stalls and not cartesian_first:
             self.stalls_predicted += 1
@@ -631,7 +626,7 @@ class Skills:
         self.finish_background()
         frames = [self.ctl.tcp[s] for s in self.ctl.active_sides]
         goals = dict(zip(self.ctl.active_sides, self.model.frame_poses(frames, self.ready_q)))
-        th, motion = self.cfg.thresholds, self.cfg.motion
+        th = self.cfg.thresholds
 
         def pose(side: str) -> Pose | None:
             goal = goals.get(side)
@@ -646,10 +641,7 @@ class Skills:
             return
         self._rollout = rollout
         try:
-            self.move(wp, self.ready_q, timeout_s=motion.transit_stall_s)
-        except Abandon as exc:
-            if exc.outcome != "timeout":
-                raise
+            self.move_or_stop(wp, self.ready_q)
         finally:
             self._rollout = None
 
@@ -668,10 +660,15 @@ class Skills:
         poses = [Pose.from_matrix(self.u.poses[s][:3, :3], self.u.poses[s][:3, 3] +
                                   distance_m * away) for s in ("right", "left")]
         th = self.cfg.thresholds
-        wp = Waypoint("back_off", poses[0], poses[1] if self.ctl.dual else None, False,
-                      3 * th.transit_position_m, th.transit_orientation)
+        self.move_or_stop(Waypoint("back_off", poses[0], poses[1] if self.ctl.dual else None,
+                                   False, 3 * th.transit_position_m, th.transit_orientation))
+
+    def move_or_stop(self, wp: Waypoint, reference: np.ndarray | None = None,
+                     lead: tuple[str, ...] | None = None) -> None:
+        """:meth:`move` to ``wp`` with ``motion.transit_stall_s`` as its timeout; a timeout
+        leaves the tools where they stopped (any other abandon propagates)."""
         try:
-            self.move(wp, timeout_s=self.cfg.motion.transit_stall_s)
+            self.move(wp, reference, timeout_s=self.cfg.motion.transit_stall_s, lead=lead)
         except Abandon as exc:
             if exc.outcome != "timeout":
                 raise

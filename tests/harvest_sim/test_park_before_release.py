@@ -29,6 +29,9 @@ class FakeSkills:
     def move(self, wp, reference=None, timeout_s=None, watch=None, lead=None) -> None:
         self.calls.append(("move", wp.name, wp.right, wp.left))
 
+    def move_or_stop(self, wp, reference=None, lead=None) -> None:
+        self.move(wp, reference, lead=lead)
+
     def move_or_recover(self, wp, ref, watch=None, lead=None) -> None:
         self.calls.append(("transit", wp.name, lead))
 
