@@ -126,7 +126,6 @@ class SetBasedClik:
         self._p = self.ctx.params.defaults()
         # set-task state per (task, row): 0 inactive, -1 active at lower, +1 active at upper
         self.state: dict[tuple[str, int], int] = {}
-        self._band: dict[tuple[str, int], int] = {}
 
     # parameters: same API as the HQP
     @property
@@ -182,8 +181,10 @@ class SetBasedClik:
                 levels.append((np.vstack(js), np.concatenate(bs)))
         return levels
 
-    def _fewer_active(self, vals, cols: np.ndarray, slots: dict, zeta: np.ndarray) -> np.ndarray:
-        """The solution of the smallest mode of the set rows in their activation bands in which
+    def _fewer_active(self, vals, cols: np.ndarray, slots: dict, in_band: dict,
+                      zeta: np.ndarray) -> np.ndarray:
+        """The solution of the smallest mode of the set rows in their activation bands
+        (``in_band``: row → side, from this step's activation pass) in which
         every row left out moves inward (Moe et al. 2016, math.md §B.7, "Alternative"), when it
         has fewer active rows than the one-by-one deactivation tests found; else ``zeta``.
 
@@ -193,11 +194,11 @@ class SetBasedClik:
         still for 12 s, 0.29 rad short, where the solution with no set row active moved all
         five of them inward). Modes are tried by size, then in priority order; only bands of at
         most ``MODE_SEARCH_MAX_ROWS`` rows are searched (2^n solves)."""
-        band = [key for key in self.state if self.state[key] != 0 or key in self._band]
+        band = [key for key in self.state if self.state[key] != 0 or key in in_band]
         chosen = [key for key in band if self.state[key] != 0]
         if not chosen or len(band) > MODE_SEARCH_MAX_ROWS:
             return zeta
-        sides = {key: self.state[key] or self._band[key] for key in band}
+        sides = {key: self.state[key] or in_band[key] for key in band}
         keep = dict(self.state)
         for size in range(len(chosen)):
             for mode in itertools.combinations(band, size):
@@ -233,8 +234,8 @@ class SetBasedClik:
                     if lo[r] == 0.0 and hi[r] == 0.0:
                         cols[i] = False
                     vlo[i], vhi[i] = max(vlo[i], lo[r]), min(vhi[i], hi[r])
-        # activation; _band: every row inside its activation band, with its side
-        self._band = {}
+        # activation; in_band: every row inside its activation band, with its side
+        in_band: dict[tuple[str, int], int] = {}
         for items in self._layout:
             for kind, name, slot, m, th in items:
                 if kind != "set":
@@ -243,13 +244,13 @@ class SetBasedClik:
                 lo, hi = vals[slot + 2].ravel(), vals[slot + 3].ravel()
                 for r in range(m):
                     if np.isfinite(lo[r]) and sigma[r] <= lo[r] + th.safety + th.activation:
-                        self._band[(name, r)] = -1
+                        in_band[(name, r)] = -1
                     elif np.isfinite(hi[r]) and sigma[r] >= hi[r] - th.safety - th.activation:
-                        self._band[(name, r)] = 1
+                        in_band[(name, r)] = 1
                     else:
                         continue
                     if self.state.get((name, r), 0) == 0:
-                        self.state[(name, r)] = self._band[(name, r)]
+                        self.state[(name, r)] = in_band[(name, r)]
         # deactivation: the solution without the task already moves σ back inside
         slots = {
             name: slot for items in self._layout for kind, name, slot, _m, _t in items
@@ -275,7 +276,7 @@ class SetBasedClik:
             for key in back:
                 self.state[key] = removed[key]
             zeta = self._tpik(self._levels(vals), cols)
-        zeta = self._fewer_active(vals, cols, slots, zeta)
+        zeta = self._fewer_active(vals, cols, slots, in_band, zeta)
         # velocity limits: uniform scaling keeps the direction
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(zeta > 0, zeta / vhi, np.where(zeta < 0, zeta / vlo, 0.0))
