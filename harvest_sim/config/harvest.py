@@ -221,6 +221,16 @@ class DualArmConfig(StrictModel):
         "away from the bunch, before it leaves for its park pose [m] (leaving sideways from "
         "under the bunch it dragged it out of the pinch; project's choice).",
     )
+    support_drop_before_joint_moves: bool = Field(
+        False,
+        description="With a cut bunch in the hand, before a joint-space move (which holds no "
+        "relative pose between the tools) the supporting tool drops support_drop_m straight "
+        "down from under the bunch and the move's goal is solved with it that much lower. "
+        "On movo_harvest_coordinated seeds 1700 and 1702 the supporting tool of a joint-space "
+        "move pushed the bunch out of the pinch and this kept it in; over seeds 0-19 (with "
+        "harvest.motion.pre_release_stall_accept_m: 0.06) it harvested 1 bunch fewer and one "
+        "episode went 12 % over a speed limit, so no scenario sets it.",
+    )
     park_before_release: bool = Field(
         False,
         description="Over the crate the supporting tool goes all the way to its park pose "

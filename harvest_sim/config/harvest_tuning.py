@@ -162,6 +162,16 @@ class HarvestMotionConfig(StrictModel):
         "rollout stalls; false: it is only ever finished in joint space after a real stall, "
         "which costs its segment and transit_stall_s first (dual-arm seeds 13 and 17: 2-2.5 s "
         "of a stalled Cartesian transport before a 2.7-3.4 s joint-space recovery).")
+    pre_release_stall_accept_m: float | None = Field(
+        None, gt=0.0, le=0.2,
+        description="A pre-release (the bunch over the crate) that stalls with the harvesting "
+        "tool within this distance of its pose [m] is left where the tool stopped and the "
+        "descent to let go starts from there, instead of a joint-space recovery with the bunch "
+        "in the hand (which can turn the whole arm); null: always the recovery. On "
+        "movo_harvest_coordinated seed 1707 a 3.9 s recovery from 5 cm short swung a tool 0.31 m "
+        "towards the row and lost the bunch; with 0.06 m that bunch went in (see "
+        "harvest.dual_arm.support_drop_before_joint_moves for the 0-19 sweep: no scenario sets "
+        "it).")
     release_from_above_on_stall: bool = Field(
         False,
         description="When the controller's rollout of the descent into the crate (the release "

@@ -329,6 +329,7 @@ class HarvestEpisode:
             "joint_space_transits": {"predicted": skills.stalls_predicted,
                                      "after_stall": skills.stall_recoveries},
             "releases_from_above": skills.releases_from_above,
+            "pre_releases_accepted": skills.pre_releases_accepted,
             "tool_sweep_moves": {"through_ready": skills.sweep_detours,
                                  "cartesian_first": skills.sweep_cartesian},
             "head_views_limited": skills.head_views_limited,

@@ -23,7 +23,7 @@ import numpy as np
 
 from harvest_sim.harvest.planning import PlanCache, Unreachable
 from harvest_sim.harvest.skills import Abandon, InputRegulator, StallPredicted
-from harvest_sim.planner import BoxTarget, Pose, Waypoint
+from harvest_sim.planner import BoxTarget, Waypoint
 from harvest_sim.sensing import is_holding
 
 log = logging.getLogger(__name__)
@@ -394,7 +394,7 @@ class HarvestPolicy:
         s, cfg, side = self.s, self.cfg, self.side
         for wp, ref in zip(plan.waypoints[2:], plan.postures[2:]):
             if wp.action == "release" and s.ctl.dual:
-                self._support_away()
+                s.drop_support()
                 if cfg.dual_arm.park_before_release:
                     self._support_park(wp)
             # over the crate the hand lets go once it is there; the supporting tool goes on to
@@ -417,33 +417,12 @@ class HarvestPolicy:
                 self.releases += 1
                 s.hold(cfg.motion.release_settle_s)
 
-    def _support_away(self) -> None:
-        """Dual arm, over the crate: the supporting tool drops straight down from under the bunch
-        (the right tool holds), so it leaves for its park pose without dragging the bunch."""
-        s = self.s
-        th = self.cfg.thresholds
-        pose = s.tool_pose("left")
-        below = Pose.from_matrix(pose[:3, :3], pose[:3, 3] - [0.0, 0.0, self.cfg.dual_arm.support_drop_m])
-        self._move_support(Waypoint("support_away", None, below, False, 3 * th.transit_position_m,
-                                    th.transit_orientation))
-
     def _support_park(self, release: Waypoint) -> None:
-        """Dual arm, over the crate, after :meth:`_support_away`: the supporting tool goes on
+        """Dual arm, over the crate, after ``Skills.drop_support``: the supporting tool goes on
         to its park pose (``release``'s left pose) while the harvesting one holds the bunch
         where it is, so the descent into the crate no longer lowers the bunch onto it."""
-        self._move_support(Waypoint("support_park", None, release.left, False,
+        self.s.move_support(Waypoint("support_park", None, release.left, False,
                                     release.eps_position, release.eps_orientation))
-
-    def _move_support(self, wp: Waypoint) -> None:
-        """The supporting tool alone to ``wp`` with the support regulator off (it would move the
-        target the tool follows); a timeout (``motion.transit_stall_s``) leaves it where it
-        stopped."""
-        s = self.s
-        regulator, s.regulator = s.regulator, None
-        try:
-            s.move_or_stop(wp)
-        finally:
-            s.regulator = regulator
 
     def _support_regulator(self, weight_n: float) -> InputRegulator:
         """While both tools carry the bunch (coordinated), the supporting tool's height

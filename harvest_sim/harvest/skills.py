@@ -12,6 +12,7 @@ touch, wrist load, head camera frames) and its own plans; it never sees the worl
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -155,6 +156,8 @@ class Skills:
         self.stalls_predicted = 0
         #: releases let go from the pre-release pose because the descent's rollout stalled
         self.releases_from_above = 0
+        #: pre-releases that stalled near their pose, left where they stopped
+        self.pre_releases_accepted = 0
         self.stall_recoveries = 0
         self.head_views_limited = 0
         self.views: list[dict] = []
@@ -414,6 +417,11 @@ class Skills:
                                      "m); not tried")
             # near it: along the segment as far as it goes, the rest in joint space from there
             cartesian_first = True
+        accept = motion.pre_release_stall_accept_m
+        if stalls and wp.name == "pre_release" and accept is not None \
+                and rollout.shortfall_m <= accept:
+            # near it: along the segment as far as it goes; where it stops is near enough
+            cartesian_first = True
         if stalls and wp.action == "release" and motion.release_from_above_on_stall:
             # the hand is over the crate at its pre-release pose: the bunch is let go from
             # there instead of after a joint-space detour (single-arm seed 13: a 3.6 s
@@ -430,17 +438,19 @@ class Skills:
             return
         if stalls and not cartesian_first:
             self.stalls_predicted += 1
+            wp_joint = self.support_clear_for_joint_move(wp)
             q_now = np.asarray(self.robot.q_d, float)
             # the arm may have left the planned branch on the way here (the HQP moves the
             # redundant joints as its tasks need): a posture solved from where it is can be
             # seconds nearer (single-arm seed 13: 3.0 s to the planned release posture)
-            goal = self.planning.recovery_posture(wp, ref, q_now) \
-                if motion.joint_space_from_here else ref
+            goal = self.planning.recovery_posture(wp_joint, ref, q_now) \
+                if motion.joint_space_from_here or wp_joint is not wp else ref
             legs = self.sweep_legs(goal, f"{wp.name}_joint_space")
             if legs is not None:
-                log.info("%s: the controller's rollout stalls; joint-space motion to an IK "
-                         "posture %.1f s away (the planned one: %.1f s)", wp.name,
-                         self.ctl.joint_time(q_now, goal), self.ctl.joint_time(q_now, ref))
+                log.info("%s: the controller's rollout stalls %.3f m short; joint-space motion "
+                         "to an IK posture %.1f s away (the planned one: %.1f s)", wp.name,
+                         rollout.shortfall_m, self.ctl.joint_time(q_now, goal),
+                         self.ctl.joint_time(q_now, ref))
                 self.move_joints(goal, f"{wp.name}_joint_space", motion.recovery_timeout_s,
                                  self._recovery_speed(), trapezoid=True, watch=watch,
                                  legs=legs)
@@ -460,9 +470,19 @@ class Skills:
             reason = exc.reason
         finally:
             self._rollout = None
+        if wp.name == "pre_release" and accept is not None:
+            tool = "right" if wp.right is not None else "left"
+            target = (wp.right or wp.left).position
+            short = float(np.linalg.norm(self.tool_pose(tool)[:3, 3] - target))
+            if short <= accept:
+                self.pre_releases_accepted += 1
+                log.info("pre_release stalled %.3f m from its pose (within %.2f m): the descent "
+                         "starts from here", short, accept)
+                return
         self.stall_recoveries += 1
+        wp_joint = self.support_clear_for_joint_move(wp)
         q_now = np.asarray(self.robot.q_d, float)
-        goal = self.planning.recovery_posture(wp, ref, q_now)
+        goal = self.planning.recovery_posture(wp_joint, ref, q_now)
         log.info("%s stalled (%s); joint-space recovery to a posture %.1f s away", wp.name,
                  reason, self.ctl.joint_time(q_now, goal))
         legs = self.sweep_legs(goal, f"{wp.name}_recovery")
@@ -475,6 +495,41 @@ class Skills:
             return
         self.move_joints(goal, f"{wp.name}_recovery", motion.recovery_timeout_s,
                          self._recovery_speed(), trapezoid=True, watch=watch, legs=legs)
+
+    def support_clear_for_joint_move(self, wp: Waypoint) -> Waypoint:
+        """Dual arm, a cut bunch in the hand, before a joint-space move to ``wp`` (a joint line
+        holds no relative pose between the tools, and the supporting tool pushed the bunch out
+        of the pinch): with ``dual_arm.support_drop_before_joint_moves`` the supporting tool
+        drops out from under the bunch (:meth:`drop_support`) and ``wp`` is returned with its
+        left pose ``dual_arm.support_drop_m`` lower, so the move keeps it there; else ``wp``."""
+        d = self.cfg.dual_arm
+        if not (d.support_drop_before_joint_moves and self.carrying and self.ctl.dual
+                and wp.left is not None):
+            return wp
+        self.drop_support()
+        left = wp.left
+        lowered = Pose.from_matrix(left.rotation, left.position - [0.0, 0.0, d.support_drop_m])
+        return dataclasses.replace(wp, left=lowered)
+
+    def drop_support(self) -> None:
+        """Dual arm: the supporting (left) tool drops ``dual_arm.support_drop_m`` straight down
+        from where it is (out from under the bunch, which the right tool holds)."""
+        th = self.cfg.thresholds
+        pose = self.tool_pose("left")
+        below = Pose.from_matrix(pose[:3, :3],
+                                 pose[:3, 3] - [0.0, 0.0, self.cfg.dual_arm.support_drop_m])
+        self.move_support(Waypoint("support_away", None, below, False,
+                                   3 * th.transit_position_m, th.transit_orientation))
+
+    def move_support(self, wp: Waypoint) -> None:
+        """The supporting tool alone to ``wp`` with the support regulator off (it would move the
+        target the tool follows); a timeout (``motion.transit_stall_s``) leaves it where it
+        stopped."""
+        regulator, self.regulator = self.regulator, None
+        try:
+            self.move_or_stop(wp)
+        finally:
+            self.regulator = regulator
 
     def _recovery_speed(self) -> float:
         """The peak speed of a joint-space recovery as a fraction of the speed limits (slower

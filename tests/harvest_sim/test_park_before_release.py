@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from harvest_sim.harvest.policy import HarvestPolicy
+from harvest_sim.harvest.skills import Skills
 from harvest_sim.planner import Pose, Waypoint
 from harvest_sim.scenario import load_scenario
 
@@ -17,9 +18,14 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 class FakeSkills:
-    """Records the motions the policy asks for (no robot)."""
+    """Records the motions the policy asks for (no robot); the support's own moves are the
+    real skills'."""
 
-    def __init__(self) -> None:
+    drop_support = Skills.drop_support
+    move_support = Skills.move_support
+
+    def __init__(self, cfg) -> None:
+        self.cfg = cfg
         self.calls: list[tuple] = []
         self.ctl = SimpleNamespace(dual=True)
         self.regulator = None
@@ -49,7 +55,7 @@ def _carry(park_first: bool) -> tuple[list[tuple], Pose]:
     cfg = load_scenario(ROOT / "scenarios" / "movo_harvest_coordinated.yaml").harvest
     cfg = cfg.model_copy(update={"dual_arm": cfg.dual_arm.model_copy(
         update={"park_before_release": park_first})})
-    skills = FakeSkills()
+    skills = FakeSkills(cfg)
     policy = HarvestPolicy(skills, None, None, cfg, 0.05, [], None)
     over = Pose.from_matrix(np.eye(3), [0.0, -0.5, 1.1])
     park = Pose.from_matrix(np.eye(3), [-0.3, -0.5, 0.8])
