@@ -422,7 +422,7 @@ class HarvestPolicy:
         to its park pose (``release``'s left pose) while the harvesting one holds the bunch
         where it is, so the descent into the crate no longer lowers the bunch onto it."""
         self.s.move_support(Waypoint("support_park", None, release.left, False,
-                                    release.eps_position, release.eps_orientation))
+                                     release.eps_position, release.eps_orientation))
 
     def _support_regulator(self, weight_n: float) -> InputRegulator:
         """While both tools carry the bunch (coordinated), the supporting tool's height
