@@ -471,9 +471,8 @@ class Skills:
         finally:
             self._rollout = None
         if wp.name == "pre_release" and accept is not None:
-            tool = "right" if wp.right is not None else "left"
-            target = (wp.right or wp.left).position
-            short = float(np.linalg.norm(self.tool_pose(tool)[:3, 3] - target))
+            tool, target = ("right", wp.right) if wp.right is not None else ("left", wp.left)
+            short = float(np.linalg.norm(self.tool_pose(tool)[:3, 3] - target.position))
             if short <= accept:
                 self.pre_releases_accepted += 1
                 log.info("pre_release stalled %.3f m from its pose (within %.2f m): the descent "
